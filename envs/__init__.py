@@ -24,9 +24,11 @@ from __future__ import annotations
 import difflib
 from typing import Any, Mapping
 
+from gymnasium import spaces
+
 from envs import wrappers
 
-SUITES = ("dmc", "crafter", "maze")
+SUITES = ("dmc", "crafter", "maze", "gym")
 
 
 class UnknownTaskError(ValueError):
@@ -51,6 +53,7 @@ def make_env(task: str, env_config: Mapping[str, Any], seed: int):
 
     ``env_config`` holds the keys of the resolved config that environments read: ``size``,
     ``action_repeat``, ``time_limit`` (policy steps, already divided by ``action_repeat``),
+    ``gym_<id>`` makes any registered gymnasium id whose observations are a ``Dict``.
     ``camera``, ``render_fast``, ``mlp_keys``/``proprio`` and the suite's own block (``crafter``, ``maze``).
     """
     suite, name = split_task(task)
@@ -70,12 +73,22 @@ def make_env(task: str, env_config: Mapping[str, Any], seed: int):
         from envs import crafter
 
         env = crafter.Crafter(name, size=tuple(env_config["size"]), seed=seed, **env_config.get("crafter", {}))
+    elif suite == "gym":
+        # Any registered gymnasium id, e.g. gym_MazeExplorer-v0 or gym_tests.synthetic:PushRight-v0.
+        import gymnasium
+
+        try:
+            env = gymnasium.make(name, disable_env_checker=True).unwrapped
+        except gymnasium.error.Error as error:
+            raise UnknownTaskError(f"task '{task}': gymnasium cannot make '{name}': {error}") from error
     elif suite == "maze":
         from envs import maze
 
         env = maze.MazeExplorer(seed=seed, **env_config.get("maze", {}))
     else:  # pragma: no cover - split_task guards this
         raise UnknownTaskError(task)
+    if isinstance(env.action_space, spaces.Box):
+        env = wrappers.NormalizeActions(env)
     env = wrappers.OneHotAction(env)
     if env_config.get("time_limit"):
         env = wrappers.TimeLimit(env, int(env_config["time_limit"]))

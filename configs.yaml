@@ -1,0 +1,130 @@
+# One source of truth. `python dreamer.py --configs a b --key value` merges `defaults`, then the
+# blocks a and b in order, then the command line (nested keys as --actor.lr 3e-5).
+#
+# Units. Keys marked [frames] count environment frames (policy steps x action_repeat), as the
+# papers report them; dreamer.py divides them by action_repeat once, at start-up. Keys marked
+# [steps] count policy steps (one agent decision, one replay entry).
+#
+# Keys of the paper's listing that nothing in this library reads are left out on purpose:
+#   Q (listed, never used by dreamerv3-torch either), parallel and envs (one env, no vectorising),
+#   offline_traindir/offline_evaldir, traindir/evaldir (the logdir layout is fixed), reset_every,
+#   debug, grayscale, actor.temp, video_pred_log. The Plan2Explore keys (disag_*, expl_extr_scale,
+#   expl_intr_scale) arrive with the Plan2Explore baseline.
+
+defaults:
+  # --- run
+  logdir: null               # where the run lives; rerunning on the same logdir resumes
+  seed: 0
+  deterministic_run: False   # torch.use_deterministic_algorithms (slower; for bit-exact reruns)
+  steps: 1e6                 # [frames] total environment frames to train for
+  eval_every: 1e4            # [frames] evaluate every this many frames
+  eval_episode_num: 10       # episodes per evaluation (actor mode, no exploration)
+  log_every: 1e4             # [frames] write scalars every this many frames
+  checkpoint_every: 1e4      # [frames] checkpoint every this many frames (and on exit)
+  device: auto               # auto = cuda when present, else cpu
+  compile: True              # torch.compile the update functions where supported
+  precision: 16              # 16 = bfloat16 autocast on CUDA; ignored on CPU (always fp32)
+
+  # --- environment
+  task: dmc_walker_walk      # suite_task: dmc_<domain>_<task>, crafter_reward, maze
+  size: [64, 64]             # image observation height, width
+  action_repeat: 2           # env frames per policy step
+  time_limit: 1000           # [frames] episode truncation (DMC ends at 1000 frames itself)
+  camera: null               # DMC camera id; null = 0, or 2 for quadruped
+  render_fast: False         # DMC: no shadows/multisampling (about 5x faster render; pixels differ)
+  prefill: 2500              # [steps] random-policy steps before training starts
+  reward_EMA: True           # normalise returns by an EMA of their 5th-95th percentile range
+
+  # --- world model
+  dyn_hidden: 512            # RSSM hidden units (input and output layers of the GRU)
+  dyn_deter: 512             # deterministic state size h
+  dyn_stoch: 32              # number of latent variables z
+  dyn_discrete: 32           # classes per latent (0 = Gaussian latents of size dyn_stoch)
+  dyn_rec_depth: 2           # GRU applications per step (the cell refines h this many times)
+  dyn_mean_act: none         # Gaussian latents: activation on the mean (none, tanh5)
+  dyn_std_act: sigmoid2      # Gaussian latents: std activation (softplus, sigmoid, sigmoid2)
+  dyn_min_std: 0.1           # Gaussian latents: floor on the std
+  grad_heads: [decoder, reward, cont]  # heads whose loss trains the representation
+  units: 512                 # hidden units of the reward/continue/actor/critic MLPs
+  act: SiLU                  # activation of every network (a torch.nn name)
+  norm: True                 # layer norm in every hidden layer
+  encoder: {mlp_keys: '$^', cnn_keys: image, act: SiLU, norm: True, cnn_depth: 64, kernel_size: 4, minres: 4, mlp_layers: 5, mlp_units: 1024, symlog_inputs: True}
+  decoder: {mlp_keys: '$^', cnn_keys: image, act: SiLU, norm: True, cnn_depth: 32, kernel_size: 4, minres: 4, mlp_layers: 5, mlp_units: 1024, cnn_sigmoid: False, image_dist: mse, vector_dist: symlog_mse, outscale: 1.0}
+  reward_head: {layers: 2, dist: symlog_disc, loss_scale: 1.0, outscale: 1.0}
+  cont_head: {layers: 2, loss_scale: 1.0, outscale: 1.0}
+  dyn_scale: 0.5             # KL balancing: weight of KL(sg(post) || prior), trains the prior
+  rep_scale: 0.1             # KL balancing: weight of KL(post || sg(prior)), trains the encoder
+  kl_free: 1.0               # free bits: each KL term is clipped below at this many nats
+  weight_decay: 0.0          # Adam(W) weight decay of the world model
+  unimix_ratio: 0.01         # uniform mix into every latent categorical
+  initial: learned           # initial RSSM state: learned (tanh of a parameter) or zeros
+
+  # --- training
+  batch_size: 16
+  batch_length: 64
+  train_ratio: 512           # replayed steps per policy step: one update every batch_size*batch_length/train_ratio steps
+  pretrain: 100              # updates run once when training starts
+  model_lr: 1e-4
+  opt_eps: 1e-8
+  grad_clip: 1000            # world-model gradient-norm clip
+  dataset_size: 1000000      # [steps] FIFO replay capacity
+  opt: adam                  # only adam
+
+  # --- actor-critic
+  actor: {layers: 2, dist: normal, entropy: 3e-4, unimix_ratio: 0.01, std: learned, min_std: 0.1, max_std: 1.0, lr: 3e-5, eps: 1e-5, grad_clip: 100.0, outscale: 1.0}
+  critic: {layers: 2, dist: symlog_disc, slow_target: True, slow_target_update: 1, slow_target_fraction: 0.02, lr: 3e-5, eps: 1e-5, grad_clip: 100.0, outscale: 0.0}
+  discount: 0.997
+  discount_lambda: 0.95
+  imag_horizon: 15
+  imag_gradient: dynamics    # dynamics (backprop through the model), reinforce, or both
+  imag_gradient_mix: 0.0     # with imag_gradient both: weight of reinforce
+  eval_state_mean: False     # evaluation uses the latent's mean instead of a sample
+
+  # --- exploration
+  expl_behavior: greedy      # greedy (the task actor) or random
+  expl_until: 0              # [frames] use expl_behavior until then, the task actor after; 0 = always
+
+dmc_vision:
+  steps: 1e6
+  action_repeat: 2
+  train_ratio: 512
+  encoder: {mlp_keys: '$^', cnn_keys: image}
+  decoder: {mlp_keys: '$^', cnn_keys: image}
+
+dmc_proprio:
+  steps: 5e5
+  action_repeat: 2
+  train_ratio: 512
+  encoder: {mlp_keys: '.*', cnn_keys: '$^'}
+  decoder: {mlp_keys: '.*', cnn_keys: '$^'}
+
+# A model small enough that a 1,000-step run takes about a minute on 2 CPU cores: for tests and
+# smoke runs, not for results.
+tiny:
+  steps: 2000
+  eval_every: 1e9
+  eval_episode_num: 1
+  log_every: 500
+  checkpoint_every: 1000
+  prefill: 100
+  time_limit: 200
+  compile: False
+  render_fast: True          # tests and smoke runs: 5x faster frames
+  dyn_hidden: 32
+  dyn_deter: 32
+  dyn_stoch: 4
+  dyn_discrete: 4
+  dyn_rec_depth: 1
+  units: 32
+  encoder: {cnn_depth: 4, mlp_layers: 1, mlp_units: 32}
+  decoder: {cnn_depth: 4, mlp_layers: 1, mlp_units: 32}
+  actor: {layers: 1}
+  critic: {layers: 1}
+  reward_head: {layers: 1}
+  cont_head: {layers: 1}
+  batch_size: 4
+  batch_length: 16
+  train_ratio: 32
+  pretrain: 2
+  imag_horizon: 5
+  dataset_size: 100000

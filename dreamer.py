@@ -1,0 +1,398 @@
+"""Entry point and the Dreamer agent.
+
+    python dreamer.py --configs dmc_vision --task dmc_walker_walk --logdir runs/walker
+
+The loop, top to bottom: random prefill, then per policy step one env step, ``train_ratio``
+scheduling of updates, evaluation every ``eval_every``, logging every ``log_every``, checkpoints
+every ``checkpoint_every`` and on exit. Rerunning on the same logdir resumes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import json
+import pathlib
+import signal
+import sys
+import time
+import warnings
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+from torch import nn
+
+import exploration
+import models
+import replay as replay_lib
+import tools
+
+CHECKPOINT = "checkpoint.pt"
+
+
+# --------------------------------------------------------------------------- schedule
+
+
+@dataclasses.dataclass(frozen=True)
+class Schedule:
+    """Every count in policy steps: the config's [frames] keys divided by action_repeat, once."""
+
+    total_steps: int
+    eval_every: int
+    log_every: int
+    checkpoint_every: int
+    time_limit: int
+    expl_until: int
+    prefill: int
+    updates_per_step: float   # train_ratio / (batch_size * batch_length)
+
+    @classmethod
+    def from_config(cls, config) -> "Schedule":
+        repeat = config.action_repeat
+        steps = lambda frames: max(1, int(frames) // repeat)
+        return cls(total_steps=steps(config.steps), eval_every=steps(config.eval_every),
+                   log_every=steps(config.log_every), checkpoint_every=steps(config.checkpoint_every),
+                   time_limit=steps(config.time_limit), expl_until=int(config.expl_until) // repeat,
+                   prefill=int(config.prefill),
+                   updates_per_step=config.train_ratio / (config.batch_size * config.batch_length))
+
+
+# --------------------------------------------------------------------------- agent
+
+
+def maybe_compile(fn, enabled: bool, name: str):
+    """``torch.compile(fn)`` that falls back to eager, with a warning, if compiling fails."""
+    if not enabled:
+        return fn
+    if not hasattr(torch, "compile"):
+        warnings.warn(f"torch.compile is unavailable; {name} runs eagerly")
+        return fn
+    compiled = torch.compile(fn)
+    state = {"fn": compiled}
+
+    def call(*args, **kwargs):
+        try:
+            return state["fn"](*args, **kwargs)
+        except Exception as error:  # compilation is an optimisation; never a reason to stop
+            if state["fn"] is fn:
+                raise
+            warnings.warn(f"torch.compile failed for {name} ({type(error).__name__}: {error}); running eagerly")
+            state["fn"] = fn
+            return fn(*args, **kwargs)
+
+    return call
+
+
+class Dreamer(nn.Module):
+    """World model + actor-critic + exploration behaviour; ``policy`` acts, ``update`` learns."""
+
+    def __init__(self, obs_space, action_space, config, device: torch.device):
+        super().__init__()
+        self.obs_shapes = {k: tuple(v.shape) for k, v in obs_space.spaces.items()}
+        self.action_dim = int(action_space.shape[0])
+        self.discrete = bool(getattr(action_space, "discrete", False))
+        if self.discrete != (config.actor.dist == "onehot"):
+            kind = "discrete" if self.discrete else "continuous"
+            raise tools.ConfigError(f"actor.dist '{config.actor.dist}' does not fit the task's {kind} actions; "
+                                    f"use actor.dist {'onehot' if self.discrete else 'normal'}")
+        self.device = device
+        self.world_model = models.WorldModel(self.obs_shapes, self.action_dim, config)
+        self.behavior = models.ImagBehavior(self.world_model.rssm.feat_dim, self.action_dim, config)
+        self.to(device)
+        self._expl = exploration.make(config.expl_behavior, action_space, self.behavior)
+        self._eval_state_mean = config.eval_state_mean
+        self._amp = lambda: models.autocast(device, config.precision)
+        self._wm_loss = maybe_compile(self.world_model.loss, config.compile, "the world-model loss")
+        self._ac_loss = maybe_compile(self.behavior.loss, config.compile, "the actor-critic loss")
+
+    def to_tensors(self, arrays: Mapping[str, np.ndarray]) -> dict[str, torch.Tensor]:
+        return {k: torch.as_tensor(np.asarray(v), device=self.device) for k, v in arrays.items()}
+
+    @torch.no_grad()
+    def observe(self, obs: Mapping[str, np.ndarray], state, is_first: bool):
+        """Filter one real observation -> ``(posterior state [1], embed [1, E])``.
+
+        ``state`` is ``(posterior, executed action [1, A])`` from the last step, or None.
+        """
+        data = self.world_model.preprocess({**self.to_tensors({k: obs[k][None] for k in self.obs_shapes}),
+                                            "is_terminal": torch.zeros(1, device=self.device)})
+        embed = self.world_model.encoder(data)
+        if state is None:
+            latent = self.world_model.rssm.initial(1)
+            prev_action = torch.zeros(1, self.action_dim, device=self.device)
+        else:
+            latent, prev_action = state
+        first = torch.full((1,), float(is_first or state is None), device=self.device)
+        post, _ = self.world_model.rssm.obs_step(latent, prev_action, embed, first)
+        if self._eval_state_mean and not self.training:
+            post = dict(post, stoch=self.world_model.rssm.get_dist(post).mean())
+        return post, embed
+
+    @torch.no_grad()
+    def act(self, post, mode: str) -> torch.Tensor:
+        """``mode``: ``explore`` (the exploration behaviour), ``sample`` (the task actor) or
+        ``greedy`` (the actor's mode, for evaluation) -> action ``[1, A]``."""
+        feat = self.world_model.rssm.get_feat(post)
+        if mode == "explore":
+            return self._expl.act(feat)
+        policy = self.behavior.actor(feat)
+        return policy.sample() if mode == "sample" else policy.mode()
+
+    def update(self, batch: Mapping[str, np.ndarray]) -> dict[str, torch.Tensor]:
+        """One world-model step, then one actor-critic step from its posteriors."""
+        data = self.world_model.preprocess(self.to_tensors(batch))
+        post, metrics = self.world_model.train_step(data, self._wm_loss, self._amp)
+        metrics.update(self.behavior.train_step(self.world_model, post, self._ac_loss, self._amp))
+        return metrics
+
+    def optimizer_state(self) -> dict[str, Any]:
+        return {"model": self.world_model.optimizer.state_dict(), "actor": self.behavior.actor_opt.state_dict(),
+                "critic": self.behavior.critic_opt.state_dict()}
+
+    def load_optimizer_state(self, state: Mapping[str, Any]) -> None:
+        self.world_model.optimizer.load_state_dict(state["model"])
+        self.behavior.actor_opt.load_state_dict(state["actor"])
+        self.behavior.critic_opt.load_state_dict(state["critic"])
+
+
+# --------------------------------------------------------------------------- episodes
+
+
+def empty_step(obs, action_dim: int) -> dict[str, np.ndarray]:
+    return {**{k: np.asarray(v) for k, v in obs.items()}, "action": np.zeros(action_dim, np.float32),
+            "reward": np.float32(0.0), "is_first": np.float32(1.0), "is_last": np.float32(0.0),
+            "is_terminal": np.float32(0.0)}
+
+
+def stack_episode(steps: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    return {k: np.stack([s[k] for s in steps]) for k in steps[0]}
+
+
+def run_episodes(env, agent: Dreamer, episodes: int, seed: int) -> list[dict[str, float]]:
+    """Evaluation: the actor's mode, no exploration, no training -> one summary per episode."""
+    summaries = []
+    agent.eval()
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed + i)
+        state, done, total, length, is_first = None, False, 0.0, 0, True
+        while not done:
+            post, _ = agent.observe(obs, state, is_first)
+            action = agent.act(post, "greedy")
+            obs, reward, terminated, truncated, _ = env.step(action[0].cpu().numpy())
+            state, is_first = (post, action), False
+            total, length, done = total + reward, length + 1, terminated or truncated
+        summaries.append({"eval_return": total, "eval_length": float(length)})
+    agent.train()
+    return summaries
+
+
+# --------------------------------------------------------------------------- run
+
+
+class StopFlag:
+    """SIGINT/SIGTERM ask the loop to stop after the current step; a second SIGINT stops now."""
+
+    def __init__(self):
+        self.requested = False
+
+    def install(self) -> None:
+        signal.signal(signal.SIGTERM, self._handle)
+        signal.signal(signal.SIGINT, self._handle)
+
+    def _handle(self, signum, frame):
+        if self.requested and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.requested = True
+
+
+def env_config(config, schedule: Schedule) -> dict[str, Any]:
+    return {"size": list(config.size), "action_repeat": config.action_repeat, "time_limit": schedule.time_limit,
+            "camera": config.camera, "render_fast": config.render_fast,
+            "proprio": config.encoder.mlp_keys != "$^" or config.decoder.mlp_keys != "$^"}
+
+
+def write_checkpoint(path: pathlib.Path, agent: Dreamer, counters: Mapping[str, Any],
+                     sample_rng: np.random.Generator, env=None) -> None:
+    """Models, optimisers, counters, every RNG and the env's own state, written atomically."""
+    env = getattr(env, "unwrapped", env)
+    env_state = env.state_dict() if hasattr(env, "state_dict") else None
+    tools.atomic_torch_save({"agent": agent.state_dict(), "optimizers": agent.optimizer_state(),
+                             "counters": dict(counters), "rng": tools.rng_state(),
+                             "sample_rng": sample_rng.bit_generator.state, "env": env_state}, path)
+
+
+def load_checkpoint(path: pathlib.Path, agent: Dreamer, counters: dict[str, Any],
+                    sample_rng: np.random.Generator, env=None) -> None:
+    """Restore what :func:`write_checkpoint` wrote, in place."""
+    try:
+        checkpoint = torch.load(path, map_location=agent.device, weights_only=False)
+        agent.load_state_dict(checkpoint["agent"])
+    except Exception as error:
+        raise tools.ConfigError(f"cannot resume from {path}: {type(error).__name__}: {error}. The checkpoint does "
+                                f"not fit this config (a changed model key?); use a new --logdir or the run's "
+                                f"config.yaml settings") from error
+    agent.load_optimizer_state(checkpoint["optimizers"])
+    counters.update(checkpoint["counters"])
+    tools.set_rng_state(checkpoint["rng"])
+    sample_rng.bit_generator.state = checkpoint["sample_rng"]
+    env = getattr(env, "unwrapped", env)
+    if checkpoint.get("env") is not None and hasattr(env, "load_state_dict"):
+        env.load_state_dict(checkpoint["env"])
+
+
+def trim_metrics(path: pathlib.Path, last_step: int) -> None:
+    """After a crash, drop metric lines logged past the checkpoint the run resumes from."""
+    if not path.exists():
+        return
+    kept = [line for line in path.read_text().splitlines() if line and json.loads(line)["step"] <= last_step]
+    tools.atomic_write_bytes(path, ("\n".join(kept) + "\n" if kept else "").encode())
+
+
+def train(config) -> dict[str, Any]:
+    """Train (or resume) the run in ``config.logdir``; returns the final counters."""
+    import envs  # imported here so that `--help` and config errors need no simulator
+
+    if not config.logdir:
+        raise tools.ConfigError("no logdir: pass --logdir runs/NAME (an existing logdir resumes)")
+    logdir = pathlib.Path(config.logdir).expanduser()
+    logdir.mkdir(parents=True, exist_ok=True)
+    tools.save_config(config, logdir / "config.yaml")
+    device = tools.resolve_device(config.device)
+    torch.use_deterministic_algorithms(config.deterministic_run)
+    schedule = Schedule.from_config(config)
+    tools.set_seed(config.seed)
+
+    train_env = envs.make_env(config.task, env_config(config, schedule), seed=config.seed)
+    agent = Dreamer(train_env.observation_space, train_env.action_space, config, device)
+    replay = replay_lib.Replay(config.dataset_size)
+    episode_dir = logdir / "train_eps"
+    loaded = replay_lib.load_episodes(episode_dir, config.dataset_size)
+    for episode in loaded:
+        replay.add_episode(episode)
+    sample_rng = np.random.default_rng(config.seed)
+    counters = {"step": sum(len(e["reward"]) for e in loaded), "updates": 0, "episodes": len(loaded),
+                "train_credit": 0.0, "pretrained": False}
+
+    checkpoint_path = logdir / CHECKPOINT
+    if checkpoint_path.exists():
+        load_checkpoint(checkpoint_path, agent, counters, sample_rng, train_env)
+        trim_metrics(logdir / "metrics.jsonl", counters["step"] * config.action_repeat)
+        print(f"Resuming {logdir} at step {counters['step']} ({len(loaded)} episodes, {len(replay)} replay steps)",
+              file=sys.stderr)
+    logger = tools.Logger(logdir, purge_step=counters["step"] * config.action_repeat if counters["step"] else None)
+
+    save_checkpoint = lambda: write_checkpoint(checkpoint_path, agent, counters, sample_rng, train_env)
+
+    stop = StopFlag()
+    stop.install()
+    accumulator = tools.MetricAccumulator()
+    progress = tools.progress_bar(schedule.total_steps, counters["step"])
+    step_timer, update_timer = tools.Timer(), tools.Timer()
+    step_timer.rate(counters["step"]), update_timer.rate(counters["updates"])
+    random_policy = exploration.Random(train_env.action_space)
+    eval_env = None
+    obs, _ = train_env.reset(seed=config.seed + counters["episodes"])
+    current = [empty_step(obs, agent.action_dim)]
+    state, episode_return = None, 0.0
+    last_log = last_eval = last_checkpoint = counters["step"]
+    try:
+        while counters["step"] < schedule.total_steps and not stop.requested:
+            # ---- act
+            if counters["step"] < schedule.prefill:
+                action = random_policy.act(torch.zeros(1, 1))
+                post = None
+            else:
+                post, _ = agent.observe(obs, state, is_first=len(current) == 1)
+                explore = schedule.expl_until == 0 or counters["step"] < schedule.expl_until
+                action = agent.act(post, "explore" if explore else "sample")
+            action_np = action[0].cpu().numpy().astype(np.float32)
+            obs, reward, terminated, truncated, info = train_env.step(action_np)
+            done = terminated or truncated
+            state = (post, action) if post is not None else None
+            step = {**{k: np.asarray(v) for k, v in obs.items()}, "action": action_np, "reward": np.float32(reward),
+                    "is_first": np.float32(0.0), "is_last": np.float32(done), "is_terminal": np.float32(terminated)}
+            if len(current) == 1:
+                replay.add(current[0])
+            replay.add(step)
+            current.append(step)
+            episode_return += reward
+            counters["step"] += 1
+            frames = counters["step"] * config.action_repeat
+
+            # ---- episode end
+            if done:
+                replay_lib.save_episode(episode_dir, stack_episode(current))
+                counters["episodes"] += 1
+                scalars = {"episode_return": episode_return, "episode_length": float(len(current) - 1),
+                           "episodes": float(counters["episodes"])}
+                scalars.update(info.get("episode_log", {}))
+                logger.write(frames, scalars)
+                obs, _ = train_env.reset(seed=config.seed + counters["episodes"])
+                current, state, episode_return = [empty_step(obs, agent.action_dim)], None, 0.0
+
+            # ---- learn
+            if counters["step"] >= schedule.prefill and len(replay) >= config.batch_length:
+                if not counters["pretrained"]:
+                    updates, counters["pretrained"] = config.pretrain, True
+                else:
+                    counters["train_credit"] += schedule.updates_per_step
+                    updates = int(counters["train_credit"])
+                    counters["train_credit"] -= updates
+                for _ in range(updates):
+                    accumulator.add(agent.update(replay.sample(config.batch_size, config.batch_length, sample_rng)))
+                    counters["updates"] += 1
+
+            # ---- log, evaluate, checkpoint
+            if counters["step"] - last_log >= schedule.log_every:
+                scalars = accumulator.means()
+                scalars.update(fps=step_timer.rate(counters["step"]) * config.action_repeat,
+                               updates_per_second=update_timer.rate(counters["updates"]),
+                               updates=float(counters["updates"]), replay_steps=float(len(replay)))
+                logger.write(frames, scalars)
+                last_log = counters["step"]
+            if counters["step"] - last_eval >= schedule.eval_every:
+                eval_env = eval_env or envs.make_env(config.task, env_config(config, schedule), seed=config.seed + 10**6)
+                summaries = run_episodes(eval_env, agent, config.eval_episode_num, seed=config.seed + 10**6 + counters["step"])
+                logger.write(frames, {k: float(np.mean([s[k] for s in summaries])) for k in summaries[0]})
+                last_eval = counters["step"]
+            if counters["step"] - last_checkpoint >= schedule.checkpoint_every:
+                save_checkpoint()
+                last_checkpoint = counters["step"]
+            progress.update(1)
+            progress.set_postfix_str(f"updates {counters['updates']}, ep {counters['episodes']}", refresh=False)
+    finally:
+        save_checkpoint()
+        progress.close()
+        logger.close()
+        train_env.close()
+        if eval_env is not None:
+            eval_env.close()
+    return dict(counters)
+
+
+def parse_args(argv: list[str]):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+                                     epilog="Any config key can be set as --key value (nested: --actor.lr 3e-5).")
+    parser.add_argument("--configs", nargs="*", default=[], help="named blocks of configs.yaml, merged in order")
+    args, rest = parser.parse_known_args(argv)
+    return tools.load_config(args.configs, rest)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import envs
+    from envs import gl
+
+    try:
+        config = parse_args(sys.argv[1:] if argv is None else argv)
+        train(config)
+    except (tools.ConfigError, envs.UnknownTaskError, gl.HeadlessGLError, ImportError) as error:
+        # Problems the user fixes (a key, a task name, a missing package): one line, no traceback.
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

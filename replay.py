@@ -1,0 +1,98 @@
+"""Replay: an in-memory FIFO ring of steps, plus every finished episode as a compressed npz.
+
+A step is a dict of arrays: the observation keys, ``action`` (the action that led to this step;
+zeros on the first step), ``reward`` (received on arriving here), ``is_first``, ``is_last``,
+``is_terminal``. Images stay uint8. Sequences of ``length`` consecutive steps are sampled with a
+uniformly random start; they may cross episode boundaries, which ``is_first`` marks for the RSSM.
+"""
+
+from __future__ import annotations
+
+import datetime
+import io
+import pathlib
+import uuid
+from typing import Mapping
+
+import numpy as np
+
+import tools
+
+
+class Replay:
+    """FIFO ring of the most recent ``capacity`` steps. Arrays are allocated on the first add
+    (``np.zeros`` is lazy, so memory grows only as steps arrive)."""
+
+    def __init__(self, capacity: int):
+        if capacity <= 0:
+            raise ValueError(f"dataset_size must be positive, got {capacity}")
+        self.capacity = int(capacity)
+        self._arrays: dict[str, np.ndarray] = {}
+        self._next = 0       # physical index of the next write
+        self._size = 0       # number of valid steps
+        self.total_added = 0
+
+    def __len__(self) -> int:
+        return self._size
+
+    def add(self, step: Mapping[str, np.ndarray]) -> None:
+        if not self._arrays:
+            for key, value in step.items():
+                value = np.asarray(value)
+                self._arrays[key] = np.zeros((self.capacity, *value.shape), value.dtype)
+        elif step.keys() != self._arrays.keys():
+            raise ValueError(f"step keys {sorted(step)} differ from replay keys {sorted(self._arrays)}")
+        for key, value in step.items():
+            self._arrays[key][self._next] = value
+        self._next = (self._next + 1) % self.capacity
+        self._size = min(self._size + 1, self.capacity)
+        self.total_added += 1
+
+    def add_episode(self, episode: Mapping[str, np.ndarray]) -> None:
+        length = len(episode["reward"])
+        for t in range(length):
+            self.add({k: v[t] for k, v in episode.items()})
+
+    def sample(self, batch_size: int, length: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """``batch_size`` sequences of ``length`` steps -> ``{key: [B, T, ...]}``."""
+        if self._size < length:
+            raise ValueError(f"replay holds {self._size} steps, fewer than batch_length {length}")
+        oldest = (self._next - self._size) % self.capacity
+        starts = rng.integers(0, self._size - length + 1, size=batch_size)
+        index = (oldest + starts[:, None] + np.arange(length)[None]) % self.capacity
+        return {key: array[index] for key, array in self._arrays.items()}
+
+
+# --------------------------------------------------------------------------- episodes on disk
+
+
+def save_episode(directory: pathlib.Path, episode: Mapping[str, np.ndarray]) -> pathlib.Path:
+    """Write ``episode`` atomically as ``<time>-<id>-<length>.npz``; names sort chronologically."""
+    directory = pathlib.Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    stamp = datetime.datetime.now().strftime("%Y%m%dT%H%M%S%f")
+    length = len(episode["reward"])
+    path = directory / f"{stamp}-{uuid.uuid4().hex[:8]}-{length}.npz"
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **episode)
+    tools.atomic_write_bytes(path, buffer.getvalue())
+    return path
+
+
+def load_episodes(directory: pathlib.Path, max_steps: int | None = None) -> list[dict[str, np.ndarray]]:
+    """The newest episodes in ``directory`` holding at most ``max_steps`` steps, oldest first."""
+    directory = pathlib.Path(directory)
+    if not directory.exists():
+        return []
+    episodes, total = [], 0
+    for path in sorted(directory.glob("*.npz"), reverse=True):
+        try:
+            with np.load(path) as data:
+                episode = {k: data[k] for k in data.files}
+        except Exception as error:  # a torn file cannot exist (atomic writes); anything else is loud
+            raise RuntimeError(f"cannot read replay episode {path}: {error}; delete it to continue") from error
+        total += len(episode["reward"])
+        if max_steps is not None and total > max_steps and episodes:
+            break
+        episodes.append(episode)
+    return episodes[::-1]

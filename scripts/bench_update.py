@@ -1,0 +1,76 @@
+"""Time one full training update (world model + actor-critic) for any config on this device.
+
+    python scripts/bench_update.py --configs dmc_vision [--iters 10] [--warmup 2] [--key value ...]
+
+Builds the agent for the config's task (the env is constructed for its spaces only; no frame is
+rendered) and trains on random uint8 batches of ``batch_size x batch_length``. Prints the median
+seconds per update and updates/s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import statistics
+import sys
+import time
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
+
+import dreamer  # noqa: E402
+import envs  # noqa: E402
+import tools  # noqa: E402
+
+
+def random_batch(obs_space, action_space, batch: int, length: int, rng: np.random.Generator):
+    data = {}
+    for key, space in obs_space.spaces.items():
+        if space.dtype == np.uint8:
+            data[key] = rng.integers(0, 256, (batch, length, *space.shape), dtype=np.uint8)
+        else:
+            data[key] = rng.standard_normal((batch, length, *space.shape)).astype(np.float32)
+    data["action"] = rng.uniform(-1, 1, (batch, length, action_space.shape[0])).astype(np.float32)
+    data["reward"] = rng.standard_normal((batch, length)).astype(np.float32)
+    data["is_first"] = np.zeros((batch, length), np.float32)
+    data["is_first"][:, 0] = 1.0
+    data["is_last"] = np.zeros((batch, length), np.float32)
+    data["is_terminal"] = np.zeros((batch, length), np.float32)
+    return data
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--configs", nargs="*", default=[])
+    parser.add_argument("--iters", type=int, default=10)
+    parser.add_argument("--warmup", type=int, default=2)
+    args, rest = parser.parse_known_args(argv)
+    config = tools.load_config(args.configs, rest)
+    device = tools.resolve_device(config.device)
+    tools.set_seed(config.seed)
+    schedule = dreamer.Schedule.from_config(config)
+    env = envs.make_env(config.task, dreamer.env_config(config, schedule), seed=config.seed)
+    agent = dreamer.Dreamer(env.observation_space, env.action_space, config, device)
+    rng = np.random.default_rng(config.seed)
+    batch = random_batch(env.observation_space, env.action_space, config.batch_size, config.batch_length, rng)
+    seconds = []
+    for i in range(args.warmup + args.iters):
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+        start = time.perf_counter()
+        metrics = agent.update(batch)
+        float(metrics["model_loss"])  # wait for the device
+        if i >= args.warmup:
+            seconds.append(time.perf_counter() - start)
+    median = statistics.median(seconds)
+    params = sum(p.numel() for p in agent.parameters())
+    print(f"configs {' '.join(args.configs) or 'defaults'} on {device} ({torch.get_num_threads()} threads), "
+          f"{params / 1e6:.1f}M parameters, batch {config.batch_size}x{config.batch_length}, compile {config.compile}")
+    print(f"median {median:.3f} s/update ({1.0 / median:.2f} updates/s) over {len(seconds)} updates; "
+          f"min {min(seconds):.3f} s, max {max(seconds):.3f} s")
+
+
+if __name__ == "__main__":
+    main()

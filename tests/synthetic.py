@@ -1,0 +1,33 @@
+"""A tiny synthetic environment for the learning test (registered as ``PushRight-v0``).
+
+The agent sits at x in [-1, 1], starts at 0 and moves by ``0.1 * action``; the reward of a step
+is the position it reaches. A random policy random-walks around 0 (mean return 0); pushing right
+for the whole 50-step episode earns about 45.
+"""
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+
+class PushRight(gym.Env):
+    def __init__(self, length: int = 50):
+        self.observation_space = spaces.Dict({"position": spaces.Box(-1.0, 1.0, (1,), np.float32)})
+        self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self._length, self._x, self._t = length, 0.0, 0
+
+    def _obs(self):
+        return {"position": np.array([self._x], np.float32)}
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self._x, self._t = 0.0, 0
+        return self._obs(), {}
+
+    def step(self, action):
+        self._x = float(np.clip(self._x + 0.1 * float(np.clip(action[0], -1, 1)), -1.0, 1.0))
+        self._t += 1
+        return self._obs(), self._x, False, self._t >= self._length, {}
+
+
+gym.register("PushRight-v0", entry_point=PushRight)

@@ -1,0 +1,80 @@
+"""Config merge order, command-line overrides and the errors a user sees."""
+
+import subprocess
+import sys
+
+import pytest
+
+import dreamer
+import tools
+
+
+def test_defaults_hold_paper_values():
+    c = tools.load_config()
+    assert (c.dyn_deter, c.dyn_stoch, c.dyn_discrete, c.units) == (512, 32, 32, 512)
+    assert (c.dyn_scale, c.rep_scale, c.kl_free, c.unimix_ratio) == (0.5, 0.1, 1.0, 0.01)
+    assert (c.imag_horizon, c.discount, c.discount_lambda) == (15, 0.997, 0.95)
+    assert c.actor.entropy == 3e-4 and c.device == "auto" and c.steps == 1e6
+    assert "Q" not in c
+
+
+def test_blocks_merge_in_order_then_command_line():
+    c = tools.load_config(["dmc_vision", "tiny"], ["--actor.lr", "3e-5", "--encoder.cnn_depth", "8", "--steps", "300"])
+    assert c.dyn_deter == 32                    # tiny over defaults
+    assert c.action_repeat == 2                 # from dmc_vision, untouched by tiny
+    assert c.actor.lr == 3e-5 and c.actor.layers == 1 and c.actor.dist == "normal"  # nested merge keeps siblings
+    assert c.encoder.cnn_depth == 8 and c.encoder.cnn_keys == "image"
+    assert c.steps == 300.0 and isinstance(c.steps, float)
+    assert tools.load_config(["tiny", "dmc_vision"]).steps == 1e6  # later block wins
+
+
+def test_values_are_typed():
+    c = tools.load_config([], ["--batch_size", "1e1", "--compile", "False", "--size", "[32, 32]", "--logdir", "x"])
+    assert c.batch_size == 10 and isinstance(c.batch_size, int)
+    assert c.compile is False and c.size == [32, 32] and c.logdir == "x"
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    (["--actr.lr", "1"], "actor.lr"),
+    (["--dyn_detr", "3"], "dyn_deter"),
+    (["--batch_size", "abc"], "expected int"),
+    (["--batch_size", "2.5"], "expected int"),
+    (["--compile", "3"], "expected bool"),
+    (["--actor.lr", "fast"], "expected float"),
+    (["--steps"], "no value"),
+])
+def test_errors_name_the_key(argv, fragment):
+    with pytest.raises(tools.ConfigError, match=fragment.replace(".", r"\.")):
+        tools.load_config([], argv)
+
+
+def test_unknown_block():
+    with pytest.raises(tools.ConfigError, match="dmc_vision"):
+        tools.load_config(["dmc_visoin"])
+
+
+def test_config_is_read_only():
+    c = tools.load_config()
+    with pytest.raises(AttributeError):
+        c.steps = 3
+
+
+def test_schedule_converts_frames_once():
+    c = tools.load_config(["dmc_vision"], ["--steps", "1000", "--eval_every", "100", "--time_limit", "1000"])
+    s = dreamer.Schedule.from_config(c)
+    assert (s.total_steps, s.eval_every, s.time_limit, s.prefill) == (500, 50, 500, 2500)
+    assert s.updates_per_step == 512 / (16 * 64)
+
+
+def test_cli_error_is_one_line_without_traceback():
+    result = subprocess.run([sys.executable, "dreamer.py", "--configs", "dmc_vision", "--actr.lr", "1"],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode != 0
+    lines = [line for line in result.stderr.strip().splitlines() if line]
+    assert len(lines) == 1 and "actor.lr" in lines[0] and "Traceback" not in result.stderr
+
+
+def test_written_config_reloads(tmp_path):
+    c = tools.load_config(["tiny"], ["--seed", "3"])
+    tools.save_config(c, tmp_path / "config.yaml")
+    assert tools.read_blocks(tmp_path / "config.yaml")["seed"] == 3

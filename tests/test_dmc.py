@@ -1,0 +1,67 @@
+"""DeepMind Control from pixels through the factory: real rendering, shapes, action bounds."""
+
+import numpy as np
+import pytest
+
+import envs
+
+
+def make(task="dmc_walker_walk", **kwargs):
+    config = {"size": (64, 64), "action_repeat": 2, "time_limit": 20, "render_fast": True, **kwargs}
+    return envs.make_env(task, config, seed=0)
+
+
+def test_observation_and_action_spaces():
+    env = make()
+    obs, _ = env.reset(seed=0)
+    assert obs["image"].shape == (64, 64, 3) and obs["image"].dtype == np.uint8
+    assert obs["image"].std() > 0  # a real rendered frame, not a blank
+    assert env.action_space.shape == (6,) and np.all(env.action_space.low == -1) and np.all(env.action_space.high == 1)
+    obs, reward, terminated, truncated, _ = env.step(np.ones(6, np.float32))
+    assert isinstance(reward, float) and not terminated
+
+
+def test_time_limit_truncates_in_policy_steps():
+    env = make(time_limit=5)
+    env.reset(seed=0)
+    flags = [env.step(np.zeros(6, np.float32))[3] for _ in range(5)]
+    assert flags == [False] * 4 + [True]
+
+
+def test_action_normalisation_maps_onto_task_bounds():
+    from envs import wrappers
+    import gymnasium as gym
+
+    class Recorder(gym.Env):
+        observation_space = gym.spaces.Dict({"x": gym.spaces.Box(0, 1, (1,))})
+        action_space = gym.spaces.Box(np.array([0.0, -2.0]), np.array([4.0, 2.0]))
+
+        def step(self, action):
+            self.last = action
+            return {"x": np.zeros(1)}, 0.0, False, False, {}
+
+    env = wrappers.NormalizeActions(Recorder())
+    env.step(np.array([-1.0, 0.5]))
+    assert np.allclose(env.unwrapped.last, [0.0, 1.0])
+    env.step(np.array([1.0, 1.0]))
+    assert np.allclose(env.unwrapped.last, [4.0, 2.0])
+
+
+def test_same_seed_same_frames():
+    a, b = make(), make()
+    obs_a, _ = a.reset(seed=3)
+    obs_b, _ = b.reset(seed=3)
+    assert np.array_equal(obs_a["image"], obs_b["image"])
+
+
+def test_proprio_keys_and_quadruped_camera():
+    env = make("dmc_cartpole_swingup", proprio=True)
+    obs, _ = env.reset(seed=0)
+    assert {"image", "position", "velocity"} <= set(obs) and obs["position"].dtype == np.float32
+
+
+def test_unknown_task_names_the_closest():
+    with pytest.raises(envs.UnknownTaskError, match="dmc_walker_walk"):
+        make("dmc_walker_wlak")
+    with pytest.raises(envs.UnknownTaskError, match="suite"):
+        make("atari_pong")

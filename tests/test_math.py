@@ -1,0 +1,141 @@
+"""The pure math against hand-computed values."""
+
+import math
+
+import pytest
+import torch
+
+import distributions as D
+import models
+
+
+def test_symlog_symexp_values_and_inverse():
+    x = torch.tensor([-10.0, -1.0, 0.0, 1.0, 10.0])
+    expected = torch.tensor([-math.log(11), -math.log(2), 0.0, math.log(2), math.log(11)])
+    assert torch.allclose(D.symlog(x), expected)
+    assert torch.allclose(D.symexp(D.symlog(x)), x, atol=1e-5)
+    assert torch.allclose(D.symexp(torch.tensor([math.log(3)])), torch.tensor([2.0]))
+
+
+def test_twohot_encode_splits_weight_between_neighbours():
+    bins = torch.tensor([-1.0, 0.0, 1.0, 2.0])
+    target = D.twohot_encode(torch.tensor([0.25, 2.0, -5.0, 1.0]), bins)
+    assert torch.allclose(target[0], torch.tensor([0.0, 0.75, 0.25, 0.0]))
+    assert torch.allclose(target[1], torch.tensor([0.0, 0.0, 0.0, 1.0]))
+    assert torch.allclose(target[2], torch.tensor([1.0, 0.0, 0.0, 0.0]))  # clipped to the end bin
+    assert torch.allclose(target[3], torch.tensor([0.0, 0.0, 1.0, 0.0]))
+    assert torch.allclose(target.sum(-1), torch.ones(4))
+
+
+def test_twohot_round_trip_through_symlog_bins():
+    bins = torch.linspace(-20, 20, 255)
+    values = torch.tensor([-1234.5, -3.0, -0.01, 0.0, 0.7, 42.0, 9000.0])
+    encoded = D.twohot_encode(D.symlog(values), bins)
+    decoded = D.symexp(D.twohot_decode(encoded, bins))
+    assert torch.allclose(decoded, values, rtol=1e-4, atol=1e-4)
+
+
+def test_symlog_twohot_distribution_log_prob_is_cross_entropy():
+    bins = torch.tensor([-1.0, 0.0, 1.0])
+    logits = torch.tensor([[0.0, 1.0, 2.0]]).unsqueeze(-2)  # [1, 1, 3]
+    dist = D.SymlogTwoHot(logits, bins)
+    x = D.symexp(torch.tensor([[0.5]]))  # symlog(x) = 0.5 -> half on bin 0.0, half on bin 1.0
+    log_softmax = torch.log_softmax(torch.tensor([0.0, 1.0, 2.0]), -1)
+    expected = 0.5 * log_softmax[1] + 0.5 * log_softmax[2]
+    assert torch.allclose(dist.log_prob(x), expected.reshape(1))
+    probs = torch.softmax(torch.tensor([0.0, 1.0, 2.0]), -1)
+    assert torch.allclose(dist.mean(), D.symexp((probs * bins).sum()).reshape(1, 1))
+
+
+def test_unimix_mixes_one_percent_uniform():
+    logits = torch.tensor([[100.0, 0.0, 0.0, 0.0]])
+    probs = D.unimix_probs(logits, 0.01)
+    assert torch.allclose(probs, torch.tensor([[0.99 + 0.0025, 0.0025, 0.0025, 0.0025]]), atol=1e-6)
+    assert torch.allclose(D.unimix_probs(logits, 0.0), torch.softmax(logits, -1))
+
+
+def test_categorical_entropy_and_kl():
+    uniform = torch.full((4,), 0.25)
+    assert math.isclose(D.categorical_entropy(uniform).item(), math.log(4), rel_tol=1e-6)
+    p, q = torch.tensor([0.5, 0.5]), torch.tensor([0.25, 0.75])
+    expected = 0.5 * math.log(0.5 / 0.25) + 0.5 * math.log(0.5 / 0.75)
+    assert math.isclose(D.categorical_kl(p, q).item(), expected, rel_tol=1e-6)
+
+
+def test_onehot_entropy_sums_over_latents():
+    logits = torch.zeros(2, 3, 5)  # 3 latents of 5 classes, uniform
+    dist = D.OneHotCategorical(logits, unimix=0.01, event_dims=1)
+    assert torch.allclose(dist.entropy(), torch.full((2,), 3 * math.log(5)))
+
+
+def test_balanced_kl_with_free_bits():
+    rep = torch.tensor([0.5, 2.0, 3.0])
+    dyn = torch.tensor([0.5, 2.0, 3.0])
+    loss = models.balanced_kl_loss(rep, dyn, free=1.0, dyn_scale=0.5, rep_scale=0.1)
+    assert torch.allclose(loss, torch.tensor([0.6 * 1.0, 0.6 * 2.0, 0.6 * 3.0]))
+    # Below the free bits there is no gradient.
+    rep_g = torch.tensor([0.5, 2.0], requires_grad=True)
+    models.balanced_kl_loss(rep_g, torch.tensor([0.5, 2.0]), 1.0, 0.5, 0.1).sum().backward()
+    assert torch.allclose(rep_g.grad, torch.tensor([0.0, 0.1]))
+
+
+def test_lambda_returns_hand_computed():
+    reward = torch.tensor([1.0, 2.0, 3.0])
+    next_value = torch.tensor([10.0, 20.0, 30.0])
+    cont = torch.tensor([0.5, 0.5, 0.5])
+    # lam = 0: one-step TD targets r + c * v'.
+    assert torch.allclose(models.lambda_returns(reward, next_value, cont, 0.0), torch.tensor([6.0, 12.0, 18.0]))
+    # lam = 1: discounted sums bootstrapped with the last value: R2 = 3 + .5*30 = 18, R1 = 2 + .5*18 = 11, R0 = 6.5.
+    assert torch.allclose(models.lambda_returns(reward, next_value, cont, 1.0), torch.tensor([6.5, 11.0, 18.0]))
+    # lam = 0.5: R2 = 18; R1 = 2 + .5*(.5*20 + .5*18) = 11.5; R0 = 1 + .5*(.5*10 + .5*11.5) = 6.375.
+    assert torch.allclose(models.lambda_returns(reward, next_value, cont, 0.5), torch.tensor([6.375, 11.5, 18.0]))
+
+
+def test_return_normalizer_percentile_ema():
+    norm = models.ReturnNormalizer(decay=0.99)
+    returns = torch.arange(101, dtype=torch.float32)  # 5th percentile 5, 95th 95
+    offset, scale = norm.update(returns)
+    assert torch.allclose(norm.ema, torch.tensor([0.05, 0.95]))
+    assert math.isclose(offset.item(), 0.05, rel_tol=1e-5)
+    assert scale.item() == 1.0  # 0.9 range is clipped up to 1
+    for _ in range(2000):
+        offset, scale = norm.update(returns)
+    assert math.isclose(offset.item(), 5.0, rel_tol=1e-3)
+    assert math.isclose(scale.item(), 90.0, rel_tol=1e-3)
+
+
+@pytest.mark.parametrize("name", ["onehot", "normal", "gaussian", "twohot", "bernoulli", "mse"])
+def test_distribution_interface(name):
+    torch.manual_seed(0)
+    if name == "onehot":
+        dist = D.OneHotCategorical(torch.randn(4, 3, 5), 0.01, event_dims=1)
+        batch = (4,)
+    elif name == "normal":
+        dist = D.BoundedNormal(torch.randn(4, 2), torch.randn(4, 2), 0.1, 1.0)
+        batch = (4,)
+    elif name == "gaussian":
+        dist = D.GaussianLatent(torch.randn(4, 6), torch.rand(4, 6) + 0.1)
+        batch = (4,)
+    elif name == "twohot":
+        dist = D.SymlogTwoHot(torch.randn(4, 1, 255), torch.linspace(-20, 20, 255))
+        batch = (4,)
+    elif name == "bernoulli":
+        dist = D.Bernoulli(torch.randn(4, 1))
+        batch = (4,)
+    else:
+        dist = D.MSE(torch.randn(4, 2, 2, 3), event_dims=3)
+        batch = (4,)
+    for method in ("sample", "mode", "mean", "entropy"):
+        assert callable(getattr(dist, method))
+    x = dist.sample()
+    assert dist.log_prob(x).shape == batch
+    assert dist.entropy().shape == batch
+    assert dist.mode().shape == x.shape == dist.mean().shape
+
+
+def test_bounded_normal_samples_stay_in_bounds_and_gaussian_entropy():
+    dist = D.BoundedNormal(torch.full((1000, 1), 5.0), torch.zeros(1000, 1), 0.1, 1.0)
+    sample = dist.sample()
+    assert sample.min() >= -1.0 and sample.max() <= 1.0
+    std = 0.9 * torch.sigmoid(torch.tensor(2.0)) + 0.1
+    assert torch.allclose(dist.entropy()[0], 0.5 * torch.log(2 * math.pi * math.e * std**2))

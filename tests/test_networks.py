@@ -1,0 +1,98 @@
+"""RSSM shapes and resets, heads, and the world model's loss on a tiny config."""
+
+import pytest
+import torch
+
+import networks
+import tools
+
+
+def tiny_rssm(discrete=4, embed=7, action=3):
+    torch.manual_seed(0)
+    return networks.RSSM(stoch=5, deter=8, hidden=6, discrete=discrete, action_dim=action, embed_dim=embed,
+                         rec_depth=2, unimix=0.01)
+
+
+@pytest.mark.parametrize("discrete", [4, 0])
+def test_rssm_shapes(discrete):
+    rssm = tiny_rssm(discrete)
+    batch, length = 3, 6
+    post, prior = rssm.observe(torch.randn(batch, length, 7), torch.randn(batch, length, 3),
+                               torch.zeros(batch, length))
+    stoch_shape = (batch, length, 5, 4) if discrete else (batch, length, 5)
+    assert post["stoch"].shape == stoch_shape and post["deter"].shape == (batch, length, 8)
+    assert rssm.get_feat(post).shape == (batch, length, rssm.feat_dim)
+    assert rssm.feat_dim == (5 * 4 if discrete else 5) + 8
+    assert rssm.get_dist(prior).entropy().shape == (batch, length)
+    rep, dyn = rssm.kl_terms(post, prior)
+    assert rep.shape == dyn.shape == (batch, length) and torch.allclose(rep, dyn)
+    state = {k: v[:, -1] for k, v in post.items()}
+    step_prior = rssm.img_step(state, torch.randn(batch, 3))
+    assert step_prior["deter"].shape == (batch, 8)
+
+
+def test_observe_matches_obs_step_and_uses_the_prior_of_the_same_deter():
+    rssm = tiny_rssm()
+    embed, action = torch.randn(2, 4, 7), torch.randn(2, 4, 3)
+    is_first = torch.zeros(2, 4)
+    is_first[:, 0] = 1
+    torch.manual_seed(1)
+    post_seq, prior_seq = rssm.observe(embed, action, is_first)
+    torch.manual_seed(1)
+    state = rssm.initial(2)
+    for t in range(4):
+        post, prior = rssm.obs_step(state, action[:, t], embed[:, t], is_first[:, t])
+        assert torch.allclose(post["deter"], post_seq["deter"][:, t], atol=1e-6)
+        assert torch.allclose(prior["logits"], prior_seq["logits"][:, t], atol=1e-5)
+        state = post
+
+
+def test_is_first_resets_state_and_action():
+    rssm = tiny_rssm()
+    initial = rssm.initial(2)
+    state = {k: torch.randn_like(v) for k, v in initial.items()}
+    action, embed = torch.randn(2, 3), torch.randn(2, 7)
+    post_reset, _ = rssm.obs_step(state, action, embed, torch.tensor([1.0, 0.0]))
+    post_fresh, _ = rssm.obs_step(initial, torch.zeros(2, 3), embed, torch.tensor([0.0, 0.0]))
+    post_kept, _ = rssm.obs_step(state, action, embed, torch.tensor([0.0, 0.0]))
+    assert torch.allclose(post_reset["deter"][0], post_fresh["deter"][0], atol=1e-6)   # reset row
+    assert torch.allclose(post_reset["deter"][1], post_kept["deter"][1], atol=1e-6)    # untouched row
+    assert not torch.allclose(post_reset["deter"][0], post_kept["deter"][0])
+
+
+def test_prior_entropy_is_sum_of_unimixed_categoricals():
+    rssm = tiny_rssm()
+    prior = rssm.img_step(rssm.initial(2), torch.zeros(2, 3))
+    probs = 0.99 * torch.softmax(prior["logits"], -1) + 0.01 / 4
+    expected = -(probs * probs.log()).sum((-1, -2))
+    assert torch.allclose(rssm.get_dist(prior).entropy(), expected, atol=1e-6)
+
+
+def test_learned_initial_state_gets_gradient():
+    rssm = tiny_rssm()
+    post, _ = rssm.observe(torch.randn(2, 3, 7), torch.randn(2, 3, 3), torch.ones(2, 3))
+    post["deter"].sum().backward()
+    assert rssm.init_deter.grad is not None and rssm.init_deter.grad.abs().sum() > 0
+
+
+def test_encoder_decoder_shapes_and_key_regex():
+    cfg = tools.load_config(["tiny"])
+    shapes = {"image": (64, 64, 3), "position": (3,), "velocity": (2,)}
+    enc_cfg = tools.Config({**cfg.encoder.to_dict(), "mlp_keys": "pos.*", "cnn_keys": "image"})
+    encoder = networks.MultiEncoder(shapes, enc_cfg)
+    assert set(encoder.mlp_shapes) == {"position"} and set(encoder.cnn_shapes) == {"image"}
+    obs = {"image": torch.rand(2, 5, 64, 64, 3), "position": torch.randn(2, 5, 3), "velocity": torch.randn(2, 5, 2)}
+    assert encoder(obs).shape == (2, 5, encoder.out_dim)
+    dec_cfg = tools.Config({**cfg.decoder.to_dict(), "mlp_keys": "pos.*", "cnn_keys": "image"})
+    decoder = networks.MultiDecoder(10, shapes, dec_cfg)
+    dists = decoder(torch.randn(2, 5, 10))
+    assert dists["image"].mode().shape == (2, 5, 64, 64, 3)
+    assert dists["position"].mode().shape == (2, 5, 3)
+    assert dists["image"].log_prob(obs["image"]).shape == (2, 5)
+    with pytest.raises(ValueError, match="selects no observation"):
+        networks.MultiEncoder(shapes, tools.Config({**enc_cfg.to_dict(), "mlp_keys": "$^", "cnn_keys": "$^"}))
+
+
+def test_critic_starts_at_zero_with_outscale_zero():
+    head = networks.TwoHotHead(6, 2, 8, "SiLU", True, outscale=0.0)
+    assert torch.allclose(head(torch.randn(4, 6)).mean(), torch.zeros(4, 1), atol=1e-6)

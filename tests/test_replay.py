@@ -1,0 +1,50 @@
+"""Replay sampling, FIFO eviction and episodes on disk."""
+
+import numpy as np
+import pytest
+
+import replay as replay_lib
+
+
+def step(i):
+    return {"image": np.full((2, 2, 3), i % 256, np.uint8), "reward": np.float32(i), "is_first": np.float32(i == 0)}
+
+
+def test_fifo_keeps_the_newest_steps():
+    buffer = replay_lib.Replay(capacity=5)
+    for i in range(8):
+        buffer.add(step(i))
+    assert len(buffer) == 5 and buffer.total_added == 8
+    batch = buffer.sample(200, 5, np.random.default_rng(0))
+    # Only one window of 5 fits: the newest steps 3..7, in order.
+    assert np.array_equal(batch["reward"], np.tile(np.arange(3, 8, dtype=np.float32), (200, 1)))
+    assert batch["image"].dtype == np.uint8 and batch["image"].shape == (200, 5, 2, 2, 3)
+
+
+def test_sampling_is_uniform_over_starts_and_consecutive():
+    buffer = replay_lib.Replay(capacity=100)
+    for i in range(30):
+        buffer.add(step(i))
+    batch = buffer.sample(5000, 4, np.random.default_rng(0))
+    rewards = batch["reward"]
+    assert np.all(np.diff(rewards, axis=1) == 1)  # consecutive steps
+    counts = np.bincount(rewards[:, 0].astype(int), minlength=27)
+    assert counts.min() > 100 and set(np.nonzero(counts)[0]) == set(range(27))  # every start 0..26
+
+
+def test_sampling_too_early_is_an_error():
+    buffer = replay_lib.Replay(capacity=10)
+    buffer.add(step(0))
+    with pytest.raises(ValueError, match="fewer than batch_length"):
+        buffer.sample(1, 4, np.random.default_rng(0))
+
+
+def test_episodes_round_trip_newest_first_capped(tmp_path):
+    episodes = [{k: np.stack([step(i)[k] for i in range(n)]) for k in step(0)} for n in (3, 4, 5)]
+    for episode in episodes:
+        replay_lib.save_episode(tmp_path, episode)
+    loaded = replay_lib.load_episodes(tmp_path)
+    assert [len(e["reward"]) for e in loaded] == [3, 4, 5]
+    assert np.array_equal(loaded[2]["image"], episodes[2]["image"])
+    assert [len(e["reward"]) for e in replay_lib.load_episodes(tmp_path, max_steps=9)] == [4, 5]
+    assert not list(tmp_path.glob(".*tmp*"))  # atomic writes leave no temp files

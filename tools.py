@@ -1,0 +1,331 @@
+"""Small shared utilities: config loading and validation, metric logging, seeding, atomic saves.
+
+No model code lives here.
+"""
+
+from __future__ import annotations
+
+import difflib
+import io
+import json
+import os
+import pathlib
+import random
+import time
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+import torch
+from ruamel.yaml import YAML
+
+CONFIG_PATH = pathlib.Path(__file__).resolve().parent / "configs.yaml"
+
+# Keys whose default is null: the type a value must have when one is given.
+NULLABLE_TYPES: dict[str, type] = {"logdir": str, "camera": int}
+
+
+class ConfigError(ValueError):
+    """A config problem the user can fix: unknown key, wrong type, unknown block."""
+
+
+# --------------------------------------------------------------------------- config
+
+
+class Config(Mapping):
+    """Read-only nested mapping with attribute access (``config.actor.lr``)."""
+
+    def __init__(self, data: Mapping[str, Any]):
+        object.__setattr__(
+            self, "_data", {k: Config(v) if isinstance(v, Mapping) else v for k, v in data.items()}
+        )
+
+    def __getattr__(self, name: str) -> Any:
+        try:
+            return self._data[name]
+        except KeyError:
+            raise AttributeError(f"config has no key '{name}'") from None
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise AttributeError("Config is read-only; set keys in configs.yaml or on the command line")
+
+    def __getitem__(self, key: str) -> Any:
+        return self._data[key]
+
+    def __iter__(self):
+        return iter(self._data)
+
+    def __len__(self) -> int:
+        return len(self._data)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: v.to_dict() if isinstance(v, Config) else v for k, v in self._data.items()}
+
+    def __repr__(self) -> str:
+        return f"Config({self.to_dict()})"
+
+
+def _yaml() -> YAML:
+    yaml = YAML(typ="safe", pure=True)
+    yaml.default_flow_style = False
+    return yaml
+
+
+def read_blocks(path: pathlib.Path = CONFIG_PATH) -> dict[str, dict[str, Any]]:
+    with open(path) as f:
+        return _yaml().load(f)
+
+
+def _flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat = {}
+    for key, value in data.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping) and value:
+            flat.update(_flatten(value, name + "."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def _closest(name: str, valid: Iterable[str]) -> str:
+    valid = list(valid)
+    close = difflib.get_close_matches(name, valid, n=3, cutoff=0.5)
+    if not close:  # a nested key typed with a wrong parent: match on the last part
+        leaf = name.rsplit(".", 1)[-1]
+        close = [v for v in valid if v.rsplit(".", 1)[-1] == leaf][:3]
+    return ", ".join(close) if close else "(none close; see configs.yaml)"
+
+
+def _check_type(key: str, value: Any, default: Any) -> Any:
+    """Coerce ``value`` to the type of ``default`` or raise a ConfigError naming both."""
+    if default is None:
+        expected = NULLABLE_TYPES.get(key.rsplit(".", 1)[-1])
+        if value is None or expected is None:
+            return value
+        default = expected()
+    expected_type = type(default)
+    if isinstance(default, bool):
+        if isinstance(value, bool):
+            return value
+    elif isinstance(default, int):
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+    elif isinstance(default, float):
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+    elif isinstance(default, str):
+        if isinstance(value, str):
+            return value
+    elif isinstance(default, list):
+        if isinstance(value, list):
+            return value
+        if isinstance(value, tuple):
+            return list(value)
+    elif isinstance(default, dict):
+        if isinstance(value, dict):
+            return value
+    raise ConfigError(
+        f"config key '{key}' got {value!r} ({type(value).__name__}); expected {expected_type.__name__}"
+    )
+
+
+def _parse_value(text: str) -> Any:
+    """A command-line value as YAML would read it: ``3e-5`` -> float, ``True`` -> bool, ``[64, 64]``."""
+    try:
+        value = _yaml().load(io.StringIO(text))
+    except Exception:
+        return text
+    return text if value is None and text not in ("null", "None", "~") else value
+
+
+def _set_nested(data: dict[str, Any], dotted: str, value: Any) -> None:
+    *parents, leaf = dotted.split(".")
+    for part in parents:
+        data = data[part]
+    data[leaf] = value
+
+
+def _merge(base: dict[str, Any], override: Mapping[str, Any], valid: dict[str, Any], where: str, prefix=""):
+    for key, value in override.items():
+        name = f"{prefix}{key}"
+        if name not in valid and not any(v.startswith(name + ".") for v in valid):
+            raise ConfigError(f"unknown config key '{name}' in {where}; closest valid names: {_closest(name, valid)}")
+        if isinstance(value, Mapping) and isinstance(base.get(key), dict):
+            _merge(base[key], value, valid, where, name + ".")
+        else:
+            base[key] = _check_type(name, value, valid.get(name, base.get(key)))
+
+
+def load_config(names: Iterable[str] = (), overrides: Iterable[str] = (), path=CONFIG_PATH) -> Config:
+    """Merge ``defaults``, then each named block in order, then ``--key value`` overrides.
+
+    ``overrides`` is the remaining argv, e.g. ``["--actor.lr", "3e-5", "--steps", "2000"]``.
+    Raises :class:`ConfigError` with one clear line on an unknown key, block or a wrong type.
+    """
+    blocks = read_blocks(path)
+    config = json.loads(json.dumps(blocks["defaults"]))  # deep copy of plain data
+    valid = _flatten(config)
+    for name in names:
+        if name not in blocks or name == "defaults":
+            choices = [b for b in blocks if b != "defaults"]
+            raise ConfigError(f"unknown config block '{name}'; closest: {_closest(name, choices)}")
+        _merge(config, blocks[name], valid, f"block '{name}'")
+    overrides = list(overrides)
+    i = 0
+    while i < len(overrides):
+        flag = overrides[i]
+        if not flag.startswith("--") or len(flag) < 3:
+            raise ConfigError(f"expected '--key value' on the command line, got '{flag}'")
+        key = flag[2:]
+        if i + 1 >= len(overrides):
+            raise ConfigError(f"config key '{key}' on the command line has no value")
+        value = _parse_value(overrides[i + 1])
+        if key not in valid:
+            if isinstance(config.get(key), dict) and isinstance(value, dict):
+                _merge(config[key], value, valid, "the command line", key + ".")
+                i += 2
+                continue
+            raise ConfigError(f"unknown config key '{key}' on the command line; closest valid names: {_closest(key, valid)}")
+        _set_nested(config, key, _check_type(key, value, valid[key]))
+        i += 2
+    return Config(config)
+
+
+def save_config(config: Config, path: pathlib.Path) -> None:
+    buffer = io.StringIO()
+    _yaml().dump(config.to_dict(), buffer)
+    atomic_write_bytes(path, buffer.getvalue().encode())
+
+
+# --------------------------------------------------------------------------- files
+
+
+def atomic_write_bytes(path: pathlib.Path, data: bytes) -> None:
+    """Write to a temp file in the same folder, fsync, then rename over ``path``."""
+    path = pathlib.Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def atomic_torch_save(obj: Any, path: pathlib.Path) -> None:
+    buffer = io.BytesIO()
+    torch.save(obj, buffer)
+    atomic_write_bytes(path, buffer.getvalue())
+
+
+# --------------------------------------------------------------------------- seeding, devices
+
+
+def set_seed(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def rng_state() -> dict[str, Any]:
+    return {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state(),
+            "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None}
+
+
+def set_rng_state(state: Mapping[str, Any]) -> None:
+    random.setstate(state["python"])
+    np.random.set_state(state["numpy"])
+    torch.set_rng_state(state["torch"])
+    if state.get("cuda") is not None and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def resolve_device(name: str) -> torch.device:
+    """``auto`` -> CUDA when present, else CPU. On CPU, flush denormals (60x faster small GRUs)."""
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    device = torch.device(name)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"device '{name}' requested but CUDA is not available; use --device cpu or auto")
+    if device.type == "cpu":
+        torch.set_flush_denormal(True)
+    return device
+
+
+# --------------------------------------------------------------------------- metrics
+
+
+class MetricAccumulator:
+    """Sums tensor metrics on their device; one host sync per :meth:`means` call."""
+
+    def __init__(self):
+        self._sums: dict[str, torch.Tensor] = {}
+        self._counts: dict[str, int] = {}
+
+    def add(self, metrics: Mapping[str, torch.Tensor | float]) -> None:
+        for name, value in metrics.items():
+            value = value.detach().float() if torch.is_tensor(value) else torch.tensor(float(value))
+            if name in self._sums:
+                self._sums[name] = self._sums[name] + value
+                self._counts[name] += 1
+            else:
+                self._sums[name], self._counts[name] = value, 1
+
+    def means(self) -> dict[str, float]:
+        if not self._sums:
+            return {}
+        names = list(self._sums)
+        values = torch.stack([self._sums[n].to("cpu") / self._counts[n] for n in names]).tolist()
+        self._sums.clear()
+        self._counts.clear()
+        return dict(zip(names, values))
+
+
+class Logger:
+    """Scalars to TensorBoard and, identical, to ``metrics.jsonl`` (one object per line with ``step``)."""
+
+    def __init__(self, logdir: pathlib.Path, purge_step: int | None = None):
+        from torch.utils.tensorboard import SummaryWriter
+
+        self._logdir = pathlib.Path(logdir)
+        # purge_step: on resume, TensorBoard hides events a crashed run wrote past the checkpoint.
+        self._writer = SummaryWriter(str(self._logdir), max_queue=1000, purge_step=purge_step)
+        self._jsonl = open(self._logdir / "metrics.jsonl", "a")
+
+    def write(self, step: int, scalars: Mapping[str, float]) -> None:
+        if not scalars:
+            return
+        clean = {k: float(v) for k, v in scalars.items()}
+        for name, value in clean.items():
+            self._writer.add_scalar(name, value, step)
+        self._jsonl.write(json.dumps({"step": int(step), **clean}) + "\n")
+        self._jsonl.flush()
+
+    def flush(self) -> None:
+        self._writer.flush()
+        self._jsonl.flush()
+
+    def close(self) -> None:
+        self._writer.close()
+        self._jsonl.close()
+
+
+class Timer:
+    """Wall-clock rate of a counter between two reads (steps/s, updates/s)."""
+
+    def __init__(self):
+        self._last_time = time.perf_counter()
+        self._last_count = 0
+
+    def rate(self, count: int) -> float:
+        now = time.perf_counter()
+        rate = (count - self._last_count) / max(now - self._last_time, 1e-9)
+        self._last_time, self._last_count = now, count
+        return rate
+
+
+def progress_bar(total: int, initial: int):
+    """Steps, steps/s and ETA on the terminal (one line; updated at most once a second)."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, unit="step", dynamic_ncols=True, mininterval=1.0, smoothing=0.05)
