@@ -33,6 +33,25 @@ defaults:
   camera: null               # DMC camera id; null = 0, or 2 for quadruped
   render_fast: False         # DMC: no shadows/multisampling (about 5x faster render; pixels differ)
   prefill: 2500              # [steps] random-policy steps before training starts
+  crafter: {area: [64, 64], view: [9, 9]}   # Crafter world size and visible grid, in cells
+  maze:                      # the MiniWorld maze explorer (envs/maze.py); distances in world units
+    num_rows: 8
+    num_cols: 8
+    room_size: 3.0           # cell side
+    porosity: 0.0            # probability of removing each wall the backtracker left closed
+    use_map: True            # the `map` observation (visited cells, position, heading)
+    forward_step: 0.15       # distance per step at |action| = 1
+    back_fraction: 0.5       # a backward step covers this fraction of a forward one
+    strafe_step: 0.15
+    turn_step: 15.0          # degrees per step at |action| = 1
+    baseline_reward: -10.0   # per step (the paper's [-T, 0] return range does not follow; see envs/maze.py)
+    blur: 3                  # b: exploration counts new map cells in the b x b square (Delta / b^2 when b > 1)
+    proximity_range: 10.0    # boxes within this distance d give (range - d)^2 * proximity_mul
+    proximity_offset: 0.0    # s in d = distance - (r_agent + r_box + s)
+    proximity_mul: 0.03
+    goal_reward: 50.0        # for each of the first two boxes
+    final_goal_reward: 150.0 # for the third box (ends the episode)
+    reward_scale: 1.0        # multiplies the whole reward
   reward_EMA: True           # normalise returns by an EMA of their 5th-95th percentile range
 
   # --- world model
@@ -97,6 +116,31 @@ dmc_proprio:
   train_ratio: 512
   encoder: {mlp_keys: '.*', cnn_keys: '$^'}
   decoder: {mlp_keys: '.*', cnn_keys: '$^'}
+
+crafter:
+  task: crafter_reward
+  steps: 1e6
+  action_repeat: 1
+  time_limit: 10000          # [frames] Crafter's own episode length
+  train_ratio: 512
+  dyn_hidden: 1024
+  dyn_deter: 4096
+  units: 1024
+  encoder: {mlp_keys: '$^', cnn_keys: image, cnn_depth: 96, mlp_layers: 5, mlp_units: 1024}
+  decoder: {mlp_keys: '$^', cnn_keys: image, cnn_depth: 96, mlp_layers: 5, mlp_units: 1024}
+  actor: {layers: 5, dist: onehot, std: none}
+  critic: {layers: 5}        # the paper's listing says `value:`, a key dreamerv3-torch never reads
+  reward_head: {layers: 5}
+  cont_head: {layers: 5}
+  imag_gradient: reinforce
+
+maze:
+  task: maze
+  steps: 3.5e5               # the paper trains mazes for 350k steps
+  action_repeat: 1
+  time_limit: 4096           # [frames]
+  encoder: {mlp_keys: '$^', cnn_keys: 'image|map'}
+  decoder: {mlp_keys: '$^', cnn_keys: 'image|map'}
 
 # A model small enough that a 1,000-step run takes about a minute on 2 CPU cores: for tests and
 # smoke runs, not for results.

@@ -210,7 +210,8 @@ class StopFlag:
 def env_config(config, schedule: Schedule) -> dict[str, Any]:
     return {"size": list(config.size), "action_repeat": config.action_repeat, "time_limit": schedule.time_limit,
             "camera": config.camera, "render_fast": config.render_fast,
-            "proprio": config.encoder.mlp_keys != "$^" or config.decoder.mlp_keys != "$^"}
+            "proprio": config.encoder.mlp_keys != "$^" or config.decoder.mlp_keys != "$^",
+            "crafter": config.crafter.to_dict(), "maze": config.maze.to_dict()}
 
 
 def write_checkpoint(path: pathlib.Path, agent: Dreamer, counters: Mapping[str, Any],

@@ -172,8 +172,8 @@ class ImagBehavior(nn.Module):
         actor, critic = config.actor, config.critic
         self.actor = networks.ActorHead(feat_dim, action_dim, actor.layers, config.units, config.act, config.norm,
                                         actor.dist, actor.min_std, actor.max_std, actor.unimix_ratio, actor.outscale)
-        if actor.std != "learned":
-            raise ValueError(f"actor.std must be 'learned', got '{actor.std}'")
+        if actor.std != ("learned" if actor.dist == "normal" else "none"):
+            raise ValueError(f"actor.std must be 'learned' for the normal actor and 'none' for onehot, got '{actor.std}'")
         self.critic = networks.TwoHotHead(feat_dim, critic.layers, config.units, config.act, config.norm,
                                           critic.outscale)
         self.slow_critic = copy.deepcopy(self.critic).requires_grad_(False)

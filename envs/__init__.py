@@ -72,7 +72,8 @@ def make_env(task: str, env_config: Mapping[str, Any], seed: int):
     elif suite == "crafter":
         from envs import crafter
 
-        env = crafter.Crafter(name, size=tuple(env_config["size"]), seed=seed, **env_config.get("crafter", {}))
+        env = crafter.Crafter(name, size=tuple(env_config["size"]), seed=seed, length=env_config.get("time_limit"),
+                              **env_config.get("crafter", {}))
     elif suite == "gym":
         # Any registered gymnasium id, e.g. gym_MazeExplorer-v0 or gym_tests.synthetic:PushRight-v0.
         import gymnasium
@@ -84,7 +85,14 @@ def make_env(task: str, env_config: Mapping[str, Any], seed: int):
     elif suite == "maze":
         from envs import maze
 
-        env = maze.MazeExplorer(seed=seed, **env_config.get("maze", {}))
+        if name:
+            raise UnknownTaskError(f"unknown task '{task}': the maze suite has one task, 'maze' (set maze.porosity etc.)")
+        height, width = env_config["size"]
+        if height != width:
+            raise ValueError(f"the maze renders square images; got size {env_config['size']}")
+        # One limit: the env ends its own episode (with its episode_log) exactly where TimeLimit would.
+        limit = env_config.get("time_limit") or 4096
+        env = maze.MazeExplorer(seed=seed, size=height, time_limit=limit, **env_config.get("maze", {}))
     else:  # pragma: no cover - split_task guards this
         raise UnknownTaskError(task)
     if isinstance(env.action_space, spaces.Box):

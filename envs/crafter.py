@@ -181,7 +181,9 @@ class Crafter(gym.Env):
         length: int | None = 10000,
     ):
         if task not in TASKS:
-            raise ValueError(f"unknown Crafter task '{task}': valid tasks are {', '.join(TASKS)} "
+            from envs import UnknownTaskError
+
+            raise UnknownTaskError(f"unknown Crafter task '{task}': valid tasks are {', '.join(TASKS)} "
                              f"(e.g. crafter_reward)")
         crafter = _import_crafter()
         if tuple(crafter.constants.achievements) != ACHIEVEMENTS:

@@ -38,7 +38,8 @@ Observation
   intensity ``1 - Delta / proximity_range`` (1 touching it, 0 at the edge of the range).
 * ``map``: the maze's extent (``min_x..max_x`` across, ``min_z..max_z`` down, as MiniWorld's top
   view) on a ``size x size`` grid of map cells. Visited map cells are white (255), unvisited black
-  (0); the agent is a red 3x3 square and its heading a green line ahead of it. Drawn in numpy.
+  (0); the agent is a red square (3x3 at size 64) and its heading a green line (4 pixels at size
+  64) ahead of it. Drawn in numpy.
 
 Reward (per step, then multiplied by ``reward_scale``)
 -----------------------------------------------------
@@ -95,7 +96,7 @@ INSTALL_HINT = 'the maze suite needs MiniWorld with pyglet 1.x: pip install mini
 GL_HINT = (
     "MiniWorld renders with OpenGL through a headless EGL context and could not get one ({cause}). "
     "Install the Mesa EGL/OpenGL libraries (Debian/Ubuntu: apt-get install -y libegl1 libegl-mesa0 "
-    "libgl1 libgl1-mesa-dri libglu1-mesa) or an NVIDIA driver with EGL, and do not render "
+    "libgl1 libgl1-mesa-dri libglu1-mesa libopengl0) or an NVIDIA driver with EGL, and do not render "
     "dm_control with EGL in the same process."
 )
 
@@ -412,17 +413,20 @@ class MazeExplorer(gym.Env):
         action = np.asarray(action, dtype=np.float64).reshape(-1)
         if action.shape != (3,):
             raise ValueError(f"MazeExplorer expects an action of shape (3,), got {action.shape}")
-        action = np.clip(np.nan_to_num(action), -1.0, 1.0)
+        if not np.isfinite(action).all():
+            raise ValueError(f"MazeExplorer got a non-finite action {action}")
+        move, side, turn = (min(max(float(a), -1.0), 1.0) for a in action)
         world = self.world
         self._step_count += 1
 
-        forward = action[0] * self.forward_step * (1.0 if action[0] >= 0 else self.back_fraction)
-        strafe = action[1] * self.strafe_step
+        forward = move * self.forward_step * (1.0 if move >= 0 else self.back_fraction)
+        strafe = side * self.strafe_step
         if forward or strafe:
             if not world.move_agent(forward, strafe) and forward and strafe:
-                world.move_agent(forward, 0.0) or world.move_agent(0.0, strafe)
-        if action[2]:
-            world.turn_agent(-action[2] * self.turn_step)  # MiniWorld turns left for positive angles
+                if not world.move_agent(forward, 0.0):  # slide along the wall
+                    world.move_agent(0.0, strafe)
+        if turn:
+            world.turn_agent(-turn * self.turn_step)  # MiniWorld turns left for positive angles
 
         exploration = layout_lib.exploration_reward(self._mark_visited(), self.blur)
         goal = self._collect_goals()

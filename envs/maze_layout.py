@@ -143,6 +143,8 @@ def exploration_reward(delta: float, blur: int) -> float:
 
 def proximity_excess(dist, agent_radius: float, box_radius: float, offset: float):
     """The paper's ``Delta = dist - (r_agent + r_box + s)`` (world units; arrays broadcast)."""
+    if isinstance(dist, (int, float)):
+        return float(dist) - (agent_radius + box_radius + offset)
     return np.asarray(dist, dtype=np.float64) - (agent_radius + box_radius + offset)
 
 
@@ -151,6 +153,8 @@ def proximity_reward(excess, max_range: float = 10.0, mul: float = 0.03):
 
     ``excess`` is ``Delta`` from :func:`proximity_excess`; scalar in, float out; array in, array out.
     """
+    if isinstance(excess, (int, float)):
+        return (max_range - excess) ** 2 * mul if 0.0 <= excess <= max_range else 0.0
     excess = np.asarray(excess, dtype=np.float64)
     inside = (excess >= 0.0) & (excess <= max_range)
     out = np.where(inside, (max_range - excess) ** 2 * mul, 0.0)
@@ -209,11 +213,11 @@ def draw_agent(map_image: np.ndarray, v: float, u: float, heading: float, marker
     """
     h, w = map_image.shape[:2]
     row, col = map_cell(v, u, (h, w))
-    ks = np.arange(marker_radius + 1, marker_radius + 1 + heading_length, dtype=np.float64)
-    rows = np.floor(v - math.sin(heading) * ks).astype(np.int64)
-    cols = np.floor(u + math.cos(heading) * ks).astype(np.int64)
-    keep = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
-    map_image[rows[keep], cols[keep]] = HEADING_COLOUR
+    d_row, d_col = -math.sin(heading), math.cos(heading)
+    for k in range(marker_radius + 1, marker_radius + 1 + heading_length):
+        r, c = math.floor(v + d_row * k), math.floor(u + d_col * k)
+        if 0 <= r < h and 0 <= c < w:
+            map_image[r, c] = HEADING_COLOUR
     map_image[
         max(row - marker_radius, 0) : row + marker_radius + 1, max(col - marker_radius, 0) : col + marker_radius + 1
     ] = AGENT_COLOUR

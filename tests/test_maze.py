@@ -333,6 +333,10 @@ def test_action_semantics(env):
     assert turn == pytest.approx(math.radians(0.5 * env.turn_step))
     d, _ = moved([5.0, 0, 0])  # actions are clipped to [-1, 1]
     assert np.linalg.norm(d) == pytest.approx(fwd)
+    with pytest.raises(ValueError, match="non-finite"):
+        env.step(np.array([np.nan, 0.0, 0.0]))
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(2))
 
 
 def test_walls_stop_the_agent(env):

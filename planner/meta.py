@@ -1,0 +1,331 @@
+"""The meta-head: a light PPO policy that decides, every env step, whether to replan.
+
+Pieces (ground floor: torch, numpy and :mod:`planner.ppo` only):
+
+* :func:`meta_observation` - the PPO observation (paper, Method): concat of the encoder
+  embedding, the posterior feature, step / time_limit, the actor's greedy action, the position
+  within the current plan / plan length, the in-plan flag and the current plan's final feature.
+* :class:`MetaHead` - separate actor (categorical over ``meta_action_quant`` values
+  p in {0, 1/(Q-1), ..., 1}) and critic MLPs, He-initialised, output bias toward the
+  intermediate p values, and their Adams.
+* :func:`replan_probability` / :func:`replan_draw` - the p -> p^2 squash and the u < p^2 test.
+* :func:`meta_rewards` - the sequence-level meta reward (pure, on a whole array).
+* :class:`MetaBuffer` - the FIFO of meta-transitions, with meta rewards computed as soon as the
+  steps they need exist.
+
+Shapes: observations ``[B, D]``; buffer columns are indexed by transition.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from . import ppo
+
+# Logit bias added at initialisation to the interior values p in (0, 1); the end values 0 and 1
+# get 0. With Q = 5 that starts the policy at about 0.27 for each of p = .25, .5, .75 and 0.10 for
+# p = 0 and p = 1 (the paper: "bias the PPO head's initial logits toward intermediate p values").
+INTERMEDIATE_BIAS = 1.0
+# The policy's output weights are He-initialised and then scaled by this gain, so that the bias,
+# not the random input projection, sets the initial preferences.
+POLICY_OUT_GAIN = 0.01
+
+# Meta-reward presets (paper, meta-reward ablation): (rew_multiplier, ent_multiplier).
+META_REWARD_MODES: dict[str, tuple[float, float]] = {
+    "default": (1.0, 1.0),       # the paper's listing: reward + entropy
+    "entropy": (0.0, 1.0),       # entropy only
+    "reward": (1.0, 0.0),        # reward only
+    "mix": (0.5, 0.5),           # 50/50 mixture
+}
+
+
+# --------------------------------------------------------------------------- pure functions
+
+
+def meta_values(quant: int) -> torch.Tensor:
+    """The values the categorical chooses among: ``linspace(0, 1, quant)`` (5 -> 0, .25, .5, .75, 1)."""
+    if quant < 2:
+        raise ValueError(f"meta_action_quant must be at least 2, got {quant}")
+    return torch.linspace(0.0, 1.0, quant)
+
+
+def replan_probability(index: torch.Tensor | int, quant: int) -> torch.Tensor | float:
+    """Categorical index -> p = index / (quant - 1) -> replan probability p^2 (the paper's squash)."""
+    p = index / (quant - 1)
+    return p * p
+
+
+def replan_draw(replan_prob: torch.Tensor | float, u: torch.Tensor | float) -> torch.Tensor | bool:
+    """Replan iff ``u < p^2`` with ``u ~ U(0, 1)`` (so p = 0 never and p = 1 always replans)."""
+    return u < replan_prob
+
+
+def meta_observation(embed: torch.Tensor, feat: torch.Tensor, step_fraction: float, greedy_action: torch.Tensor,
+                     plan_fraction: float, in_plan: bool, plan_final_feat: torch.Tensor) -> torch.Tensor:
+    """The PPO observation ``[1, E + F + 1 + A + 1 + 1 + F]`` (paper, Method, in this order).
+
+    ``embed [1, E]``, ``feat [1, F]`` (posterior), ``greedy_action [1, A]``,
+    ``plan_final_feat [1, F]`` (zeros when no plan is active); ``step_fraction`` = step in episode
+    / time limit; ``plan_fraction`` = plan actions already executed / plan length.
+    """
+    scalars = torch.tensor([[step_fraction]], device=feat.device, dtype=feat.dtype)
+    plan = torch.tensor([[plan_fraction, float(in_plan)]], device=feat.device, dtype=feat.dtype)
+    return torch.cat([embed.to(feat.dtype), feat, scalars, greedy_action.to(feat.dtype), plan, plan_final_feat], -1)
+
+
+def observation_dim(embed_dim: int, feat_dim: int, action_dim: int) -> int:
+    return embed_dim + 2 * feat_dim + action_dim + 3
+
+
+def meta_rewards(base_rewards: np.ndarray, entropies: np.ndarray, dones: np.ndarray, seq_length: int,
+                 rew_multiplier: float = 1.0, ent_multiplier: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Sequence-level meta rewards (paper, Eq. meta_reward) for a time-ordered record ``[T]``.
+
+        r_meta_t = (L / 2) * sum_{t' = t .. t + L} (rew_multiplier * r_base_t' + ent_multiplier * H_t')
+
+    ``r_base_t'`` is the env reward that followed the action at step t', ``H_t'`` the entropy of
+    the prior p(z_t' | h_t') at step t' and ``dones[t'] = 1`` marks the last step of an episode.
+
+    * The range is inclusive: L + 1 terms, from t itself through t + L.
+    * Cut at episode ends: the sum stops at the first step t' >= t whose ``done`` is set; that
+      step (the episode's last) is included, nothing after it is (no terms from the next episode).
+      Near an episode's end the sum therefore has fewer than L + 1 terms; it is not rescaled.
+    * A meta reward exists once its steps do: when t + L is recorded, or an episode end lies in
+      t .. t + L. Otherwise it is NaN and ``ready[t]`` is False (only the newest steps).
+
+    Returns ``(rewards [T] float64, ready [T] bool)``.
+    """
+    if seq_length < 1:
+        raise ValueError(f"seq_length must be at least 1, got {seq_length}")
+    base = np.asarray(base_rewards, np.float64)
+    ent = np.asarray(entropies, np.float64)
+    done = np.asarray(dones).astype(bool)
+    size = base.shape[0]
+    signal = rew_multiplier * base + ent_multiplier * ent
+    out = np.full(size, np.nan)
+    ready = np.zeros(size, bool)
+    for t in range(size):
+        total = 0.0
+        complete = False
+        for k in range(t, t + seq_length + 1):
+            if k >= size:
+                break
+            total += signal[k]
+            if done[k] or k == t + seq_length:
+                complete = True
+                break
+        if complete:
+            out[t] = 0.5 * seq_length * total
+            ready[t] = True
+    return out, ready
+
+
+# --------------------------------------------------------------------------- networks
+
+
+class CategoricalPolicy(nn.Module):
+    """``obs [B, D] -> torch.distributions.Categorical`` over ``quant`` values."""
+
+    def __init__(self, in_dim: int, quant: int, num_cells: int):
+        super().__init__()
+        self.net = ppo.mlp(in_dim, quant, num_cells, out_gain=POLICY_OUT_GAIN)
+        with torch.no_grad():
+            bias = torch.zeros(quant)
+            bias[1:-1] = INTERMEDIATE_BIAS
+            self.net[-1].bias.copy_(bias)
+
+    def logits(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(obs)
+
+    def forward(self, obs: torch.Tensor) -> torch.distributions.Categorical:
+        return torch.distributions.Categorical(logits=self.net(obs))
+
+
+class MetaHead(nn.Module):
+    """The meta-planner: separate actor and critic MLPs (``num_cells`` units, 2 hidden layers,
+    ReLU, He init), each with its own Adam (``lr``)."""
+
+    def __init__(self, obs_dim: int, quant: int, num_cells: int, lr: float):
+        super().__init__()
+        self.quant = quant
+        self.actor = CategoricalPolicy(obs_dim, quant, num_cells)
+        self.critic = ppo.ValueNet(obs_dim, num_cells)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=lr)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=lr)
+
+    def optimizer_state(self) -> dict[str, Any]:
+        return {"actor": self.actor_opt.state_dict(), "critic": self.critic_opt.state_dict()}
+
+    def load_optimizer_state(self, state: Mapping[str, Any]) -> None:
+        self.actor_opt.load_state_dict(state["actor"])
+        self.critic_opt.load_state_dict(state["critic"])
+
+
+# --------------------------------------------------------------------------- buffer
+
+
+class MetaBuffer:
+    """FIFO of meta-transitions, preallocated: ``capacity`` rows, the oldest overwritten first.
+
+    Columns: ``obs [C, D]`` (on ``device``, the PPO observation), and on the host ``action``
+    (categorical index), ``log_prob`` (of that index when it was sampled), ``implemented``
+    (1 when a replan was executed at that step: the meta-head's draw or a forced replan),
+    ``entropy`` (H(p(z_t | h_t)) of the real prior at that step), ``reward`` (the next base
+    reward, the env reward that followed), ``done`` (the episode ended after that step) and
+    ``meta_reward`` (see :func:`meta_rewards`; NaN until computable).
+
+    Transitions get global indices 0, 1, 2, ... in the order they were added; transition g lives
+    in row ``g % capacity``. Meta rewards are filled in order: every transition below
+    :attr:`ready_until` has one.
+    """
+
+    def __init__(self, capacity: int, obs_dim: int, seq_length: int, rew_multiplier: float, ent_multiplier: float,
+                 device: torch.device | str = "cpu"):
+        if capacity <= seq_length:
+            raise ValueError(f"buffer_size ({capacity}) must exceed seq_length ({seq_length})")
+        if seq_length < 1:
+            raise ValueError(f"seq_length must be at least 1, got {seq_length}")
+        self.capacity, self.seq_length = int(capacity), int(seq_length)
+        self.rew_multiplier, self.ent_multiplier = float(rew_multiplier), float(ent_multiplier)
+        self.obs = torch.zeros(self.capacity, obs_dim, device=device)
+        self.action = np.zeros(self.capacity, np.int64)
+        self.log_prob = np.zeros(self.capacity, np.float32)
+        self.implemented = np.zeros(self.capacity, np.float32)
+        self.entropy = np.zeros(self.capacity, np.float32)
+        self.reward = np.zeros(self.capacity, np.float32)
+        self.done = np.zeros(self.capacity, np.float32)
+        self.meta_reward = np.full(self.capacity, np.nan, np.float32)
+        self.total = 0          # transitions ever added
+        self.ready_until = 0    # global index: every transition below it has its meta reward
+
+    # ------------------------------------------------------------------ sizes
+
+    def __len__(self) -> int:
+        return min(self.total, self.capacity)
+
+    @property
+    def oldest(self) -> int:
+        return max(0, self.total - self.capacity)
+
+    @property
+    def num_ready(self) -> int:
+        return self.ready_until - self.oldest
+
+    # ------------------------------------------------------------------ writing
+
+    def add(self, obs: torch.Tensor, action: int, log_prob: float, implemented: bool, entropy: float,
+            reward: float, done: bool) -> None:
+        row = self.total % self.capacity
+        self.obs[row].copy_(obs.reshape(-1))
+        self.action[row] = action
+        self.log_prob[row] = log_prob
+        self.implemented[row] = float(implemented)
+        self.entropy[row] = entropy
+        self.reward[row] = reward
+        self.done[row] = float(done)
+        self.meta_reward[row] = np.nan
+        self.total += 1
+        self._advance()
+
+    def end_episode(self) -> None:
+        """Mark the newest transition as an episode end (an episode restarted without a ``done``)."""
+        if self.total and self.ready_until < self.total:
+            self.done[(self.total - 1) % self.capacity] = 1.0
+            self._advance()
+
+    def _advance(self) -> None:
+        """Compute every meta reward whose steps now exist, oldest first (a few per step)."""
+        L = self.seq_length
+        while self.ready_until < self.total:
+            t = self.ready_until
+            total, complete = 0.0, False
+            for k in range(t, min(t + L, self.total - 1) + 1):
+                row = k % self.capacity
+                total += self.rew_multiplier * float(self.reward[row]) + self.ent_multiplier * float(self.entropy[row])
+                if self.done[row] or k == t + L:
+                    complete = True
+                    break
+            if not complete:
+                return
+            self.meta_reward[t % self.capacity] = 0.5 * L * total
+            self.ready_until += 1
+
+    # ------------------------------------------------------------------ reading
+
+    def rows(self, start: int, stop: int) -> np.ndarray:
+        """Rows of global indices ``start .. stop - 1``."""
+        return np.arange(start, stop) % self.capacity
+
+    def newest_ready(self, count: int) -> tuple[int, int]:
+        """Global range ``[start, stop)`` of the newest ``count`` ready transitions (0 = all)."""
+        stop = self.ready_until
+        start = self.oldest if count <= 0 else max(self.oldest, stop - count)
+        return start, stop
+
+    # ------------------------------------------------------------------ state
+
+    def state_dict(self) -> dict[str, Any]:
+        """The stored transitions in time order (only the filled part) and the counters."""
+        rows = self.rows(self.oldest, self.total)
+        index = torch.as_tensor(rows, device=self.obs.device)
+        return {"obs": self.obs[index].cpu(), "action": self.action[rows].copy(),
+                "log_prob": self.log_prob[rows].copy(), "implemented": self.implemented[rows].copy(),
+                "entropy": self.entropy[rows].copy(), "reward": self.reward[rows].copy(),
+                "done": self.done[rows].copy(), "meta_reward": self.meta_reward[rows].copy(),
+                "total": self.total, "ready_until": self.ready_until, "capacity": self.capacity}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        if int(state["capacity"]) != self.capacity or state["obs"].shape[1:] != self.obs.shape[1:]:
+            raise ValueError(f"planner buffer checkpoint has capacity {state['capacity']} and obs "
+                             f"{tuple(state['obs'].shape[1:])}; this planner has {self.capacity} and "
+                             f"{tuple(self.obs.shape[1:])} (changed buffer_size or model sizes?)")
+        self.total, self.ready_until = int(state["total"]), int(state["ready_until"])
+        rows = self.rows(self.oldest, self.total)
+        index = torch.as_tensor(rows, device=self.obs.device)
+        self.obs[index] = state["obs"].to(self.obs.device)
+        for name in ("action", "log_prob", "implemented", "entropy", "reward", "done", "meta_reward"):
+            getattr(self, name)[rows] = state[name]
+
+
+# --------------------------------------------------------------------------- training
+
+
+def train_meta_head(head: MetaHead, buffer: MetaBuffer, update_size: int, gamma: float, lmbda: float,
+                    num_epochs: int, sub_batch_size: int, clip_epsilon: float, entropy_eps: float) -> dict[str, float]:
+    """One PPO update of ``head`` on the newest ``update_size`` ready transitions (0 = all ready).
+
+    GAE(gamma, lmbda) runs over them in time order with the stored ``done`` flags; the value of
+    the step after the last one bootstraps it (that step is always recorded: a meta reward needs
+    t + L, or an episode end). Returns the :func:`ppo.ppo_update` metrics plus batch statistics.
+    """
+    start, stop = buffer.newest_ready(update_size)
+    if stop <= start:
+        return {}
+    rows = buffer.rows(start, stop)
+    device = buffer.obs.device
+    index = torch.as_tensor(rows, device=device)
+    obs = buffer.obs[index]
+    done = torch.as_tensor(buffer.done[rows])
+    with torch.no_grad():
+        values = head.critic(obs)
+        if stop < buffer.total:
+            bootstrap = head.critic(buffer.obs[stop % buffer.capacity].unsqueeze(0))
+        else:   # every stored transition is ready, so the newest one ended an episode
+            bootstrap = torch.zeros(1, device=device)
+    next_values = torch.cat([values[1:], bootstrap])
+    rewards = torch.as_tensor(buffer.meta_reward[rows], device=device)
+    advantages, returns = ppo.gae(rewards, values, next_values, done.to(device), gamma, lmbda)
+    batch = {"obs": obs, "action": torch.as_tensor(buffer.action[rows], device=device),
+             "log_prob": torch.as_tensor(buffer.log_prob[rows], device=device),
+             "advantage": advantages, "return": returns}
+    metrics = ppo.ppo_update(head.actor, head.critic, (head.actor_opt, head.critic_opt), batch, num_epochs,
+                             sub_batch_size, clip_epsilon, entropy_eps)
+    metrics.update(batch_size=float(stop - start), meta_reward_mean=float(rewards.mean()),
+                   advantage_std=float(advantages.std(unbiased=False)) if advantages.numel() > 1 else 0.0,
+                   explained_variance=ppo.explained_variance(values, returns))
+    return metrics

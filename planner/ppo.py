@@ -1,0 +1,212 @@
+"""The PPO core: GAE, the clipped surrogate, value and entropy terms, and a minibatch update.
+
+Ground floor: imports torch only, so the meta-head (``planner.meta``) and a model-free PPO
+baseline share it. Shapes are time-major ``[T, ...]`` for :func:`gae` (any trailing batch axes,
+e.g. ``[T, envs]``) and flat ``[B, ...]`` for the losses and :func:`ppo_update`.
+
+Choices the paper leaves open, made here and used by the meta-head:
+
+* advantages are computed once per update (before the epochs), from the critic as it was then;
+* advantages are normalised to zero mean and unit std per minibatch (``normalize_advantage``);
+* the value loss is smooth-L1 (Huber, delta 1) against the GAE returns (``value_loss="mse"`` for
+  0.5 * squared error); it is added with weight ``critic_coef``;
+* the entropy bonus is ``-entropy_eps * mean(entropy)`` ("a naive entropy bonus").
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+# --------------------------------------------------------------------------- pure math
+
+
+def gae(rewards: torch.Tensor, values: torch.Tensor, next_values: torch.Tensor, dones: torch.Tensor,
+        gamma: float, lmbda: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Generalised advantage estimation, time-major ``[T, ...]`` -> ``(advantages, returns)``.
+
+    ``rewards[t]`` is the reward of the transition out of step t, ``values[t]`` the critic's value
+    of step t and ``next_values[t]`` its value of the step the transition reaches (usually
+    ``values[t + 1]``, plus one bootstrap value for the last step). ``dones[t] = 1`` means the
+    episode ended with that transition: neither the bootstrap value nor any later advantage
+    reaches back across it::
+
+        delta_t = r_t + gamma * (1 - d_t) * V(s_{t+1}) - V(s_t)
+        A_t     = delta_t + gamma * lmbda * (1 - d_t) * A_{t+1},     A_T = 0
+        returns = A + values
+
+    The backward scan runs on the host in float64 (a Python loop over T, vectorised over the
+    trailing axes); the results come back in ``values``' dtype and device.
+    """
+    shape = values.shape
+    if not (rewards.shape == next_values.shape == dones.shape == shape):
+        raise ValueError(f"gae: rewards {tuple(rewards.shape)}, values {tuple(shape)}, next_values "
+                         f"{tuple(next_values.shape)} and dones {tuple(dones.shape)} must have one shape")
+    to_np = lambda x: x.detach().to("cpu", torch.float64).numpy()
+    reward, value, next_value = to_np(rewards), to_np(values), to_np(next_values)
+    cont = 1.0 - to_np(dones.float())
+    delta = reward + gamma * cont * next_value - value
+    advantage = np.zeros_like(delta)
+    last = np.zeros_like(delta[0]) if delta.shape[0] else None
+    for t in range(delta.shape[0] - 1, -1, -1):
+        last = delta[t] + gamma * lmbda * cont[t] * last
+        advantage[t] = last
+    adv = torch.as_tensor(advantage, dtype=values.dtype, device=values.device)
+    return adv, adv + values.detach()
+
+
+def clipped_ppo_loss(new_log_prob: torch.Tensor, old_log_prob: torch.Tensor, advantage: torch.Tensor,
+                     clip_epsilon: float) -> torch.Tensor:
+    """PPO's clipped surrogate, as a loss to minimise (scalar):
+
+        ratio = exp(new_log_prob - old_log_prob)
+        loss  = -mean(min(ratio * A, clip(ratio, 1 - eps, 1 + eps) * A))
+    """
+    ratio = torch.exp(new_log_prob - old_log_prob.detach())
+    advantage = advantage.detach()
+    surrogate = torch.minimum(ratio * advantage, ratio.clamp(1.0 - clip_epsilon, 1.0 + clip_epsilon) * advantage)
+    return -surrogate.mean()
+
+
+def value_loss(prediction: torch.Tensor, target: torch.Tensor, kind: str = "smooth_l1") -> torch.Tensor:
+    """Critic regression loss (scalar): ``smooth_l1`` (Huber, delta 1) or ``mse`` (0.5 * squared error)."""
+    target = target.detach()
+    if kind == "smooth_l1":
+        return F.smooth_l1_loss(prediction, target)
+    if kind == "mse":
+        return 0.5 * F.mse_loss(prediction, target)
+    raise ValueError(f"value_loss kind must be smooth_l1 or mse, got '{kind}'")
+
+
+def entropy_bonus(entropy: torch.Tensor, entropy_eps: float) -> torch.Tensor:
+    """The entropy term of the loss (scalar): ``-entropy_eps * mean(entropy)``."""
+    return -entropy_eps * entropy.mean()
+
+
+def normalize(x: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
+    """Zero mean, unit std (population std); a single element maps to 0."""
+    if x.numel() < 2:
+        return torch.zeros_like(x)
+    return (x - x.mean()) / (x.std(unbiased=False) + eps)
+
+
+# --------------------------------------------------------------------------- networks
+
+
+def mlp(in_dim: int, out_dim: int, num_cells: int = 256, layers: int = 2, out_gain: float = 1.0) -> nn.Sequential:
+    """``layers`` x (Linear(num_cells) -> ReLU), then Linear(out_dim); He (kaiming-normal) init.
+
+    The output layer is He-initialised too and then scaled by ``out_gain`` (a small gain keeps a
+    policy's initial logits close to its output bias).
+    """
+    blocks: list[nn.Module] = []
+    dim = in_dim
+    for _ in range(layers):
+        linear = nn.Linear(dim, num_cells)
+        nn.init.kaiming_normal_(linear.weight, nonlinearity="relu")
+        nn.init.zeros_(linear.bias)
+        blocks += [linear, nn.ReLU()]
+        dim = num_cells
+    out = nn.Linear(dim, out_dim)
+    nn.init.kaiming_normal_(out.weight, nonlinearity="linear")
+    with torch.no_grad():
+        out.weight.mul_(out_gain)
+    nn.init.zeros_(out.bias)
+    return nn.Sequential(*blocks, out)
+
+
+class ValueNet(nn.Module):
+    """Critic: ``obs [B, D] -> value [B]`` (an :func:`mlp` with one output)."""
+
+    def __init__(self, in_dim: int, num_cells: int = 256, layers: int = 2):
+        super().__init__()
+        self.net = mlp(in_dim, 1, num_cells, layers)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(obs).squeeze(-1)
+
+
+# --------------------------------------------------------------------------- update
+
+
+Optimizers = torch.optim.Optimizer | Sequence[torch.optim.Optimizer]
+
+
+def ppo_update(actor: Callable[[torch.Tensor], torch.distributions.Distribution], critic: Callable[[torch.Tensor], torch.Tensor],
+               optimizer: Optimizers, batch: Mapping[str, torch.Tensor], num_epochs: int, sub_batch_size: int,
+               clip_epsilon: float, entropy_eps: float, critic_coef: float = 1.0, value_loss_kind: str = "smooth_l1",
+               normalize_advantage: bool = True, max_grad_norm: float | None = None,
+               parameters: Sequence[torch.Tensor] | None = None,
+               generator: torch.Generator | None = None) -> dict[str, float]:
+    """Minibatch epochs of clipped PPO on one batch -> mean metrics over all minibatches.
+
+    ``batch`` holds flat ``[B, ...]`` tensors: ``obs``, ``action``, ``log_prob`` (of the action
+    under the policy that collected it), ``advantage`` and ``return`` (e.g. from :func:`gae`).
+    ``actor(obs)`` returns a distribution with ``log_prob(action) [B]`` and ``entropy() [B]``;
+    ``critic(obs)`` returns ``[B]`` values. ``optimizer`` is one optimiser over both networks or
+    a sequence of them (e.g. separate actor and critic Adams); all are stepped on the summed loss
+    ``policy + critic_coef * value + entropy term``. Each epoch visits every sample once in a
+    fresh random order, in minibatches of ``sub_batch_size`` (the last one may be smaller).
+    ``max_grad_norm`` clips the gradient norm over ``parameters`` (default: every parameter the
+    optimisers hold).
+
+    Returns floats: ``policy_loss``, ``value_loss``, ``entropy``, ``approx_kl`` (mean of
+    old - new log-prob), ``clip_fraction`` (share of ratios outside 1 +- eps), ``minibatches``.
+    One host synchronisation, at the end.
+    """
+    optimizers = [optimizer] if isinstance(optimizer, torch.optim.Optimizer) else list(optimizer)
+    if parameters is None:
+        parameters = [p for opt in optimizers for group in opt.param_groups for p in group["params"]]
+    size = batch["obs"].shape[0]
+    if size == 0:
+        raise ValueError("ppo_update got an empty batch")
+    device = batch["obs"].device
+    sub = max(1, min(int(sub_batch_size), size))
+    sums = torch.zeros(5, device=device)
+    count = 0
+    for _ in range(num_epochs):
+        order = torch.randperm(size, generator=generator).to(device)
+        for start in range(0, size, sub):
+            index = order[start:start + sub]
+            obs = batch["obs"][index]
+            old_log_prob = batch["log_prob"][index]
+            advantage = batch["advantage"][index]
+            if normalize_advantage:
+                advantage = normalize(advantage)
+            dist = actor(obs)
+            new_log_prob = dist.log_prob(batch["action"][index])
+            entropy = dist.entropy()
+            policy = clipped_ppo_loss(new_log_prob, old_log_prob, advantage, clip_epsilon)
+            value = value_loss(critic(obs), batch["return"][index], value_loss_kind)
+            loss = policy + critic_coef * value + entropy_bonus(entropy, entropy_eps)
+            for opt in optimizers:
+                opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if max_grad_norm is not None:
+                nn.utils.clip_grad_norm_(parameters, max_grad_norm)
+            for opt in optimizers:
+                opt.step()
+            with torch.no_grad():
+                log_ratio = new_log_prob - old_log_prob
+                clipped = ((log_ratio.exp() - 1.0).abs() > clip_epsilon).float().mean()
+                sums += torch.stack([policy.detach(), value.detach(), entropy.detach().mean(),
+                                     (-log_ratio).mean(), clipped])
+            count += 1
+    means = (sums / count).tolist()
+    names = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
+    metrics = dict(zip(names, means))
+    metrics["minibatches"] = float(count)
+    return metrics
+
+
+def explained_variance(prediction: torch.Tensor, target: torch.Tensor) -> float:
+    """1 - Var(target - prediction) / Var(target); nan when the target is constant."""
+    var = target.var(unbiased=False)
+    if float(var) == 0.0:
+        return math.nan
+    return float(1.0 - (target - prediction).var(unbiased=False) / var)
