@@ -325,7 +325,7 @@ def train_meta_head(head: MetaHead, buffer: MetaBuffer, update_size: int, gamma:
              "advantage": advantages, "return": returns}
     metrics = ppo.ppo_update(head.actor, head.critic, (head.actor_opt, head.critic_opt), batch, num_epochs,
                              sub_batch_size, clip_epsilon, entropy_eps)
-    metrics.update(batch_size=float(stop - start), meta_reward_mean=float(rewards.mean()),
+    metrics.update(batch_size=float(stop - start), reward_mean=float(rewards.mean()),
                    advantage_std=float(advantages.std(unbiased=False)) if advantages.numel() > 1 else 0.0,
                    explained_variance=ppo.explained_variance(values, returns))
     return metrics

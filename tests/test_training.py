@@ -91,8 +91,11 @@ def test_tiny_agent_learns_push_right(tmp_path):
             _, reward, _, done, _ = env.step(rng.uniform(-1, 1, 1))
             total += reward
         random_returns.append(total)
-    config = push_right_config(tmp_path, "--steps", "3000", "--eval_every", "3000", "--eval_episode_num", "5",
-                               "--train_ratio", "64", "--log_every", "500")
+    # On this toy problem DreamerV3 first drifts to the wrong wall for several hundred steps (the
+    # critic is still near zero); a larger entropy bonus than the default shortens that phase.
+    config = push_right_config(tmp_path, "--steps", "1500", "--eval_every", "1500", "--eval_episode_num", "5",
+                               "--train_ratio", "64", "--log_every", "500", "--seed", "1",
+                               "--actor.entropy", "0.01")
     dreamer.train(config)
     evals = [m["eval_return"] for m in read_metrics(tmp_path) if "eval_return" in m]
     assert np.mean(random_returns) < 8.0

@@ -1,0 +1,204 @@
+"""Batched imagination of candidate plans, their scores and the choice of the best one.
+
+From a posterior state ``[1]`` the rollout expands to N = ``plan_choices`` candidates and rolls
+H = ``plan_max_horizon`` steps through the prior: at step h every candidate samples
+``a_h ~ actor(feat(s_h))`` and moves to ``s_{h+1} = rssm.img_step(s_h, a_h)`` (a sampled prior
+latent), all N in one forward. It keeps, time-major ``[H, N, ...]``:
+
+* ``actions[h]`` - a_h, the action taken from s_h (``actions[0]`` is executed at the real state);
+* ``feats[h]`` - feat(s_{h+1}), the state that action reaches;
+* ``rewards[h]`` - the reward head's mode at s_{h+1} (DreamerV3's reward of reaching it);
+* ``entropies[h]`` - H(p(z_{h+1} | h_{h+1})) = ``rssm.get_dist(prior_{h+1}).entropy()``.
+
+Score (paper, Eq. plan_selection): sum over the H imagined steps of ``lambda_r * r_hat +
+lambda_H * H``. The paper's sum also has a t' = t term, the current real state; it is the same
+for every candidate and cannot change the argmax, so it is left out. The reward head and the
+entropies run once on all H * N states after the loop (one large matmul instead of H small ones).
+
+Engineering: everything runs under ``torch.inference_mode()``; outputs go into buffers
+preallocated on the first call and reused by every later call (a result's tensors are views
+valid until the next call: copy what you keep). On CUDA the whole call (rollout, scores,
+argmax, plan extraction, summary) is captured once as a CUDA graph and replayed; if capture
+fails, a warning is issued and the call runs eagerly from then on. On CPU it runs eagerly.
+
+Ground floor: imports torch only; the RSSM, the reward head and the actor are arguments.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Callable, Mapping
+
+import torch
+
+State = Mapping[str, torch.Tensor]
+
+# Names of the summary vector's entries (RolloutResult.summary), in order.
+SUMMARY_NAMES = ("chosen_score", "chosen_entropy", "chosen_reward", "candidate_score", "candidate_entropy",
+                 "candidate_reward")
+
+
+def plan_scores(rewards: torch.Tensor, entropies: torch.Tensor, reward_weight: float = 1.0,
+                entropy_weight: float = 1.0) -> torch.Tensor:
+    """``sum_h (reward_weight * rewards[h] + entropy_weight * entropies[h])``: ``[H, N] -> [N]``."""
+    return (reward_weight * rewards + entropy_weight * entropies).sum(0)
+
+
+def select_plan(scores: torch.Tensor) -> torch.Tensor:
+    """Index of the best candidate (the first one on ties): ``[N] -> []`` long."""
+    return scores.argmax()
+
+
+class RolloutResult:
+    """Views of the rollout's buffers (valid until the next call).
+
+    ``actions [H, N, A]``, ``feats [H, N, F]``, ``rewards [H, N]``, ``entropies [H, N]``,
+    ``scores [N]``, ``best []`` (long), ``plan_actions [H, A]`` and ``final_feat [F]`` of the best
+    candidate, ``summary [6]`` (:data:`SUMMARY_NAMES`: the chosen plan's score, its per-step mean
+    entropy and reward, and the same three averaged over all candidates).
+    """
+
+    __slots__ = ("actions", "feats", "rewards", "entropies", "scores", "best", "plan_actions", "final_feat",
+                 "summary")
+
+    def __init__(self, **buffers: torch.Tensor):
+        for name in self.__slots__:
+            setattr(self, name, buffers[name])
+
+    def summary_dict(self) -> dict[str, float]:
+        return dict(zip(SUMMARY_NAMES, self.summary.tolist()))
+
+
+class CandidateRollout:
+    """Imagine ``num_candidates`` x ``horizon`` from one state and pick the best plan.
+
+    ``rollout(rssm, reward_head, actor, start) -> RolloutResult`` with ``start`` a state dict of
+    ``[1, ...]`` tensors (a posterior from ``rssm.obs_step``). ``cuda_graph``: capture on CUDA
+    (True), or always run eagerly (False).
+    """
+
+    def __init__(self, num_candidates: int, horizon: int, reward_weight: float = 1.0, entropy_weight: float = 1.0,
+                 cuda_graph: bool = True):
+        if num_candidates < 1 or horizon < 1:
+            raise ValueError(f"plan_choices ({num_candidates}) and plan_max_horizon ({horizon}) must be at least 1")
+        self.num_candidates, self.horizon = int(num_candidates), int(horizon)
+        self.reward_weight, self.entropy_weight = float(reward_weight), float(entropy_weight)
+        self.cuda_graph = cuda_graph
+        self._key = None            # what the buffers (and the graph) were built for
+        self._buffers: dict[str, torch.Tensor] = {}
+        self._stats: dict[str, torch.Tensor] = {}
+        self._graph = None
+        self._static_start: dict[str, torch.Tensor] = {}
+        self.graph_failed = False
+        self.graphed = False        # whether the last call replayed a CUDA graph
+
+    # ------------------------------------------------------------------ public
+
+    def __call__(self, rssm, reward_head: Callable, actor: Callable, start: State) -> RolloutResult:
+        with torch.inference_mode():
+            key = self._make_key(rssm, reward_head, actor, start)
+            if key != self._key:
+                self._allocate(rssm, actor, start)
+                self._graph, self._key = None, key
+                device = next(iter(start.values())).device
+                if device.type == "cuda" and self.cuda_graph and not self.graph_failed:
+                    self._capture(rssm, reward_head, actor, start)
+            if self._graph is not None:
+                for name, value in start.items():
+                    self._static_start[name].copy_(value)
+                self._graph.replay()
+                self.graphed = True
+            else:
+                self._run(rssm, reward_head, actor, start)
+                self.graphed = False
+        return self._result()
+
+    # ------------------------------------------------------------------ internals
+
+    @staticmethod
+    def _make_key(rssm, reward_head, actor, start: State):
+        shapes = tuple((k, tuple(v.shape), v.dtype, str(v.device)) for k, v in sorted(start.items()))
+        return id(rssm), id(reward_head), id(actor), shapes
+
+    def _allocate(self, rssm, actor, start: State) -> None:
+        """Preallocate the ``[H, N, ...]`` buffers; their shapes come from one probe step on a
+        single row, run with the RNG state saved and restored so it draws nothing."""
+        H, N = self.horizon, self.num_candidates
+        device = next(iter(start.values())).device
+        cuda = [device.index if device.index is not None else torch.cuda.current_device()] if device.type == "cuda" else []
+        with torch.random.fork_rng(devices=cuda):
+            feat = rssm.get_feat(start)
+            action = actor(feat).sample()
+            state = rssm.img_step(dict(start), action)
+            next_feat = rssm.get_feat(state)
+        stat_keys = [k for k in state if k not in ("stoch", "deter")]
+        empty = lambda *shape, dtype=torch.float32: torch.zeros(*shape, device=device, dtype=dtype)
+        self._buffers = {
+            "actions": empty(H, N, action.shape[-1], dtype=action.dtype),
+            "feats": empty(H, N, next_feat.shape[-1], dtype=next_feat.dtype),
+            "rewards": empty(H, N), "entropies": empty(H, N), "scores": empty(N),
+            "best": torch.zeros((), device=device, dtype=torch.long),
+            "plan_actions": empty(H, action.shape[-1], dtype=action.dtype),
+            "final_feat": empty(next_feat.shape[-1], dtype=next_feat.dtype),
+            "summary": empty(len(SUMMARY_NAMES)),
+        }
+        self._stats = {k: empty(H, N, *state[k].shape[1:], dtype=state[k].dtype) for k in stat_keys}
+
+    def _run(self, rssm, reward_head: Callable, actor: Callable, start: State) -> None:
+        """The whole call, writing only into the preallocated buffers (graph-capturable: no host
+        synchronisation, static shapes)."""
+        b = self._buffers
+        H, N = self.horizon, self.num_candidates
+        state = {k: v.expand(N, *v.shape[1:]) for k, v in start.items()}
+        feat = rssm.get_feat(state)
+        for h in range(H):
+            action = actor(feat).sample()
+            state = rssm.img_step(state, action)
+            feat = rssm.get_feat(state)
+            b["actions"][h].copy_(action)
+            b["feats"][h].copy_(feat)
+            for k, buffer in self._stats.items():
+                buffer[h].copy_(state[k])
+        flat = lambda x: x.reshape(H * N, *x.shape[2:])
+        b["rewards"].copy_(reward_head(flat(b["feats"])).mode().reshape(H, N))
+        prior = {k: flat(v) for k, v in self._stats.items()}
+        b["entropies"].copy_(rssm.get_dist(prior).entropy().reshape(H, N))
+        b["scores"].copy_(plan_scores(b["rewards"], b["entropies"], self.reward_weight, self.entropy_weight))
+        best = select_plan(b["scores"])
+        b["best"].copy_(best)
+        pick = best.reshape(1)
+        b["plan_actions"].copy_(b["actions"].index_select(1, pick).squeeze(1))
+        b["final_feat"].copy_(b["feats"][H - 1].index_select(0, pick).squeeze(0))
+        chosen = torch.stack([b["scores"].index_select(0, pick).squeeze(0),
+                              b["entropies"].index_select(1, pick).mean(),
+                              b["rewards"].index_select(1, pick).mean()])
+        means = torch.stack([b["scores"].mean(), b["entropies"].mean(), b["rewards"].mean()])
+        b["summary"].copy_(torch.cat([chosen, means]))
+
+    def _capture(self, rssm, reward_head: Callable, actor: Callable, start: State) -> None:
+        self._static_start = {k: v.clone() for k, v in start.items()}
+        try:
+            side = torch.cuda.Stream()
+            side.wait_stream(torch.cuda.current_stream())
+            with torch.cuda.stream(side):
+                for _ in range(2):   # warm-up: cuBLAS handles, allocator, lazy inits
+                    self._run(rssm, reward_head, actor, self._static_start)
+            torch.cuda.current_stream().wait_stream(side)
+            graph = torch.cuda.CUDAGraph()
+            with torch.cuda.graph(graph):
+                self._run(rssm, reward_head, actor, self._static_start)
+            self._graph = graph
+        except Exception as error:  # an optimisation only: fall back to eager, once and loudly
+            self.graph_failed = True
+            self._graph = None
+            warnings.warn(f"planner: CUDA graph capture failed ({type(error).__name__}: {error}); "
+                          f"planning runs eagerly")
+            torch.cuda.synchronize()
+            self._allocate(rssm, actor, start)
+
+    def _result(self) -> RolloutResult:
+        return RolloutResult(**self._buffers)
+
+    @property
+    def allocated(self) -> bool:
+        return bool(self._buffers)

@@ -1,0 +1,462 @@
+"""The planner (planner/): candidate imagination and selection on a real tiny RSSM, the p^2
+squash and the replan draw, the plan state machine, the meta reward, the meta-head's initial
+bias, PPO training and the state_dict round trip."""
+
+import io
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import distributions as D
+import networks
+import planner
+from planner import candidates, meta
+
+A, E = 2, 5   # action and embedding sizes of the tiny model
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Tiny tensors: one thread is faster and immune to a busy second core."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def tiny_model(seed=0, discrete=4, norm=True):
+    torch.manual_seed(seed)
+    rssm = networks.RSSM(stoch=3, deter=6, hidden=8, discrete=discrete, action_dim=A, embed_dim=E, rec_depth=1,
+                         norm=norm, unimix=0.01)
+    reward = networks.TwoHotHead(rssm.feat_dim, 1, 8, "SiLU", True, 1.0)
+    actor = networks.ActorHead(rssm.feat_dim, A, 1, 8, "SiLU", True, "normal", 0.1, 1.0, 0.01, 1.0)
+    return rssm, reward, actor
+
+
+def observe(rssm, state, prev_action, embed, is_first):
+    with torch.no_grad():
+        return rssm.obs_step(state, prev_action, embed, torch.tensor([float(is_first)]))
+
+
+SMALL = dict(plan_max_horizon=4, plan_choices=16, buffer_size=128, buffer_minimum=8, plan_train_every=4,
+             plan_update_size=32, num_epochs=2, sub_batch_size=8, num_cells=16, seq_length=2)
+
+
+class Driver:
+    """Runs a planner against random embeddings the way dreamer.py would."""
+
+    def __init__(self, planner_, model, episode_length=10, seed=1):
+        self.planner, (self.rssm, self.reward, self.actor) = planner_, model
+        self.episode_length = episode_length
+        self.gen = torch.Generator().manual_seed(seed)
+        self.state, self.prev, self.t = self.rssm.initial(1), torch.zeros(1, A), 0
+        self.state = {k: v.detach() for k, v in self.state.items()}
+
+    def step(self, train_step=None):
+        embed = torch.randn(1, E, generator=self.gen)
+        post, prior = observe(self.rssm, self.state, self.prev, embed, self.t == 0)
+        action = self.planner.act(self.rssm, self.reward, self.actor, post=post, prior=prior, embed=embed,
+                                  step_in_episode=self.t, time_limit=self.episode_length, is_first=self.t == 0)
+        done = self.t == self.episode_length - 1
+        self.planner.record(float(action.sum()), done)
+        metrics = self.planner.maybe_train(train_step) if train_step is not None else {}
+        self.state, self.prev = post, action
+        self.t = 0 if done else self.t + 1
+        return action, metrics
+
+
+def count_rollouts(planner_):
+    calls = []
+    original = planner_.rollout
+
+    def wrapped(*args):
+        calls.append(1)
+        return original(*args)
+
+    planner_.rollout = wrapped
+    return calls
+
+
+def set_meta_bias(planner_, index):
+    """Make the meta-head choose p = index / (Q - 1) with probability ~1."""
+    with torch.no_grad():
+        bias = planner_.head.actor.net[-1].bias
+        bias.fill_(-50.0)
+        bias[index] = 50.0
+
+
+# --------------------------------------------------------------------------- candidates
+
+
+def sign_reward_model():
+    """A tiny RSSM (no layer norm) whose deter[0] ~ sign(action[0]) after every step, and a
+    reward head whose reward is +0.88 for deter[0] > 0 and -0.88 for deter[0] < 0."""
+    rssm, reward, actor = tiny_model(norm=False)
+    with torch.no_grad():
+        linear = rssm.img_in[0]                          # Linear(stoch_flat + A -> hidden), then SiLU
+        linear.weight.zero_()
+        linear.bias.zero_()
+        linear.weight[0, rssm.stoch_flat] = 1.0          # x0 = SiLU(action[0]): same sign as the action
+        gru = rssm.cell.linear                           # -> [reset | candidate | update], deter 6 each
+        deter = rssm.deter
+        gru.weight.zero_()
+        gru.bias.zero_()
+        gru.bias[:deter] = 20.0                          # reset gate ~1
+        gru.weight[deter + 0, 0] = 500.0                 # candidate[0] = tanh(500 x0) ~ sign(action[0])
+        gru.bias[2 * deter:] = 30.0                      # update gate ~1: deter = candidate
+    head = networks.TwoHotHead(rssm.feat_dim, 0, 8, "SiLU", True, 1.0)   # feat -> Linear -> 255 bins
+    with torch.no_grad():
+        head.mlp.out.weight.zero_()
+        head.mlp.out.bias.zero_()
+        up, down = 131, 123                              # bins +-0.63 in symlog space: reward +-0.878
+        head.mlp.out.weight[up, rssm.stoch_flat + 0] = 50.0
+        head.mlp.out.weight[down, rssm.stoch_flat + 0] = -50.0
+    return rssm, head, actor
+
+
+def test_selection_picks_the_argmax_of_a_known_reward():
+    rssm, head, actor = sign_reward_model()
+    with torch.no_grad():
+        start = rssm.initial(1)
+    rollout = candidates.CandidateRollout(num_candidates=64, horizon=3, reward_weight=1.0, entropy_weight=0.0)
+    torch.manual_seed(3)
+    result = rollout(rssm, head, actor, start)
+    positives = (result.actions[..., 0] > 0).sum(0)            # [N]: steps with a positive action
+    # The reward follows the action's sign, so the best plan has the most positive actions.
+    expected = torch.sign(result.actions[..., 0]) * (math.exp(0.63) - 1.0)   # symexp(+-0.63) = +-0.878
+    clear = result.actions[..., 0].abs() > 1e-3                               # |a| ~ 0 is not saturated
+    assert torch.allclose(result.rewards[clear], expected[clear], atol=0.01)
+    best = int(result.best)
+    assert int(positives[best]) == int(positives.max())
+    assert int(positives.min()) < int(positives.max())          # the choice was not trivial
+    assert best == int(torch.argmax(candidates.plan_scores(result.rewards, result.entropies, 1.0, 0.0)))
+    assert torch.equal(result.plan_actions, result.actions[:, best])
+    assert torch.equal(result.final_feat, result.feats[-1, best])
+
+
+@pytest.mark.parametrize("weights", [(1.0, 1.0), (1.0, 0.0), (0.0, 1.0), (2.0, 0.5)])
+def test_selection_is_the_argmax_of_the_weighted_score(weights):
+    rssm, reward, actor = tiny_model()
+    with torch.no_grad():
+        start = rssm.initial(1)
+    rollout = candidates.CandidateRollout(32, 5, *weights)
+    result = rollout(rssm, reward, actor, start)
+    score = (weights[0] * result.rewards + weights[1] * result.entropies).sum(0)
+    assert torch.allclose(result.scores, score, atol=1e-5)
+    assert int(result.best) == int(score.argmax())
+    summary = result.summary_dict()
+    assert math.isclose(summary["chosen_score"], float(score.max()), rel_tol=1e-5, abs_tol=1e-5)
+    assert math.isclose(summary["candidate_score"], float(score.mean()), rel_tol=1e-5, abs_tol=1e-5)
+    assert summary["chosen_score"] >= summary["candidate_score"] - 1e-6
+
+
+def test_plan_scores_pure_function():
+    rewards = torch.tensor([[1.0, 0.0], [2.0, 1.0]])
+    entropies = torch.tensor([[0.5, 3.0], [0.5, 3.0]])
+    assert torch.allclose(candidates.plan_scores(rewards, entropies, 1.0, 1.0), torch.tensor([4.0, 7.0]))
+    assert torch.allclose(candidates.plan_scores(rewards, entropies, 1.0, 0.0), torch.tensor([3.0, 1.0]))
+    assert int(candidates.select_plan(torch.tensor([1.0, 3.0, 3.0]))) == 1
+
+
+@pytest.mark.parametrize("discrete", [4, 0])
+def test_candidate_entropies_equal_the_prior_entropy_recomputed_independently(discrete):
+    rssm, reward, actor = tiny_model(discrete=discrete)
+    with torch.no_grad():
+        start = rssm.initial(1)
+    H, N = 4, 8
+    result = candidates.CandidateRollout(N, H)(rssm, reward, actor, start)
+    stoch_size = rssm.stoch_flat
+    with torch.no_grad():
+        state = {k: v.expand(N, *v.shape[1:]) for k, v in start.items()}
+        for h in range(H):
+            prior = rssm.img_step(state, result.actions[h].clone())   # deterministic given state and action
+            if discrete:
+                probs = D.unimix_probs(prior["logits"], 0.01)
+                expected = -(probs * probs.log()).sum((-2, -1))
+            else:
+                expected = (0.5 + 0.5 * math.log(2 * math.pi) + prior["std"].log()).sum(-1)
+            assert torch.allclose(result.entropies[h], expected, atol=1e-4)
+            feat = result.feats[h]
+            assert torch.allclose(feat[:, stoch_size:], prior["deter"], atol=1e-5)
+            assert torch.allclose(result.rewards[h], reward(feat).mode().squeeze(-1), atol=1e-5)
+            stoch = feat[:, :stoch_size]
+            state = {"deter": feat[:, stoch_size:],
+                     "stoch": stoch.reshape(N, rssm.stoch, discrete) if discrete else stoch}
+
+
+def test_rollout_reuses_its_buffers_and_draws_nothing_to_allocate():
+    rssm, reward, actor = tiny_model()
+    with torch.no_grad():
+        start = rssm.initial(1)
+    rollout = candidates.CandidateRollout(8, 3)
+    torch.manual_seed(5)
+    first = rollout(rssm, reward, actor, start)
+    pointer = first.actions.data_ptr()
+    first_actions = first.actions.clone()
+    torch.manual_seed(5)
+    second = rollout(rssm, reward, actor, start)
+    assert second.actions.data_ptr() == pointer
+    assert torch.equal(second.actions, first_actions)      # allocation probe did not consume RNG
+    fresh = candidates.CandidateRollout(8, 3)
+    torch.manual_seed(5)
+    assert torch.equal(fresh(rssm, reward, actor, start).actions, first_actions)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_cuda_graph_matches_its_own_scores_and_falls_back(monkeypatch):
+    rssm, reward, actor = (m.cuda() for m in tiny_model())
+    with torch.no_grad():
+        start = rssm.initial(1)
+    rollout = candidates.CandidateRollout(32, 4)
+    result = rollout(rssm, reward, actor, start)
+    assert rollout.graphed
+    scores = candidates.plan_scores(result.rewards, result.entropies)
+    assert torch.allclose(result.scores, scores, atol=1e-4)
+    assert int(result.best) == int(scores.argmax())
+    again = rollout(rssm, reward, actor, start)
+    assert again.actions.data_ptr() == result.actions.data_ptr()
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("no graphs today")
+
+    monkeypatch.setattr(torch.cuda, "graph", broken)
+    fallback = candidates.CandidateRollout(32, 4)
+    with pytest.warns(UserWarning, match="CUDA graph capture failed"):
+        out = fallback(rssm, reward, actor, start)
+    assert not fallback.graphed and fallback.graph_failed
+    assert int(out.best) == int(candidates.plan_scores(out.rewards, out.entropies).argmax())
+
+
+# --------------------------------------------------------------------------- meta-head pieces
+
+
+def test_p_squared_squash_and_replan_draw():
+    probs = [meta.replan_probability(i, 5) for i in range(5)]
+    assert probs == pytest.approx([0.0, 0.0625, 0.25, 0.5625, 1.0])
+    assert meta.replan_draw(0.25, 0.2) and not meta.replan_draw(0.25, 0.3)
+    assert not meta.replan_draw(meta.replan_probability(0, 5), 0.0)          # p = 0 never replans
+    assert meta.replan_draw(meta.replan_probability(4, 5), 0.9999)           # p = 1 always does
+    assert meta.replan_draw(meta.replan_probability(2, 5), 0.2499) and not meta.replan_draw(0.25, 0.25)
+    assert torch.allclose(meta.meta_values(5), torch.tensor([0.0, 0.25, 0.5, 0.75, 1.0]))
+    tensor_probs = meta.replan_probability(torch.arange(5), 5)
+    assert torch.allclose(tensor_probs, torch.tensor([0.0, 0.0625, 0.25, 0.5625, 1.0]))
+
+
+@pytest.mark.parametrize("obs_dim", [40, 11273])
+def test_initial_meta_policy_favours_intermediate_values(obs_dim):
+    torch.manual_seed(0)
+    head = meta.MetaHead(obs_dim, quant=5, num_cells=256, lr=3e-3)
+    obs = torch.randn(64, obs_dim)
+    with torch.no_grad():
+        probs = head.actor(obs).probs
+    middle, ends = probs[:, 1:4], probs[:, [0, 4]]
+    assert (middle.min(1).values > ends.max(1).values).all()   # for every observation
+    assert float(middle.sum(1).mean()) > 0.75
+    linear = head.actor.net[0]
+    assert math.isclose(float(linear.weight.detach().std()), math.sqrt(2.0 / obs_dim), rel_tol=0.05)  # He init
+
+
+def test_meta_reward_on_a_hand_computed_sequence_with_an_episode_end():
+    reward = np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])
+    entropy = np.array([10.0, 20.0, 30.0, 40.0, 50.0, 60.0])
+    done = np.array([0, 0, 1, 0, 0, 0])
+    # L = 2, factor L/2 = 1, signal r + H = [11, 22, 33, 44, 55, 66]:
+    #   t=0: 11+22+33 (t..t+2, the episode's last step included) = 66
+    #   t=1: 22+33 (cut after the episode end at t=2) = 55
+    #   t=2: 33 (the episode's last step alone) = 33
+    #   t=3: 44+55+66 = 165
+    #   t=4, t=5: t+2 not recorded yet -> not ready
+    values, ready = meta.meta_rewards(reward, entropy, done, seq_length=2)
+    assert ready.tolist() == [True, True, True, True, False, False]
+    assert values[:4].tolist() == [66.0, 55.0, 33.0, 165.0]
+    # multipliers: 2 r + 0.5 H = [7, 14, 21, 28, 35, 42]
+    values, _ = meta.meta_rewards(reward, entropy, done, 2, rew_multiplier=2.0, ent_multiplier=0.5)
+    assert values[:4].tolist() == [42.0, 35.0, 21.0, 105.0]
+    # L = 4: factor 2 and a longer window: t=0..2 are cut at the episode end; t=3 needs t=7.
+    values, ready = meta.meta_rewards(reward, entropy, done, seq_length=4)
+    assert ready.tolist() == [True, True, True, False, False, False]
+    assert values[:3].tolist() == [132.0, 110.0, 66.0]
+    # the buffer computes the same numbers incrementally, as steps arrive
+    buffer = meta.MetaBuffer(16, obs_dim=3, seq_length=2, rew_multiplier=1.0, ent_multiplier=1.0)
+    for t in range(6):
+        buffer.add(torch.zeros(3), 0, 0.0, False, entropy[t], reward[t], bool(done[t]))
+        if t == 2:
+            assert buffer.ready_until == 3      # the episode end completes t = 0, 1, 2 at once
+    assert buffer.ready_until == 4 and buffer.num_ready == 4
+    assert buffer.meta_reward[:4].tolist() == [66.0, 55.0, 33.0, 165.0]
+    assert np.isnan(buffer.meta_reward[4:6]).all()
+    buffer.end_episode()                        # a restart without done cuts at the newest step
+    assert buffer.ready_until == 6 and buffer.meta_reward[4:6].tolist() == [55.0 + 66.0, 66.0]
+
+
+def test_meta_buffer_is_a_fifo():
+    buffer = meta.MetaBuffer(5, obs_dim=2, seq_length=1, rew_multiplier=1.0, ent_multiplier=0.0)
+    for t in range(8):
+        buffer.add(torch.full((2,), float(t)), t % 5, 0.0, True, 0.0, float(t), False)
+    assert len(buffer) == 5 and buffer.oldest == 3 and buffer.total == 8
+    start, stop = buffer.newest_ready(0)
+    rows = buffer.rows(start, stop)
+    assert buffer.obs[torch.as_tensor(rows), 0].tolist() == [3.0, 4.0, 5.0, 6.0]   # 7 still waits for t+1
+    assert buffer.meta_reward[rows].tolist() == [0.5 * (3 + 4), 0.5 * (4 + 5), 0.5 * (5 + 6), 0.5 * (6 + 7)]
+
+
+# --------------------------------------------------------------------------- the plan state machine
+
+
+def test_forced_replan_at_the_end_of_a_plan_and_on_episode_start():
+    model = tiny_model()
+    p = planner.Planner(SMALL, model[0].feat_dim, E, A)
+    set_meta_bias(p, 0)                           # p = 0: the meta-head never asks for a replan
+    calls = count_rollouts(p)
+    drive = Driver(p, model, episode_length=10)
+    H = SMALL["plan_max_horizon"]
+    drive.step()                                  # episode start: forced
+    assert len(calls) == 1
+    for _ in range(H - 1):
+        drive.step()
+    assert len(calls) == 1                        # the plan runs to its end
+    drive.step()                                  # used up: forced
+    assert len(calls) == 2
+    for _ in range(10 - H - 1):                   # rest of the episode: plan 2 ends at step 8, forced again
+        drive.step()
+    assert len(calls) == 3
+    metrics = p.episode_metrics()
+    assert metrics["plan_replans"] == 3 and metrics["plan_forced_replans"] == 3
+    assert metrics["plan_length_max"] == H and metrics["plan_replan_prob_max"] == 0.0
+    assert metrics["plan_length_mean"] == pytest.approx((4 + 4 + 2) / 3)
+    drive.step()                                  # the next episode's first step: forced
+    assert len(calls) == 4
+    assert p.episode_metrics() == {}              # consumed
+
+
+def test_episode_start_forces_a_replan_mid_plan():
+    model = tiny_model()
+    p = planner.Planner(SMALL, model[0].feat_dim, E, A)
+    set_meta_bias(p, 0)
+    calls = count_rollouts(p)
+    drive = Driver(p, model, episode_length=2)    # episodes shorter than the plan
+    for _ in range(6):
+        drive.step()
+    assert len(calls) == 3
+
+
+def test_meta_head_p_one_replans_every_step_and_mpc_mode_does_too():
+    model = tiny_model()
+    p = planner.Planner(SMALL, model[0].feat_dim, E, A)
+    set_meta_bias(p, 4)
+    calls = count_rollouts(p)
+    drive = Driver(p, model)
+    for _ in range(5):
+        drive.step()
+    assert len(calls) == 5
+    mpc = planner.Planner(dict(SMALL, plan_mpc=True), model[0].feat_dim, E, A)
+    assert mpc.head is None and mpc.buffer is None
+    calls = count_rollouts(mpc)
+    drive = Driver(mpc, model)
+    for _ in range(5):
+        drive.step(train_step=0)
+    assert len(calls) == 5 and mpc.maybe_train(10**6) == {}
+
+
+def test_plan_actions_are_executed_in_order():
+    model = tiny_model()
+    p = planner.Planner(SMALL, model[0].feat_dim, E, A)
+    set_meta_bias(p, 0)
+    drive = Driver(p, model, episode_length=20)
+    first, _ = drive.step()
+    plan = p.plan_actions.clone()
+    executed = [first] + [drive.step()[0] for _ in range(SMALL["plan_max_horizon"] - 1)]
+    assert torch.equal(torch.cat(executed), plan)
+    nxt, _ = drive.step()                         # a new plan
+    assert torch.equal(nxt[0], p.plan_actions[0])
+
+
+def test_act_and_record_must_alternate():
+    model = tiny_model()
+    p = planner.Planner(SMALL, model[0].feat_dim, E, A)
+    with pytest.raises(RuntimeError, match="record"):
+        p.record(0.0, False)
+    drive = Driver(p, model)
+    drive.step()
+    rssm, reward, actor = model
+    post, prior = observe(rssm, drive.state, drive.prev, torch.zeros(1, E), False)
+    p.act(rssm, reward, actor, post=post, prior=prior, embed=torch.zeros(1, E), step_in_episode=1, time_limit=10,
+          is_first=False)
+    with pytest.raises(RuntimeError, match="twice"):
+        p.act(rssm, reward, actor, post=post, prior=prior, embed=torch.zeros(1, E), step_in_episode=1,
+              time_limit=10, is_first=False)
+
+
+def test_meta_observation_layout():
+    embed, feat, greedy, final = torch.ones(1, 3), torch.full((1, 4), 2.0), torch.full((1, 2), -1.0), torch.full((1, 4), 5.0)
+    obs = meta.meta_observation(embed, feat, 0.25, greedy, 0.5, True, final)
+    assert obs.shape == (1, meta.observation_dim(3, 4, 2))
+    assert obs[0].tolist() == [1.0] * 3 + [2.0] * 4 + [0.25] + [-1.0] * 2 + [0.5, 1.0] + [5.0] * 4
+
+
+def test_config_defaults_and_validation():
+    cfg = planner.resolve_config({})
+    assert cfg == planner.PLANNER_DEFAULTS
+    assert "num_meta_action_lwr" not in cfg
+    assert planner.resolve_config({"plan_choices": 64.0, "lr": 1, "unrelated": "x"})["plan_choices"] == 64
+    with pytest.raises(ValueError, match="plan_choices"):
+        planner.resolve_config({"plan_choices": 0})
+    with pytest.raises(ValueError, match="plan_mpc"):
+        planner.resolve_config({"plan_mpc": "yes"})
+    with pytest.raises(ValueError, match="buffer_size"):
+        planner.resolve_config({"buffer_size": 100, "buffer_minimum": 512})
+
+
+# --------------------------------------------------------------------------- training and state
+
+
+def test_meta_head_trains_on_schedule_and_logs():
+    model = tiny_model()
+    p = planner.Planner(SMALL, model[0].feat_dim, E, A)
+    drive = Driver(p, model, episode_length=10)
+    updates_at = []
+    for step in range(1, 41):
+        _, metrics = drive.step(train_step=step)
+        if metrics:
+            updates_at.append(step)
+            assert math.isfinite(metrics["meta_policy_loss"]) and math.isfinite(metrics["meta_value_loss"])
+    # buffer_minimum 8 with seq_length 2: 8 ready at step 10 (episode end), then every 4 steps
+    assert updates_at[0] == 10 and all(b - a == 4 for a, b in zip(updates_at, updates_at[1:]))
+    logs = p.log_metrics()
+    for key in ("plan_latency_median", "plan_ppo_seconds", "meta_policy_loss", "meta_value_loss", "meta_entropy",
+                "plan_chosen_score", "plan_candidate_score", "plan_chosen_entropy", "plan_candidate_entropy"):
+        assert key in logs and math.isfinite(logs[key]), key
+    assert logs["plan_chosen_score"] >= logs["plan_candidate_score"]
+    assert p.log_metrics().get("plan_calls") is None   # reset after reading
+
+
+def test_state_dict_round_trip_gives_the_same_next_actions():
+    model = tiny_model()
+    p = planner.Planner(SMALL, model[0].feat_dim, E, A)
+    drive = Driver(p, model, episode_length=7)
+    for step in range(1, 16):
+        drive.step(train_step=step)
+    assert p.updates > 0 and p.plan_active
+    buffer = io.BytesIO()
+    torch.save(p.state_dict(), buffer)
+    buffer.seek(0)
+    torch.manual_seed(123)                                   # a differently initialised planner
+    q = planner.Planner(SMALL, model[0].feat_dim, E, A)
+    q.load_state_dict(torch.load(buffer, weights_only=False))
+    assert q.buffer.total == p.buffer.total and q.plan_pos == p.plan_pos
+    for name, value in p.head.state_dict().items():
+        assert torch.equal(value, q.head.state_dict()[name]), name
+    twin = Driver(q, model, episode_length=7)
+    twin.state, twin.prev, twin.t = drive.state, drive.prev, drive.t
+    twin.gen.set_state(drive.gen.get_state())
+    for step in range(16, 30):
+        torch.manual_seed(step)
+        a, ma = drive.step(train_step=step)
+        torch.manual_seed(step)
+        b, mb = twin.step(train_step=step)
+        assert torch.equal(a, b), step
+        assert ma.keys() == mb.keys()
+    with pytest.raises(ValueError, match="checkpoint"):
+        planner.Planner(SMALL, model[0].feat_dim, E + 1, A).load_state_dict(p.state_dict())

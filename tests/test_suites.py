@@ -1,0 +1,64 @@
+"""Every suite through the factory yields the observation dict the agent expects, and the tiny
+agent trains, logs and resumes on Crafter and on the maze."""
+
+import json
+import pathlib
+
+import numpy as np
+import pytest
+
+import dreamer
+import envs
+import networks
+import tools
+
+
+def factory_env(blocks, *argv):
+    config = tools.load_config(blocks, list(argv))
+    schedule = dreamer.Schedule.from_config(config)
+    return config, envs.make_env(config.task, dreamer.env_config(config, schedule), seed=0)
+
+
+@pytest.mark.parametrize("blocks, keys, discrete", [
+    (["dmc_vision", "tiny"], {"image"}, False),
+    (["crafter", "tiny"], {"image"}, True),
+    (["maze", "tiny"], {"image", "map"}, False),
+])
+def test_factory_observations_fit_the_agent(blocks, keys, discrete):
+    config, env = factory_env(blocks)
+    obs, _ = env.reset(seed=0)
+    assert set(obs) == keys
+    for key in keys:
+        assert obs[key].shape == (64, 64, 3) and obs[key].dtype == np.uint8
+        assert env.observation_space[key].shape == (64, 64, 3)
+    assert bool(getattr(env.action_space, "discrete", False)) == discrete
+    cnn, mlp = networks.select_keys({k: v.shape for k, v in env.observation_space.spaces.items()},
+                                    config.encoder.cnn_keys, config.encoder.mlp_keys)
+    assert set(cnn) == keys and not mlp  # the block's regexes select every image
+    action = np.eye(env.action_space.shape[0], dtype=np.float32)[0] if discrete else env.action_space.sample()
+    obs, reward, terminated, truncated, _ = env.step(action)
+    assert set(obs) == keys and np.isfinite(reward)
+    env.close()
+
+
+def test_unknown_suite_tasks():
+    with pytest.raises(envs.UnknownTaskError, match="crafter_reward"):
+        factory_env(["crafter", "tiny"], "--task", "crafter_rewrd")
+    with pytest.raises(envs.UnknownTaskError, match="maze"):
+        factory_env(["maze", "tiny"], "--task", "maze_big")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("block, logged", [("crafter", "log_achievement_collect_wood"), ("maze", "boxes_found")])
+def test_tiny_training_logs_and_resumes(tmp_path, block, logged):
+    argv = ["--logdir", str(tmp_path), "--time_limit", "60", "--prefill", "60", "--log_every", "40",
+            "--checkpoint_every", "1000", "--device", "cpu"]
+    dreamer.train(tools.load_config([block, "tiny"], [*argv, "--steps", "120"]))
+    first = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert any(logged in m for m in first) and any("model_loss" in m for m in first)
+    episodes = len(list((tmp_path / "train_eps").glob("*.npz")))
+    assert episodes == 2
+    counters = dreamer.train(tools.load_config([block, "tiny"], [*argv, "--steps", "200"]))
+    assert counters["step"] == 200 and counters["episodes"] >= 3
+    metrics = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert metrics[: len(first)] == first and metrics[-1]["step"] > first[-1]["step"]
