@@ -63,7 +63,9 @@ defaults:
   dyn_mean_act: none         # Gaussian latents: activation on the mean (none, tanh5)
   dyn_std_act: sigmoid2      # Gaussian latents: std activation (softplus, sigmoid, sigmoid2)
   dyn_min_std: 0.1           # Gaussian latents: floor on the std
-  grad_heads: [decoder, reward, cont]  # heads whose loss trains the representation
+  grad_heads: [decoder, reward, cont]  # heads whose loss trains the representation. The paper's
+                             # listing adds `entropy`; left out so the world-model loss stays DreamerV3's
+                             # (the entropy head still trains, on a detached h_t)
   units: 512                 # hidden units of the reward/continue/actor/critic MLPs
   act: SiLU                  # activation of every network (a torch.nn name)
   norm: True                 # layer norm in every hidden layer
@@ -71,6 +73,7 @@ defaults:
   decoder: {mlp_keys: '$^', cnn_keys: image, act: SiLU, norm: True, cnn_depth: 32, kernel_size: 4, minres: 4, mlp_layers: 5, mlp_units: 1024, cnn_sigmoid: False, image_dist: mse, vector_dist: symlog_mse, outscale: 1.0}
   reward_head: {layers: 2, dist: symlog_disc, loss_scale: 1.0, outscale: 1.0}
   cont_head: {layers: 2, loss_scale: 1.0, outscale: 1.0}
+  entropy_head: {layers: 2, loss_scale: 1.0, outscale: 1.0}  # predicts KL(q || p) of a step from h_t (models.py)
   dyn_scale: 0.5             # KL balancing: weight of KL(sg(post) || prior), trains the prior
   rep_scale: 0.1             # KL balancing: weight of KL(post || sg(prior)), trains the encoder
   kl_free: 1.0               # free bits: each KL term is clipped below at this many nats
@@ -132,6 +135,7 @@ crafter:
   critic: {layers: 5}        # the paper's listing says `value:`, a key dreamerv3-torch never reads
   reward_head: {layers: 5}
   cont_head: {layers: 5}
+  entropy_head: {layers: 5}
   imag_gradient: reinforce
 
 maze:
@@ -166,6 +170,7 @@ tiny:
   critic: {layers: 1}
   reward_head: {layers: 1}
   cont_head: {layers: 1}
+  entropy_head: {layers: 1}
   batch_size: 4
   batch_length: 16
   train_ratio: 32

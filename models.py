@@ -102,18 +102,25 @@ class WorldModel(nn.Module):
             self.encoder.out_dim, config.dyn_rec_depth, config.act, config.norm, config.unimix_ratio,
             config.initial, config.dyn_mean_act, config.dyn_std_act, config.dyn_min_std)
         feat = self.rssm.feat_dim
-        unknown = set(config.grad_heads) - {"decoder", "reward", "cont"}
+        unknown = set(config.grad_heads) - {"decoder", "reward", "cont", "entropy"}
         if unknown:
-            raise ValueError(f"grad_heads names unknown heads {sorted(unknown)}; valid: decoder, reward, cont")
+            raise ValueError(f"grad_heads names unknown heads {sorted(unknown)}; valid: decoder, reward, cont, entropy")
         self.heads = nn.ModuleDict({
             "decoder": networks.MultiDecoder(feat, obs_shapes, config.decoder),
             "reward": networks.TwoHotHead(feat, config.reward_head.layers, config.units, config.act, config.norm,
                                           config.reward_head.outscale),
             "cont": networks.BernoulliHead(feat, config.cont_head.layers, config.units, config.act, config.norm,
                                            config.cont_head.outscale),
+            # Predicts, from h_t alone, the information the step's observation will bring:
+            # KL(q(z_t | h_t, x_t) || p(z_t | h_t)) in nats. The planner can score it instead of
+            # H(p(z_t | h_t)) (plan_entropy_source: head). Only h_t is its input because only h_t
+            # exists at planning time.
+            "entropy": networks.TwoHotHead(config.dyn_deter, config.entropy_head.layers, config.units, config.act,
+                                           config.norm, config.entropy_head.outscale),
         })
         self.grad_heads = tuple(config.grad_heads)
-        self.loss_scales = {"reward": config.reward_head.loss_scale, "cont": config.cont_head.loss_scale}
+        self.loss_scales = {"reward": config.reward_head.loss_scale, "cont": config.cont_head.loss_scale,
+                            "entropy": config.entropy_head.loss_scale}
         self._kl = (config.kl_free, config.dyn_scale, config.rep_scale)
         self.optimizer = torch.optim.AdamW(self.parameters(), lr=config.model_lr, eps=config.opt_eps,
                                            weight_decay=config.weight_decay)
@@ -140,6 +147,9 @@ class WorldModel(nn.Module):
             if name == "decoder":
                 for key, dist in head(head_feat).items():
                     losses[key] = -dist.log_prob(data[key])
+            elif name == "entropy":
+                deter = post["deter"] if name in self.grad_heads else post["deter"].detach()
+                losses[name] = -head(deter).log_prob(rep_kl.detach().unsqueeze(-1)) * self.loss_scales[name]
             else:
                 target = data["reward"].unsqueeze(-1) if name == "reward" else data["cont"].unsqueeze(-1)
                 losses[name] = -head(head_feat).log_prob(target) * self.loss_scales[name]

@@ -96,3 +96,19 @@ def test_encoder_decoder_shapes_and_key_regex():
 def test_critic_starts_at_zero_with_outscale_zero():
     head = networks.TwoHotHead(6, 2, 8, "SiLU", True, outscale=0.0)
     assert torch.allclose(head(torch.randn(4, 6)).mean(), torch.zeros(4, 1), atol=1e-6)
+
+
+def test_entropy_head_trains_on_kl_without_touching_the_representation():
+    import models
+
+    cfg = tools.load_config(["tiny"], ["--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^",
+                                       "--decoder.mlp_keys", ".*", "--decoder.cnn_keys", "$^"])
+    torch.manual_seed(0)
+    wm = models.WorldModel({"position": (2,)}, 1, cfg)
+    data = wm.preprocess({"position": torch.randn(2, 5, 2), "action": torch.randn(2, 5, 1),
+                          "reward": torch.randn(2, 5), "is_first": torch.zeros(2, 5), "is_terminal": torch.zeros(2, 5)})
+    _, _, metrics = wm.loss(data)
+    assert "entropy_loss" in metrics
+    metrics["entropy_loss"].backward()
+    assert all(p.grad is None for p in wm.encoder.parameters())          # detached h_t: no representation gradient
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in wm.heads["entropy"].parameters())
