@@ -106,10 +106,39 @@ defaults:
   expl_behavior: greedy      # greedy (the task actor) or random
   expl_until: 0              # [frames] use expl_behavior until then, the task actor after; 0 = always
 
+  # --- the entropy-seeking planner (planner/; the paper's plan_behavior keys)
+  use_plan: True             # wrap the training policy with the planner; False = base Dreamer
+  eval_plan: False           # evaluation episodes plan too (with the training meta-head's weights)
+  plan_max_horizon: 16       # H: imagined steps per candidate = the plan's length in actions
+  plan_choices: 256          # N: candidates per planning call, imagined in one batched forward per step
+  plan_reward_weight: 1.0    # lambda_r in the plan score sum(lambda_r * r_hat + lambda_H * H)
+  plan_entropy_weight: 1.0   # lambda_H
+  plan_entropy_source: prior # H of a candidate step: prior (H(p(z|h))) or head (the entropy head's KL prediction)
+  plan_mpc: False            # replan at every step (MPC style): no meta-head, no PPO
+  plan_cuda_graph: True      # on CUDA, capture the planning call as a CUDA graph (falls back to eager)
+  meta_action_quant: 5       # meta-head categorical over p in linspace(0, 1, 5); replan iff u < p^2
+  seq_length: 8              # L: meta reward = L/2 * sum_{t..t+L} (rew_multiplier * r + ent_multiplier * H)
+  rew_multiplier: 1.0        # weight of the env reward in the meta reward
+  ent_multiplier: 1.0        # weight of the prior entropy in the meta reward
+  num_cells: 256             # hidden units of the meta actor and critic (separate 2-layer MLPs)
+  lr: 0.003                  # Adam learning rate of the meta-head
+  buffer_size: 32768         # meta-transition FIFO capacity
+  buffer_minimum: 512        # no PPO update before this many transitions have a meta reward
+  plan_train_every: 32       # [steps] one PPO update every this many policy steps
+  plan_update_size: 32       # transitions per PPO update: the newest with a meta reward (0 = all stored)
+  num_epochs: 30             # PPO epochs per update
+  sub_batch_size: 64         # PPO minibatch size
+  clip_epsilon: 0.2
+  gamma: 0.99                # GAE discount
+  lmbda: 0.95                # GAE lambda
+  entropy_eps: 0.1           # meta policy entropy bonus
+  # The listing's num_meta_action_lwr ("used in CategoricalSpec") has no meaning given in the paper: left out.
+
 dmc_vision:
   steps: 1e6
   action_repeat: 2
   train_ratio: 512
+  seq_length: 2              # the paper's L for short-horizon control
   encoder: {mlp_keys: '$^', cnn_keys: image}
   decoder: {mlp_keys: '$^', cnn_keys: image}
 
@@ -137,6 +166,9 @@ crafter:
   cont_head: {layers: 5}
   entropy_head: {layers: 5}
   imag_gradient: reinforce
+  seq_length: 32             # the paper's L for long-horizon Crafter
+  rew_multiplier: 0.0        # Crafter's meta reward is entropy-only
+  ent_multiplier: 1.0
 
 maze:
   task: maze
@@ -145,6 +177,17 @@ maze:
   time_limit: 4096           # [frames]
   encoder: {mlp_keys: '$^', cnn_keys: 'image|map'}
   decoder: {mlp_keys: '$^', cnn_keys: 'image|map'}
+  seq_length: 8              # the paper's L for navigation
+
+# Baselines and ablations; combine with a suite block, e.g. --configs dmc_vision plan_mpc.
+no_plan: {use_plan: False}                               # base Dreamer
+plan_mpc: {plan_mpc: True}                               # replan at every step (the paper's "MPC style")
+meta_entropy: {rew_multiplier: 0.0, ent_multiplier: 1.0} # meta reward from entropy only
+meta_reward: {rew_multiplier: 1.0, ent_multiplier: 0.0}  # meta reward from the env reward only
+meta_mix: {rew_multiplier: 0.5, ent_multiplier: 0.5}     # 50/50
+score_reward: {plan_entropy_weight: 0.0}                 # plans scored by predicted reward only
+score_entropy: {plan_reward_weight: 0.0}                 # plans scored by prior entropy only
+score_entropy_head: {plan_entropy_source: head}          # plans scored by the entropy head's prediction
 
 # A model small enough that a 1,000-step run takes about a minute on 2 CPU cores: for tests and
 # smoke runs, not for results.
@@ -177,3 +220,10 @@ tiny:
   pretrain: 2
   imag_horizon: 5
   dataset_size: 100000
+  plan_choices: 16
+  plan_max_horizon: 4
+  buffer_minimum: 32
+  plan_train_every: 16
+  num_epochs: 2
+  sub_batch_size: 16
+  num_cells: 16

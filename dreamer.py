@@ -26,6 +26,7 @@ from torch import nn
 
 import exploration
 import models
+import planner as planner_lib
 import replay as replay_lib
 import tools
 
@@ -106,13 +107,31 @@ class Dreamer(nn.Module):
         self._amp = lambda: models.autocast(device, config.precision)
         self._wm_loss = maybe_compile(self.world_model.loss, config.compile, "the world-model loss")
         self._ac_loss = maybe_compile(self.behavior.loss, config.compile, "the actor-critic loss")
+        if config.plan_entropy_source not in ("prior", "head"):
+            raise tools.ConfigError(f"plan_entropy_source must be prior or head, got '{config.plan_entropy_source}'")
+        self._entropy_fn = self._head_entropy if config.plan_entropy_source == "head" else None
+        make_planner = lambda: planner_lib.Planner(config, self.world_model.rssm.feat_dim,
+                                                   self.world_model.encoder.out_dim, self.action_dim, device)
+        self.planner = make_planner() if config.use_plan else None
+        self.eval_planner = make_planner() if config.use_plan and config.eval_plan else None
+
+    def _head_entropy(self, prior) -> torch.Tensor:
+        """The entropy head's predicted information gain of a prior state ``[N]`` -> ``[N]``."""
+        return self.world_model.heads["entropy"](prior["deter"]).mode().reshape(-1)
+
+    def plan(self, planner, post, prior, embed, step_in_episode: int, time_limit: int) -> torch.Tensor:
+        """The planner's action for this step (it keeps its plan or replans) -> ``[1, A]``."""
+        wm = self.world_model
+        return planner.act(wm.rssm, wm.heads["reward"], self.behavior.actor, post=post, prior=prior, embed=embed,
+                           step_in_episode=step_in_episode, time_limit=time_limit, is_first=step_in_episode == 0,
+                           entropy_fn=self._entropy_fn)
 
     def to_tensors(self, arrays: Mapping[str, np.ndarray]) -> dict[str, torch.Tensor]:
         return {k: torch.as_tensor(np.asarray(v), device=self.device) for k, v in arrays.items()}
 
     @torch.no_grad()
     def observe(self, obs: Mapping[str, np.ndarray], state, is_first: bool):
-        """Filter one real observation -> ``(posterior state [1], embed [1, E])``.
+        """Filter one real observation -> ``(posterior [1], prior [1], embed [1, E])``.
 
         ``state`` is ``(posterior, executed action [1, A])`` from the last step, or None.
         """
@@ -125,10 +144,10 @@ class Dreamer(nn.Module):
         else:
             latent, prev_action = state
         first = torch.full((1,), float(is_first or state is None), device=self.device)
-        post, _ = self.world_model.rssm.obs_step(latent, prev_action, embed, first)
+        post, prior = self.world_model.rssm.obs_step(latent, prev_action, embed, first)
         if self._eval_state_mean and not self.training:
             post = dict(post, stoch=self.world_model.rssm.get_dist(post).mean())
-        return post, embed
+        return post, prior, embed
 
     @torch.no_grad()
     def act(self, post, mode: str) -> torch.Tensor:
@@ -146,6 +165,13 @@ class Dreamer(nn.Module):
         post, metrics = self.world_model.train_step(data, self._wm_loss, self._amp)
         metrics.update(self.behavior.train_step(self.world_model, post, self._ac_loss, self._amp))
         return metrics
+
+    def planner_state(self) -> dict[str, Any] | None:
+        return self.planner.state_dict() if self.planner is not None else None
+
+    def load_planner_state(self, state: Mapping[str, Any] | None) -> None:
+        if self.planner is not None and state is not None:
+            self.planner.load_state_dict(state)
 
     def optimizer_state(self) -> dict[str, Any]:
         return {"model": self.world_model.optimizer.state_dict(), "actor": self.behavior.actor_opt.state_dict(),
@@ -170,20 +196,33 @@ def stack_episode(steps: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     return {k: np.stack([s[k] for s in steps]) for k in steps[0]}
 
 
-def run_episodes(env, agent: Dreamer, episodes: int, seed: int) -> list[dict[str, float]]:
-    """Evaluation: the actor's mode, no exploration, no training -> one summary per episode."""
+def run_episodes(env, agent: Dreamer, episodes: int, seed: int, time_limit: int) -> list[dict[str, float]]:
+    """Evaluation: the actor's mode (or, with ``eval_plan``, the planner with the training meta-head's
+    weights on a planner of its own), no exploration, no training -> one summary per episode."""
     summaries = []
+    planner = agent.eval_planner
+    if planner is not None and planner.head is not None:  # plan_mpc has no meta-head
+        planner.head.load_state_dict(agent.planner.head.state_dict())
     agent.eval()
     for i in range(episodes):
         obs, _ = env.reset(seed=seed + i)
-        state, done, total, length, is_first = None, False, 0.0, 0, True
+        state, done, total, length = None, False, 0.0, 0
         while not done:
-            post, _ = agent.observe(obs, state, is_first)
-            action = agent.act(post, "greedy")
+            post, prior, embed = agent.observe(obs, state, is_first=length == 0)
+            if planner is not None:
+                action = agent.plan(planner, post, prior, embed, length, time_limit)
+            else:
+                action = agent.act(post, "greedy")
             obs, reward, terminated, truncated, _ = env.step(action[0].cpu().numpy())
-            state, is_first = (post, action), False
-            total, length, done = total + reward, length + 1, terminated or truncated
-        summaries.append({"eval_return": total, "eval_length": float(length)})
+            done = terminated or truncated
+            if planner is not None:
+                planner.record(reward, done)
+            state = (post, action)
+            total, length = total + reward, length + 1
+        summary = {"eval_return": total, "eval_length": float(length)}
+        if planner is not None:
+            summary.update({f"eval_{k}": v for k, v in planner.episode_metrics().items()})
+        summaries.append(summary)
     agent.train()
     return summaries
 
@@ -220,7 +259,7 @@ def write_checkpoint(path: pathlib.Path, agent: Dreamer, counters: Mapping[str, 
     env = getattr(env, "unwrapped", env)
     env_state = env.state_dict() if hasattr(env, "state_dict") else None
     tools.atomic_torch_save({"agent": agent.state_dict(), "optimizers": agent.optimizer_state(),
-                             "counters": dict(counters), "rng": tools.rng_state(),
+                             "planner": agent.planner_state(), "counters": dict(counters), "rng": tools.rng_state(),
                              "sample_rng": sample_rng.bit_generator.state, "env": env_state}, path)
 
 
@@ -235,6 +274,7 @@ def load_checkpoint(path: pathlib.Path, agent: Dreamer, counters: dict[str, Any]
                                 f"not fit this config (a changed model key?); use a new --logdir or the run's "
                                 f"config.yaml settings") from error
     agent.load_optimizer_state(checkpoint["optimizers"])
+    agent.load_planner_state(checkpoint.get("planner"))
     counters.update(checkpoint["counters"])
     tools.set_rng_state(checkpoint["rng"])
     sample_rng.bit_generator.state = checkpoint["sample_rng"]
@@ -305,13 +345,20 @@ def train(config) -> dict[str, Any]:
                 action = random_policy.act(torch.zeros(1, 1))
                 post = None
             else:
-                post, _ = agent.observe(obs, state, is_first=len(current) == 1)
-                explore = schedule.expl_until == 0 or counters["step"] < schedule.expl_until
-                action = agent.act(post, "explore" if explore else "sample")
+                post, prior, embed = agent.observe(obs, state, is_first=len(current) == 1)
+                if agent.planner is not None:
+                    # A resumed run restarts its episode; so does the planner's plan.
+                    action = agent.plan(agent.planner, post, prior, embed, len(current) - 1, schedule.time_limit)
+                else:
+                    explore = schedule.expl_until == 0 or counters["step"] < schedule.expl_until
+                    action = agent.act(post, "explore" if explore else "sample")
             action_np = action[0].cpu().numpy().astype(np.float32)
             obs, reward, terminated, truncated, info = train_env.step(action_np)
             done = terminated or truncated
             state = (post, action) if post is not None else None
+            if post is not None and agent.planner is not None:
+                agent.planner.record(reward, done)
+                accumulator.add(agent.planner.maybe_train(counters["step"] + 1))
             step = {**{k: np.asarray(v) for k, v in obs.items()}, "action": action_np, "reward": np.float32(reward),
                     "is_first": np.float32(0.0), "is_last": np.float32(done), "is_terminal": np.float32(terminated)}
             if len(current) == 1:
@@ -329,6 +376,8 @@ def train(config) -> dict[str, Any]:
                 scalars = {"episode_return": episode_return, "episode_length": float(len(current) - 1),
                            "episodes": float(counters["episodes"])}
                 scalars.update(info.get("episode_log", {}))
+                if agent.planner is not None and post is not None:
+                    scalars.update(agent.planner.episode_metrics())
                 logger.write(frames, scalars)
                 obs, _ = train_env.reset(seed=config.seed + counters["episodes"])
                 current, state, episode_return = [empty_step(obs, agent.action_dim)], None, 0.0
@@ -348,6 +397,8 @@ def train(config) -> dict[str, Any]:
             # ---- log, evaluate, checkpoint
             if counters["step"] - last_log >= schedule.log_every:
                 scalars = accumulator.means()
+                if agent.planner is not None:
+                    scalars.update(agent.planner.log_metrics())
                 scalars.update(fps=step_timer.rate(counters["step"]) * config.action_repeat,
                                updates_per_second=update_timer.rate(counters["updates"]),
                                updates=float(counters["updates"]), replay_steps=float(len(replay)))
@@ -355,7 +406,8 @@ def train(config) -> dict[str, Any]:
                 last_log = counters["step"]
             if counters["step"] - last_eval >= schedule.eval_every:
                 eval_env = eval_env or envs.make_env(config.task, env_config(config, schedule), seed=config.seed + 10**6)
-                summaries = run_episodes(eval_env, agent, config.eval_episode_num, seed=config.seed + 10**6 + counters["step"])
+                summaries = run_episodes(eval_env, agent, config.eval_episode_num,
+                                         seed=config.seed + 10**6 + counters["step"], time_limit=schedule.time_limit)
                 logger.write(frames, {k: float(np.mean([s[k] for s in summaries])) for k in summaries[0]})
                 last_eval = counters["step"]
             if counters["step"] - last_checkpoint >= schedule.checkpoint_every:

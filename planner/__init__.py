@@ -68,7 +68,8 @@ PLANNER_DEFAULTS: dict[str, Any] = {
     "buffer_size": 32768,        # FIFO capacity of the meta-transition buffer
     "buffer_minimum": 512,       # no PPO update before this many transitions have a meta reward
     "plan_train_every": 32,      # [steps] one PPO update every this many policy steps
-    "plan_update_size": 512,     # transitions per PPO update: the newest with a meta reward (0 = all in the buffer)
+    "plan_update_size": 32,      # transitions per PPO update: the newest with a meta reward (= plan_train_every:
+                                 # each transition trains in one update, on-policy; larger reuses; 0 = all stored)
     "num_epochs": 30,            # PPO epochs per update
     "sub_batch_size": 64,        # PPO minibatch size
     "clip_epsilon": 0.2,         # PPO ratio clip
@@ -173,7 +174,7 @@ class Planner:
         if self.mpc:
             self.head, self.buffer = None, None
         else:
-            self.head = MetaHead(self.obs_dim, self.quant, c["num_cells"], c["lr"]).to(self.device)
+            self.head = MetaHead(self.obs_dim, self.quant, c["num_cells"], c["lr"], self.device)
             self.buffer = MetaBuffer(c["buffer_size"], self.obs_dim, c["seq_length"], c["rew_multiplier"],
                                      c["ent_multiplier"], self.device)
         # the current plan
@@ -200,12 +201,13 @@ class Planner:
     @torch.no_grad()
     def act(self, rssm, reward_head: Callable, actor: Callable, *, post: Mapping[str, torch.Tensor],
             prior: Mapping[str, torch.Tensor] | None, embed: torch.Tensor, greedy_action: torch.Tensor | None = None,
-            step_in_episode: int, time_limit: int, is_first: bool) -> torch.Tensor:
+            step_in_episode: int, time_limit: int, is_first: bool, entropy_fn: Callable | None = None) -> torch.Tensor:
         """Keep or replace the plan, then return its next action ``[1, A]`` (a fresh tensor).
 
         ``post``/``prior``: the posterior and prior states ``[1]`` of this step (``rssm.obs_step``;
         ``prior`` may be None only with ``plan_mpc``); ``embed [1, E]``; ``greedy_action [1, A]``
-        (default: ``actor(feat).mode()``); ``step_in_episode`` (0 on the first step) and
+        (default: ``actor(feat).mode()``); ``entropy_fn(prior_state) -> [N]``: what candidates are
+        scored by instead of H(p(z|h)) (the world model's entropy head); ``step_in_episode`` (0 on the first step) and
         ``time_limit`` in policy steps; ``is_first``: the episode's first step. A replan happens
         on ``is_first``, when the plan is used up, every step with ``plan_mpc``, and otherwise when
         the meta-head's draw says so. Call :meth:`record` once before the next ``act``.
@@ -243,7 +245,7 @@ class Planner:
             if self.plan_active:
                 self._episode["lengths"].append(self.plan_pos)
             self._latency.start()
-            result = self.rollout(rssm, reward_head, actor, post)
+            result = self.rollout(rssm, reward_head, actor, post, entropy_fn)
             self._latency.stop()
             self.plan_actions.copy_(result.plan_actions)
             self.plan_final_feat.copy_(result.final_feat.reshape(1, -1))
@@ -363,8 +365,14 @@ class Planner:
 
     # ------------------------------------------------------------------ checkpoints
 
-    def state_dict(self) -> dict[str, Any]:
-        """Meta-head, its optimisers, its buffer, the current plan, counters and episode stats."""
+    def state_dict(self, full_buffer: bool = False) -> dict[str, Any]:
+        """Meta-head, its optimisers, its buffer, the current plan, counters and episode stats.
+
+        The buffer part holds the transitions later PPO updates can still read: the newest
+        max(plan_update_size, buffer_minimum) + seq_length + 1 (all stored ones when
+        plan_update_size is 0 or ``full_buffer``), so that a dmc_vision checkpoint carries ~25 MB
+        instead of up to 1.5 GB. Resuming from it trains exactly as the uninterrupted run would.
+        """
         state: dict[str, Any] = {
             "sizes": {"feat_dim": self.feat_dim, "embed_dim": self.embed_dim, "action_dim": self.action_dim,
                       "plan_max_horizon": self.horizon, "plan_mpc": self.mpc},
@@ -376,7 +384,10 @@ class Planner:
         if self.head is not None:
             state["meta_head"] = self.head.state_dict()
             state["meta_optimizers"] = self.head.optimizer_state()
-            state["buffer"] = self.buffer.state_dict()
+            c = self.cfg
+            keep = None if full_buffer or c["plan_update_size"] == 0 else (
+                max(c["plan_update_size"], c["buffer_minimum"]) + c["seq_length"] + 1)
+            state["buffer"] = self.buffer.state_dict(keep)
         return state
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -397,4 +408,4 @@ class Planner:
         if self.head is not None:
             self.head.load_state_dict(state["meta_head"])
             self.head.load_optimizer_state(state["meta_optimizers"])
-            pass
+            self.buffer.load_state_dict(state["buffer"])

@@ -12,8 +12,8 @@ latent), all N in one forward. It keeps, time-major ``[H, N, ...]``:
 
 Score (paper, Eq. plan_selection): sum over the H imagined steps of ``lambda_r * r_hat +
 lambda_H * H``. The paper's sum also has a t' = t term, the current real state; it is the same
-for every candidate and cannot change the argmax, so it is left out. The reward head and the
-entropies run once on all H * N states after the loop (one large matmul instead of H small ones).
+for every candidate and cannot change the argmax, so it is left out. The entropies are taken
+step by step; the reward head runs once on all H * N states after the loop.
 
 Engineering: everything runs under ``torch.inference_mode()``; outputs go into buffers
 preallocated on the first call and reused by every later call (a result's tensors are views
@@ -86,7 +86,6 @@ class CandidateRollout:
         self.cuda_graph = cuda_graph
         self._key = None            # what the buffers (and the graph) were built for
         self._buffers: dict[str, torch.Tensor] = {}
-        self._stats: dict[str, torch.Tensor] = {}
         self._graph = None
         self._static_start: dict[str, torch.Tensor] = {}
         self.graph_failed = False
@@ -94,7 +93,10 @@ class CandidateRollout:
 
     # ------------------------------------------------------------------ public
 
-    def __call__(self, rssm, reward_head: Callable, actor: Callable, start: State) -> RolloutResult:
+    def __call__(self, rssm, reward_head: Callable, actor: Callable, start: State,
+                 entropy_fn: Callable | None = None) -> RolloutResult:
+        """``entropy_fn(prior_state) -> [N]`` scores uncertainty; default H(p(z|h)) of the prior."""
+        self._entropy_fn = entropy_fn or (lambda state: rssm.get_dist(state).entropy())
         with torch.inference_mode():
             key = self._make_key(rssm, reward_head, actor, start)
             if key != self._key:
@@ -117,8 +119,15 @@ class CandidateRollout:
 
     @staticmethod
     def _make_key(rssm, reward_head, actor, start: State):
+        """What a graph depends on: the modules, where their weights live (a graph reads fixed
+        addresses; optimiser steps and load_state_dict write in place, ``.to()`` does not) and the
+        start state's layout."""
+        def where(module):
+            first = next(module.parameters(), None) if hasattr(module, "parameters") else None
+            return id(module), None if first is None else (first.data_ptr(), first.dtype)
+
         shapes = tuple((k, tuple(v.shape), v.dtype, str(v.device)) for k, v in sorted(start.items()))
-        return id(rssm), id(reward_head), id(actor), shapes
+        return where(rssm), where(reward_head), where(actor), shapes
 
     def _allocate(self, rssm, actor, start: State) -> None:
         """Preallocate the ``[H, N, ...]`` buffers; their shapes come from one probe step on a
@@ -131,7 +140,6 @@ class CandidateRollout:
             action = actor(feat).sample()
             state = rssm.img_step(dict(start), action)
             next_feat = rssm.get_feat(state)
-        stat_keys = [k for k in state if k not in ("stoch", "deter")]
         empty = lambda *shape, dtype=torch.float32: torch.zeros(*shape, device=device, dtype=dtype)
         self._buffers = {
             "actions": empty(H, N, action.shape[-1], dtype=action.dtype),
@@ -142,11 +150,15 @@ class CandidateRollout:
             "final_feat": empty(next_feat.shape[-1], dtype=next_feat.dtype),
             "summary": empty(len(SUMMARY_NAMES)),
         }
-        self._stats = {k: empty(H, N, *state[k].shape[1:], dtype=state[k].dtype) for k in stat_keys}
 
     def _run(self, rssm, reward_head: Callable, actor: Callable, start: State) -> None:
         """The whole call, writing only into the preallocated buffers (graph-capturable: no host
-        synchronisation, static shapes)."""
+        synchronisation, static shapes).
+
+        The prior entropy is taken step by step, while the step's logits are still in cache (on
+        CPU that is ~2x cheaper than one pass over all H * N priors at the end); the reward head
+        runs once on all H * N features (one large matmul instead of H small ones).
+        """
         b = self._buffers
         H, N = self.horizon, self.num_candidates
         state = {k: v.expand(N, *v.shape[1:]) for k, v in start.items()}
@@ -157,12 +169,8 @@ class CandidateRollout:
             feat = rssm.get_feat(state)
             b["actions"][h].copy_(action)
             b["feats"][h].copy_(feat)
-            for k, buffer in self._stats.items():
-                buffer[h].copy_(state[k])
-        flat = lambda x: x.reshape(H * N, *x.shape[2:])
-        b["rewards"].copy_(reward_head(flat(b["feats"])).mode().reshape(H, N))
-        prior = {k: flat(v) for k, v in self._stats.items()}
-        b["entropies"].copy_(rssm.get_dist(prior).entropy().reshape(H, N))
+            b["entropies"][h].copy_(self._entropy_fn(state).reshape(N))
+        b["rewards"].copy_(reward_head(b["feats"].reshape(H * N, -1)).mode().reshape(H, N))
         b["scores"].copy_(plan_scores(b["rewards"], b["entropies"], self.reward_weight, self.entropy_weight))
         best = select_plan(b["scores"])
         b["best"].copy_(best)

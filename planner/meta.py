@@ -18,8 +18,7 @@ Shapes: observations ``[B, D]``; buffer columns are indexed by transition.
 
 from __future__ import annotations
 
-import math
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
 import numpy as np
 import torch
@@ -148,15 +147,16 @@ class CategoricalPolicy(nn.Module):
 
 class MetaHead(nn.Module):
     """The meta-planner: separate actor and critic MLPs (``num_cells`` units, 2 hidden layers,
-    ReLU, He init), each with its own Adam (``lr``)."""
+    ReLU, He init) on ``device``, each with its own Adam (``lr``; the fused kernel on CPU and CUDA,
+    7x faster than the per-tensor loop on CPU for the ~3M-parameter input layer)."""
 
-    def __init__(self, obs_dim: int, quant: int, num_cells: int, lr: float):
+    def __init__(self, obs_dim: int, quant: int, num_cells: int, lr: float, device: torch.device | str = "cpu"):
         super().__init__()
         self.quant = quant
-        self.actor = CategoricalPolicy(obs_dim, quant, num_cells)
-        self.critic = ppo.ValueNet(obs_dim, num_cells)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=lr)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=lr)
+        self.actor = CategoricalPolicy(obs_dim, quant, num_cells).to(device)
+        self.critic = ppo.ValueNet(obs_dim, num_cells).to(device)
+        self.actor_opt = ppo.adam(self.actor.parameters(), lr)
+        self.critic_opt = ppo.adam(self.critic.parameters(), lr)
 
     def optimizer_state(self) -> dict[str, Any]:
         return {"actor": self.actor_opt.state_dict(), "critic": self.critic_opt.state_dict()}
@@ -202,15 +202,17 @@ class MetaBuffer:
         self.meta_reward = np.full(self.capacity, np.nan, np.float32)
         self.total = 0          # transitions ever added
         self.ready_until = 0    # global index: every transition below it has its meta reward
+        self.valid_from = 0     # global index of the oldest stored transition a checkpoint restored
 
     # ------------------------------------------------------------------ sizes
 
     def __len__(self) -> int:
-        return min(self.total, self.capacity)
+        return self.total - self.oldest
 
     @property
     def oldest(self) -> int:
-        return max(0, self.total - self.capacity)
+        """Global index of the oldest transition still stored."""
+        return max(0, self.total - self.capacity, self.valid_from)
 
     @property
     def num_ready(self) -> int:
@@ -269,15 +271,20 @@ class MetaBuffer:
 
     # ------------------------------------------------------------------ state
 
-    def state_dict(self) -> dict[str, Any]:
-        """The stored transitions in time order (only the filled part) and the counters."""
-        rows = self.rows(self.oldest, self.total)
+    def state_dict(self, keep: int | None = None) -> dict[str, Any]:
+        """The newest ``keep`` stored transitions (None: all stored) in time order, and the counters.
+
+        A full dmc_vision buffer is 32768 x 11273 floats (1.5 GB); a checkpoint only needs what
+        later updates can still read (see ``Planner.state_dict``).
+        """
+        first = self.oldest if keep is None else max(self.oldest, self.total - int(keep))
+        rows = self.rows(first, self.total)
         index = torch.as_tensor(rows, device=self.obs.device)
         return {"obs": self.obs[index].cpu(), "action": self.action[rows].copy(),
                 "log_prob": self.log_prob[rows].copy(), "implemented": self.implemented[rows].copy(),
                 "entropy": self.entropy[rows].copy(), "reward": self.reward[rows].copy(),
                 "done": self.done[rows].copy(), "meta_reward": self.meta_reward[rows].copy(),
-                "total": self.total, "ready_until": self.ready_until, "capacity": self.capacity}
+                "first": first, "total": self.total, "ready_until": self.ready_until, "capacity": self.capacity}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         if int(state["capacity"]) != self.capacity or state["obs"].shape[1:] != self.obs.shape[1:]:
@@ -285,6 +292,7 @@ class MetaBuffer:
                              f"{tuple(state['obs'].shape[1:])}; this planner has {self.capacity} and "
                              f"{tuple(self.obs.shape[1:])} (changed buffer_size or model sizes?)")
         self.total, self.ready_until = int(state["total"]), int(state["ready_until"])
+        self.valid_from = int(state["first"])
         rows = self.rows(self.oldest, self.total)
         index = torch.as_tensor(rows, device=self.obs.device)
         self.obs[index] = state["obs"].to(self.obs.device)

@@ -131,6 +131,13 @@ class ValueNet(nn.Module):
         return self.net(obs).squeeze(-1)
 
 
+def adam(parameters, lr: float, **kwargs) -> torch.optim.Adam:
+    """Adam with the fused kernel where the parameters' device has one (CPU, CUDA), else the default."""
+    parameters = list(parameters)
+    fused = all(p.device.type in ("cpu", "cuda") and p.dtype.is_floating_point for p in parameters)
+    return torch.optim.Adam(parameters, lr=lr, fused=fused or None, **kwargs)
+
+
 # --------------------------------------------------------------------------- update
 
 

@@ -66,10 +66,39 @@ def main(argv=None) -> None:
             seconds.append(time.perf_counter() - start)
     median = statistics.median(seconds)
     params = sum(p.numel() for p in agent.parameters())
+    flops = count_flops(agent, batch)
+    rate = matmul_rate(device)
     print(f"configs {' '.join(args.configs) or 'defaults'} on {device} ({torch.get_num_threads()} threads), "
           f"{params / 1e6:.1f}M parameters, batch {config.batch_size}x{config.batch_length}, compile {config.compile}")
     print(f"median {median:.3f} s/update ({1.0 / median:.2f} updates/s) over {len(seconds)} updates; "
           f"min {min(seconds):.3f} s, max {max(seconds):.3f} s")
+    print(f"{flops / 1e12:.2f} TFLOP per update; matmul rate here {rate / 1e9:.0f} GFLOP/s -> floor "
+          f"{flops / rate:.2f} s/update; measured/floor {median / (flops / rate):.2f}")
+
+
+def count_flops(agent, batch) -> float:
+    """Floating-point operations of one update (matmuls and convolutions, forward and backward)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    counter = FlopCounterMode(display=False)
+    with counter:
+        agent.update(batch)
+    return float(counter.get_total_flops())
+
+
+def matmul_rate(device: torch.device, size: int = 2048, repeats: int = 10) -> float:
+    """Best-case fp32 matrix-multiply FLOP/s on this device (the floor's denominator)."""
+    a = torch.randn(size, size, device=device)
+    b = torch.randn(size, size, device=device)
+    a @ b
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    start = time.perf_counter()
+    for _ in range(repeats):
+        a @ b
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    return 2 * size**3 * repeats / (time.perf_counter() - start)
 
 
 if __name__ == "__main__":

@@ -436,7 +436,7 @@ def test_state_dict_round_trip_gives_the_same_next_actions():
     model = tiny_model()
     p = planner.Planner(SMALL, model[0].feat_dim, E, A)
     drive = Driver(p, model, episode_length=7)
-    for step in range(1, 16):
+    for step in range(1, 46):
         drive.step(train_step=step)
     assert p.updates > 0 and p.plan_active
     buffer = io.BytesIO()
@@ -446,17 +446,41 @@ def test_state_dict_round_trip_gives_the_same_next_actions():
     q = planner.Planner(SMALL, model[0].feat_dim, E, A)
     q.load_state_dict(torch.load(buffer, weights_only=False))
     assert q.buffer.total == p.buffer.total and q.plan_pos == p.plan_pos
+    keep = SMALL["plan_update_size"] + SMALL["seq_length"] + 1      # what later updates can read
+    assert len(p.buffer) == 45 and len(q.buffer) == keep
     for name, value in p.head.state_dict().items():
         assert torch.equal(value, q.head.state_dict()[name]), name
     twin = Driver(q, model, episode_length=7)
     twin.state, twin.prev, twin.t = drive.state, drive.prev, drive.t
     twin.gen.set_state(drive.gen.get_state())
-    for step in range(16, 30):
+    for step in range(46, 70):
         torch.manual_seed(step)
         a, ma = drive.step(train_step=step)
         torch.manual_seed(step)
         b, mb = twin.step(train_step=step)
         assert torch.equal(a, b), step
         assert ma.keys() == mb.keys()
+    assert p.updates == q.updates > 0
+    for name, value in p.head.state_dict().items():           # same updates: same optimiser state too
+        assert torch.equal(value, q.head.state_dict()[name]), name
     with pytest.raises(ValueError, match="checkpoint"):
         planner.Planner(SMALL, model[0].feat_dim, E + 1, A).load_state_dict(p.state_dict())
+
+
+@pytest.mark.slow
+def test_bench_script_runs_on_a_tiny_model(tmp_path, capsys):
+    import importlib.util
+    import json
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "scripts" / "bench_planner.py"
+    spec = importlib.util.spec_from_file_location("bench_planner", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out = tmp_path / "bench.json"
+    bench.main(["--configs", "dmc_vision", "tiny", "--quick", "--device", "cpu", "--repeats", "1", "--out", str(out)])
+    result = json.loads(out.read_text())
+    assert {(c["H"], c["N"]) for c in result["latency"]} == {(16, 256), (16, 32), (16, 2), (4, 256), (4, 32), (4, 2)}
+    assert all(c["flops"] > 0 and c["ratio"] > 0 for c in result["latency"])
+    assert result["ppo_update"][0]["L"] == 8
+    assert "| H \\ N |" in capsys.readouterr().out

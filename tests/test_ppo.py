@@ -91,7 +91,7 @@ def test_ppo_update_moves_the_policy_toward_the_advantaged_action():
             return torch.distributions.Categorical(logits=self.net(obs))
 
     actor, critic = Policy(), ppo.ValueNet(obs_dim, 32)
-    opts = (torch.optim.Adam(actor.parameters(), lr=3e-3), torch.optim.Adam(critic.parameters(), lr=3e-3))
+    opts = (ppo.adam(actor.parameters(), 3e-3), ppo.adam(critic.parameters(), 3e-3))
     obs = torch.randn(256, obs_dim)
     with torch.no_grad():
         dist = actor(obs)

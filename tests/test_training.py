@@ -18,7 +18,7 @@ import tools
 from tests import synthetic  # noqa: F401  (registers PushRight-v0)
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-PUSH_RIGHT = ["--task", "gym_tests.synthetic:PushRight-v0", "--action_repeat", "1", "--time_limit", "50",
+PUSH_RIGHT = ["--use_plan", "False", "--task", "gym_tests.synthetic:PushRight-v0", "--action_repeat", "1", "--time_limit", "50",
               "--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^", "--decoder.mlp_keys", ".*",
               "--decoder.cnn_keys", "$^", "--device", "cpu"]
 

@@ -1,0 +1,239 @@
+"""Planner timing: the planning-call latency matrix, its compute floor, and the meta-head's PPO update.
+
+    python scripts/bench_planner.py [--quick] [--device cpu|cuda] [--threads 1] [--out bench_planner.json]
+
+Builds the DMC-Vision world model and actor (``--configs``, default ``dmc_vision``; 64x64x3
+images, 6 action dimensions) exactly as ``dreamer.Dreamer`` does, with random weights, and
+times one planning call (imagine N candidates x H steps from a posterior, score, argmax):
+
+* the matrix H in {16, 8, 4, 2} x N in {256, ..., 2} (median of ``--repeats`` calls, after
+  warm-up; on CUDA the call is the captured CUDA graph, synchronised before the clock stops);
+* the floor: the call's floating-point operations (counted by ``FlopCounterMode``: the matmuls)
+  divided by the peak matrix-multiply rate measured on the same device and thread count, and the
+  ratio measured / floor;
+* the meta-head's PPO update (``Planner.maybe_train``: GAE + num_epochs of minibatch PPO) for
+  seq_length L in {16, 8, 4, 2}, at the paper's defaults, on a buffer of synthetic transitions.
+
+Prints Markdown tables and writes everything as JSON to ``--out``. ``--quick``: H in {16, 4},
+N in {256, 32, 2}, L in {8}, fewer repeats. ``--profile``: the top operators of one H=16, N=256 call.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import statistics
+import sys
+import time
+
+import numpy as np
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
+
+import models  # noqa: E402
+import planner  # noqa: E402
+import tools  # noqa: E402
+from planner.candidates import CandidateRollout  # noqa: E402
+
+HORIZONS = (16, 8, 4, 2)
+CHOICES = (256, 128, 64, 32, 16, 8, 4, 2)
+SEQ_LENGTHS = (16, 8, 4, 2)
+OBS_SHAPES = {"image": (64, 64, 3)}
+ACTION_DIM = 6
+
+
+def sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def build(config, device: torch.device):
+    """World model and actor-critic as dreamer.Dreamer builds them (random weights), and a start state."""
+    world_model = models.WorldModel(OBS_SHAPES, ACTION_DIM, config).to(device)
+    behavior = models.ImagBehavior(world_model.rssm.feat_dim, ACTION_DIM, config).to(device)
+    world_model.eval(), behavior.eval()
+    with torch.no_grad():
+        image = torch.rand(1, *OBS_SHAPES["image"], device=device)
+        embed = world_model.encoder({"image": image})
+        post, prior = world_model.rssm.obs_step(world_model.rssm.initial(1), torch.zeros(1, ACTION_DIM, device=device),
+                                               embed, torch.ones(1, device=device))
+    return world_model, behavior, post, embed
+
+
+def matmul_rate(device: torch.device, repeats: int) -> dict[str, float]:
+    """Peak fp32 matrix-multiply rate (FLOP/s): the best of a few large GEMMs, and the rate of the
+    planning call's most common shape ([256, 1024] x [1024, 1536], the GRU's)."""
+    rates = {}
+    shapes = {"square_2048": (2048, 2048, 2048), "tall_4096x1536x512": (4096, 1536, 512),
+              "gru_256x1024x1536": (256, 1024, 1536)}
+    for name, (m, k, n) in shapes.items():
+        a, w = torch.randn(m, k, device=device), torch.randn(n, k, device=device)
+        for _ in range(3):
+            torch.nn.functional.linear(a, w)
+        sync(device)
+        times = []
+        for _ in range(max(5, repeats)):
+            start = time.perf_counter()
+            torch.nn.functional.linear(a, w)
+            sync(device)
+            times.append(time.perf_counter() - start)
+        rates[name] = 2.0 * m * k * n / min(times)
+    rates["peak"] = max(rates[k] for k in shapes)
+    return rates
+
+
+def count_flops(rollout: CandidateRollout, world_model, behavior, post) -> int:
+    eager = CandidateRollout(rollout.num_candidates, rollout.horizon, cuda_graph=False)
+    counter = FlopCounterMode(display=False)
+    with counter:
+        eager(world_model.rssm, world_model.heads["reward"], behavior.actor, post)
+    return int(counter.get_total_flops())
+
+
+def time_call(rollout: CandidateRollout, world_model, behavior, post, device, repeats: int, warmup: int) -> list[float]:
+    args = (world_model.rssm, world_model.heads["reward"], behavior.actor, post)
+    for _ in range(warmup):
+        rollout(*args)
+    sync(device)
+    seconds = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        result = rollout(*args)
+        sync(device)
+        seconds.append(time.perf_counter() - start)
+    assert result.plan_actions.shape == (rollout.horizon, ACTION_DIM)
+    return seconds
+
+
+def latency_matrix(world_model, behavior, post, device, horizons, choices, repeats, warmup):
+    cells = {}
+    for H in horizons:
+        for N in choices:
+            rollout = CandidateRollout(N, H)
+            seconds = time_call(rollout, world_model, behavior, post, device, repeats, warmup)
+            cells[(H, N)] = {"median_s": statistics.median(seconds), "mean_s": statistics.fmean(seconds),
+                             "min_s": min(seconds),
+                             "std_s": statistics.pstdev(seconds), "graphed": rollout.graphed,
+                             "flops": count_flops(rollout, world_model, behavior, post)}
+            print(f"  H={H:2d} N={N:3d}: {cells[(H, N)]['median_s'] * 1e3:9.2f} ms", file=sys.stderr)
+    return cells
+
+
+def ppo_update_times(config, world_model, device, seq_lengths, repeats):
+    """Seconds of one Planner.maybe_train (GAE + PPO epochs) per seq_length, on synthetic data."""
+    out = {}
+    feat_dim, embed_dim = world_model.rssm.feat_dim, world_model.encoder.out_dim
+    for L in seq_lengths:
+        cfg = dict(planner.PLANNER_DEFAULTS, seq_length=L)
+        p = planner.Planner(cfg, feat_dim, embed_dim, ACTION_DIM, device)
+        rng = np.random.default_rng(0)
+        count = cfg["buffer_minimum"] + cfg["plan_update_size"] + L + 1
+        obs = torch.randn(count, p.obs_dim, device=device)
+        for t in range(count):
+            p.buffer.add(obs[t], int(rng.integers(cfg["meta_action_quant"])), -1.6, bool(rng.random() < 0.5),
+                         float(rng.uniform(20, 60)), float(rng.normal()), (t + 1) % 250 == 0)
+        seconds = []
+        for i in range(repeats):
+            metrics = p.maybe_train(i * cfg["plan_train_every"])
+            assert metrics, "no PPO update ran"
+            seconds.append(metrics["plan_ppo_seconds"])
+        out[L] = {"median_s": statistics.median(seconds), "minibatches": metrics["meta_minibatches"],
+                  "batch_size": metrics["meta_batch_size"]}
+        print(f"  L={L:2d}: {out[L]['median_s']:.3f} s per update", file=sys.stderr)
+    return out
+
+
+def markdown_matrix(cells, horizons, choices, key="median_s", scale=1e3, fmt="{:.2f}") -> str:
+    lines = ["| H \\ N | " + " | ".join(str(n) for n in choices) + " |",
+             "|---|" + "---|" * len(choices)]
+    for H in horizons:
+        row = [fmt.format(cells[(H, N)][key] * scale) for N in choices]
+        lines.append(f"| {H} | " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def profile_call(world_model, behavior, post, device) -> None:
+    from torch.profiler import profile
+
+    rollout = CandidateRollout(256, 16, cuda_graph=False)
+    args = (world_model.rssm, world_model.heads["reward"], behavior.actor, post)
+    rollout(*args)
+    with profile() as prof:
+        rollout(*args)
+        sync(device)
+    sort = "self_cuda_time_total" if device.type == "cuda" else "self_cpu_time_total"
+    print(prof.key_averages().table(sort_by=sort, row_limit=15))
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--configs", nargs="*", default=["dmc_vision"])
+    parser.add_argument("--device", default="auto", help="cpu, cuda or auto")
+    parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch's default)")
+    parser.add_argument("--quick", action="store_true", help="a subset of the matrix and of L, fewer repeats")
+    parser.add_argument("--repeats", type=int, default=0, help="timed calls per cell (default 7, quick 3)")
+    parser.add_argument("--no-ppo", action="store_true", help="skip the PPO update timing")
+    parser.add_argument("--profile", action="store_true", help="print the top operators of one H=16, N=256 call")
+    parser.add_argument("--out", default="bench_planner.json")
+    args = parser.parse_args(argv)
+    config = tools.load_config(args.configs)
+    device = tools.resolve_device(args.device)   # CPU: flushes denormals, as training does
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    horizons, choices, seq_lengths = (HORIZONS, CHOICES, SEQ_LENGTHS)
+    if args.quick:
+        horizons, choices, seq_lengths = (16, 4), (256, 32, 2), (8,)
+    repeats = args.repeats or (3 if args.quick else 7)
+
+    world_model, behavior, post, embed = build(config, device)
+    name = torch.cuda.get_device_name(device) if device.type == "cuda" else f"cpu ({torch.get_num_threads()} threads)"
+    print(f"# Planner benchmark: {' '.join(args.configs)} on {name}, torch {torch.__version__}")
+    print(f"feat {world_model.rssm.feat_dim}, embed {world_model.encoder.out_dim}, action {ACTION_DIM}, "
+          f"{repeats} timed calls per cell (median)\n", flush=True)
+
+    rates = matmul_rate(device, repeats)
+    print("computing the latency matrix ...", file=sys.stderr)
+    cells = latency_matrix(world_model, behavior, post, device, horizons, choices, repeats, warmup=2)
+    for cell in cells.values():
+        cell["floor_s"] = cell["flops"] / rates["peak"]
+        cell["ratio"] = cell["median_s"] / cell["floor_s"]
+
+    print("## Planning-call latency (ms, median)\n")
+    print(markdown_matrix(cells, horizons, choices))
+    print("\n## Measured / floor (floor = matmul FLOPs / peak matmul rate)\n")
+    print(markdown_matrix(cells, horizons, choices, key="ratio", scale=1.0, fmt="{:.2f}"))
+    top = cells[(horizons[0], choices[0])]
+    print(f"\nH={horizons[0]}, N={choices[0]}: {top['median_s'] * 1e3:.1f} ms; {top['flops'] / 1e9:.2f} GFLOP; "
+          f"peak matmul {rates['peak'] / 1e9:.1f} GFLOP/s (GRU-shape GEMM {rates['gru_256x1024x1536'] / 1e9:.1f}) "
+          f"-> floor {top['floor_s'] * 1e3:.1f} ms; measured/floor {top['ratio']:.2f}"
+          f"{'; CUDA graph' if top['graphed'] else ''}", flush=True)
+
+    ppo_times = {}
+    if not args.no_ppo:
+        print("\ntiming the meta-head PPO update ...", file=sys.stderr)
+        ppo_times = ppo_update_times(config, world_model, device, seq_lengths, max(1, repeats // 2))
+        d = planner.PLANNER_DEFAULTS
+        print(f"\n## Meta-head PPO update (s, median; {d['num_epochs']} epochs x minibatches of "
+              f"{d['sub_batch_size']} on the newest {d['plan_update_size']} transitions)\n")
+        print("| L | " + " | ".join(str(L) for L in seq_lengths) + " |")
+        print("|---|" + "---|" * len(seq_lengths))
+        print("| s/update | " + " | ".join(f"{ppo_times[L]['median_s']:.3f}" for L in seq_lengths) + " |")
+
+    if args.profile:
+        print("\n## Profile of one H=16, N=256 call (eager)\n")
+        profile_call(world_model, behavior, post, device)
+
+    result = {"device": name, "configs": args.configs, "torch": torch.__version__, "repeats": repeats,
+              "matmul_rate_flops": rates,
+              "latency": [{"H": H, "N": N, **cell} for (H, N), cell in cells.items()],
+              "ppo_update": [{"L": L, **v} for L, v in ppo_times.items()]}
+    pathlib.Path(args.out).write_text(json.dumps(result, indent=1))
+    print(f"\nwrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
