@@ -94,9 +94,11 @@ class OneHotCategorical:
         return onehot + self.probs - self.probs.detach()
 
     def sample(self) -> torch.Tensor:
-        # Gumbel-max: one vectorised argmax instead of torch.multinomial's per-row sampling.
-        uniform = torch.rand_like(self.probs).clamp_(1e-20, 1.0 - 1e-7)
-        index = (self.logits.detach() - torch.log(-torch.log(uniform))).argmax(-1)
+        # Inverse CDF: one uniform per categorical and a compare against the cumulative
+        # probabilities (no logarithms; torch.multinomial samples row by row).
+        cdf = self.probs.detach().cumsum(-1)
+        uniform = torch.rand_like(cdf[..., :1]) * cdf[..., -1:]
+        index = (uniform >= cdf).sum(-1).clamp_(max=self.probs.shape[-1] - 1)
         onehot = F.one_hot(index, self.probs.shape[-1]).to(self.probs.dtype)
         return onehot + self.probs - self.probs.detach()
 

@@ -139,3 +139,13 @@ def test_bounded_normal_samples_stay_in_bounds_and_gaussian_entropy():
     assert sample.min() >= -1.0 and sample.max() <= 1.0
     std = 0.9 * torch.sigmoid(torch.tensor(2.0)) + 0.1
     assert torch.allclose(dist.entropy()[0], 0.5 * torch.log(2 * math.pi * math.e * std**2))
+
+
+def test_onehot_samples_follow_the_probabilities():
+    torch.manual_seed(0)
+    probs = torch.tensor([0.1, 0.2, 0.7, 0.0])
+    dist = D.OneHotCategorical(torch.log(probs.clamp_min(1e-30)).expand(20000, 4), unimix=0.0)
+    sample = dist.sample()
+    assert torch.all(sample.sum(-1) == 1)
+    assert torch.allclose(sample.mean(0), probs, atol=0.01)
+    assert sample[:, 3].sum() == 0  # a zero-probability class is never drawn

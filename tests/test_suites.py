@@ -58,7 +58,31 @@ def test_tiny_training_logs_and_resumes(tmp_path, block, logged):
     assert any(logged in m for m in first) and any("model_loss" in m for m in first)
     episodes = len(list((tmp_path / "train_eps").glob("*.npz")))
     assert episodes == 2
+    import torch
+
+    planner_before = torch.load(tmp_path / "checkpoint.pt", weights_only=False)["planner"]
     counters = dreamer.train(tools.load_config([block, "tiny"], [*argv, "--steps", "200"]))
     assert counters["step"] == 200 and counters["episodes"] >= 3
     metrics = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert metrics[: len(first)] == first and metrics[-1]["step"] > first[-1]["step"]
+    # The planner (on by default) logged its metrics and its meta-head kept training across the resume.
+    assert any("plan_replans" in m for m in metrics) and any("plan_latency_median" in m for m in metrics)
+    planner_after = torch.load(tmp_path / "checkpoint.pt", weights_only=False)["planner"]
+    assert planner_after["counters"]["updates"] > planner_before["counters"]["updates"] > 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("blocks", [["dmc_vision", "tiny", "plan_mpc"], ["crafter", "tiny", "plan_mpc"],
+                                    ["maze", "tiny", "plan_mpc"], ["dmc_vision", "tiny", "score_entropy_head"]])
+def test_planner_variants_run_end_to_end(tmp_path, blocks):
+    argv = ["--logdir", str(tmp_path), "--time_limit", "40", "--prefill", "40", "--steps", "120",
+            "--log_every", "40", "--device", "cpu", "--eval_every", "120", "--eval_plan", "True"]
+    config = tools.load_config(blocks, argv)
+    dreamer.train(config)
+    metrics = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    episodes = [m for m in metrics if "plan_replans" in m]
+    assert episodes and "eval_return" in metrics[-1] and "eval_plan_replans" in metrics[-1]
+    if config.plan_mpc:  # MPC replans at every step: one plan per step, plan length 1
+        length = dreamer.Schedule.from_config(config).time_limit
+        assert all(m["plan_replans"] == m["episode_length"] == length for m in episodes[1:])
+        assert all(m["plan_length_max"] == 1 for m in episodes[1:])
