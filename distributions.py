@@ -115,38 +115,6 @@ class OneHotCategorical:
         return self._sum_events(categorical_kl(self.probs, other.probs))
 
 
-class BoundedNormal:
-    """Diagonal Gaussian actor head for actions in [-1, 1] (dreamerv3-torch's ``normal``).
-
-    mean = tanh(raw_mean); std = (max_std - min_std) * sigmoid(raw_std + 2) + min_std. Samples are
-    clipped to [-1, 1] with a straight-through gradient. ``[..., A]``; event axis is the last one.
-    """
-
-    def __init__(self, raw_mean: torch.Tensor, raw_std: torch.Tensor, min_std: float, max_std: float):
-        self.loc = torch.tanh(raw_mean.float())
-        self.std = (max_std - min_std) * torch.sigmoid(raw_std.float() + 2.0) + min_std
-
-    @staticmethod
-    def _clip(x: torch.Tensor) -> torch.Tensor:
-        return x + (x.clamp(-1.0, 1.0) - x).detach()
-
-    def sample(self) -> torch.Tensor:
-        return self._clip(self.loc + self.std * torch.randn_like(self.loc))
-
-    def mode(self) -> torch.Tensor:
-        return self.loc
-
-    def mean(self) -> torch.Tensor:
-        return self.loc
-
-    def log_prob(self, x: torch.Tensor) -> torch.Tensor:
-        z = (x - self.loc) / self.std
-        return (-0.5 * z**2 - torch.log(self.std) - 0.5 * math.log(2 * math.pi)).sum(-1)
-
-    def entropy(self) -> torch.Tensor:
-        return (0.5 + 0.5 * math.log(2 * math.pi) + torch.log(self.std)).sum(-1)
-
-
 class GaussianLatent:
     """Diagonal Gaussian over ``[..., S]`` (the RSSM's continuous latents); event axis last."""
 
@@ -174,6 +142,22 @@ class GaussianLatent:
         var_ratio = (self.std / other.std) ** 2
         t1 = ((self.loc - other.loc) / other.std) ** 2
         return (0.5 * (var_ratio + t1 - 1.0 - torch.log(var_ratio))).sum(-1)
+
+
+class BoundedNormal(GaussianLatent):
+    """Diagonal Gaussian actor head for actions in [-1, 1] (dreamerv3-torch's ``normal``).
+
+    mean = tanh(raw_mean); std = (max_std - min_std) * sigmoid(raw_std + 2) + min_std. Samples are
+    clipped to [-1, 1] with a straight-through gradient. ``[..., A]``; event axis is the last one.
+    """
+
+    def __init__(self, raw_mean: torch.Tensor, raw_std: torch.Tensor, min_std: float, max_std: float):
+        super().__init__(torch.tanh(raw_mean.float()),
+                         (max_std - min_std) * torch.sigmoid(raw_std.float() + 2.0) + min_std)
+
+    def sample(self) -> torch.Tensor:
+        x = super().sample()
+        return x + (x.clamp(-1.0, 1.0) - x).detach()
 
 
 class SymlogTwoHot:

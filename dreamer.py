@@ -235,10 +235,15 @@ class StopFlag:
 
     def __init__(self):
         self.requested = False
+        self._previous = {}
 
     def install(self) -> None:
-        signal.signal(signal.SIGTERM, self._handle)
-        signal.signal(signal.SIGINT, self._handle)
+        for signum in (signal.SIGTERM, signal.SIGINT):
+            self._previous[signum] = signal.signal(signum, self._handle)
+
+    def uninstall(self) -> None:
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
 
     def _handle(self, signum, frame):
         if self.requested and signum == signal.SIGINT:
@@ -322,7 +327,8 @@ def train(config) -> dict[str, Any]:
         trim_metrics(logdir / "metrics.jsonl", counters["step"] * config.action_repeat)
         print(f"Resuming {logdir} at step {counters['step']} ({len(loaded)} episodes, {len(replay)} replay steps)",
               file=sys.stderr)
-    logger = tools.Logger(logdir, purge_step=counters["step"] * config.action_repeat if counters["step"] else None)
+    # TensorBoard drops events at and after purge_step: those a crash logged past the checkpoint.
+    logger = tools.Logger(logdir, purge_step=counters["step"] * config.action_repeat + 1 if counters["step"] else None)
 
     save_checkpoint = lambda: write_checkpoint(checkpoint_path, agent, counters, sample_rng, train_env)
 
@@ -417,6 +423,7 @@ def train(config) -> dict[str, Any]:
             progress.set_postfix_str(f"updates {counters['updates']}, ep {counters['episodes']}", refresh=False)
     finally:
         save_checkpoint()
+        stop.uninstall()
         progress.close()
         logger.close()
         train_env.close()
