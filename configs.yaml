@@ -22,7 +22,7 @@ defaults:
   log_every: 1e4             # [frames] write scalars every this many frames
   checkpoint_every: 1e4      # [frames] checkpoint every this many frames (and on exit)
   device: auto               # auto = cuda when present, else cpu
-  compile: True              # torch.compile the update functions where supported
+  compile: True              # torch.compile the update functions on CUDA (CPU stays eager: compiling takes too long)
   precision: 16              # 16 = bfloat16 autocast on CUDA; ignored on CPU (always fp32)
 
   # --- environment

@@ -63,9 +63,17 @@ class Schedule:
 # --------------------------------------------------------------------------- agent
 
 
-def maybe_compile(fn, enabled: bool, name: str):
-    """``torch.compile(fn)`` that falls back to eager, with a warning, if compiling fails."""
+def maybe_compile(fn, enabled: bool, name: str, device: torch.device):
+    """``torch.compile(fn)`` that falls back to eager, with a warning, if compiling fails.
+
+    Only on CUDA: on the 2-core CPU machines here, inductor had not finished compiling the
+    dmc_vision update (the 64-step RSSM scan unrolls) after 15 minutes, so CPU runs stay eager.
+    """
     if not enabled:
+        return fn
+    if device.type != "cuda":
+        warnings.warn(f"compile: True is ignored on {device.type}: compiling the update takes longer than "
+                      f"it saves there; the update runs eagerly (set --compile False to silence this)")
         return fn
     if not hasattr(torch, "compile"):
         warnings.warn(f"torch.compile is unavailable; {name} runs eagerly")
@@ -105,8 +113,8 @@ class Dreamer(nn.Module):
         self._expl = exploration.make(config.expl_behavior, action_space, self.behavior)
         self._eval_state_mean = config.eval_state_mean
         self._amp = lambda: models.autocast(device, config.precision)
-        self._wm_loss = maybe_compile(self.world_model.loss, config.compile, "the world-model loss")
-        self._ac_loss = maybe_compile(self.behavior.loss, config.compile, "the actor-critic loss")
+        self._wm_loss = maybe_compile(self.world_model.loss, config.compile, "the world-model loss", device)
+        self._ac_loss = maybe_compile(self.behavior.loss, config.compile, "the actor-critic loss", device)
         if config.plan_entropy_source not in ("prior", "head"):
             raise tools.ConfigError(f"plan_entropy_source must be prior or head, got '{config.plan_entropy_source}'")
         self._entropy_fn = self._head_entropy if config.plan_entropy_source == "head" else None
