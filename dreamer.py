@@ -95,7 +95,8 @@ def maybe_compile(fn, enabled: bool, name: str, device: torch.device):
 
 
 class Dreamer(nn.Module):
-    """World model + actor-critic + exploration behaviour; ``policy`` acts, ``update`` learns."""
+    """World model, actor-critic, exploration and planner: ``observe`` filters a real step, ``act`` or
+    ``plan`` chooses the action, ``update`` learns from a replayed batch."""
 
     def __init__(self, obs_space, action_space, config, device: torch.device):
         super().__init__()

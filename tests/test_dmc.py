@@ -65,3 +65,19 @@ def test_unknown_task_names_the_closest():
         make("dmc_walker_wlak")
     with pytest.raises(envs.UnknownTaskError, match="suite"):
         make("atari_pong")
+
+
+def test_missing_opengl_names_the_packages(monkeypatch):
+    from envs import gl
+
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    monkeypatch.setattr(gl.ctypes.util, "find_library", lambda name: None)
+    with pytest.raises(gl.HeadlessGLError, match="apt-get install libegl1"):
+        gl.choose_mujoco_gl()
+
+
+def test_user_mujoco_gl_is_respected(monkeypatch):
+    from envs import gl
+
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    assert gl.choose_mujoco_gl() == "osmesa"
