@@ -71,6 +71,9 @@ defaults:
   norm: True                 # layer norm in every hidden layer
   encoder: {mlp_keys: '$^', cnn_keys: image, act: SiLU, norm: True, cnn_depth: 64, kernel_size: 4, minres: 4, mlp_layers: 5, mlp_units: 1024, symlog_inputs: True}
   decoder: {mlp_keys: '$^', cnn_keys: image, act: SiLU, norm: True, cnn_depth: 32, kernel_size: 4, minres: 4, mlp_layers: 5, mlp_units: 1024, cnn_sigmoid: False, image_dist: mse, vector_dist: symlog_mse, outscale: 1.0}
+  # outscale 1.0 is the paper's listing; dreamerv3-torch uses 0.0 (zero-initialised output: an
+  # exactly-zero initial reward). With 1.0 the untrained head is a random +-0.1-0.3 reward landscape
+  # that the dynamics-gradient actor follows for hundreds of updates on small problems.
   reward_head: {layers: 2, dist: symlog_disc, loss_scale: 1.0, outscale: 1.0}
   cont_head: {layers: 2, loss_scale: 1.0, outscale: 1.0}
   entropy_head: {layers: 2, loss_scale: 1.0, outscale: 1.0}  # predicts KL(q || p) of a step from h_t (models.py)
