@@ -91,8 +91,9 @@ def test_tiny_agent_learns_push_right(tmp_path):
             _, reward, _, done, _ = env.step(rng.uniform(-1, 1, 1))
             total += reward
         random_returns.append(total)
-    # On this toy problem DreamerV3 first drifts to the wrong wall for several hundred steps (the
-    # critic is still near zero); a larger entropy bonus than the default shortens that phase.
+    # On this toy problem the agent often first drifts to one wall for several hundred steps: the
+    # untrained reward head (outscale 1.0, the paper's value) is a random reward landscape that the
+    # dynamics-gradient actor follows until the head fits. A larger entropy bonus shortens that phase.
     config = push_right_config(tmp_path, "--steps", "1500", "--eval_every", "1500", "--eval_episode_num", "5",
                                "--train_ratio", "64", "--log_every", "500", "--seed", "1",
                                "--actor.entropy", "0.01")
