@@ -144,8 +144,7 @@ class Dreamer(nn.Module):
 
         ``state`` is ``(posterior, executed action [1, A])`` from the last step, or None.
         """
-        data = self.world_model.preprocess({**self.to_tensors({k: obs[k][None] for k in self.obs_shapes}),
-                                            "is_terminal": torch.zeros(1, device=self.device)})
+        data = self.world_model.preprocess(self.to_tensors({k: obs[k][None] for k in self.obs_shapes}))
         embed = self.world_model.encoder(data)
         if state is None:
             latent = self.world_model.rssm.initial(1)

@@ -127,11 +127,12 @@ class WorldModel(nn.Module):
         self._grad_clip = config.grad_clip
 
     def preprocess(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """uint8 images -> floats in [0, 1]; ``cont = 1 - is_terminal``."""
+        """uint8 images -> floats in [0, 1]; ``cont = 1 - is_terminal`` when the batch has it."""
         data = {}
         for key, value in batch.items():
             data[key] = value.float() / 255.0 if value.dtype == torch.uint8 else value.float()
-        data["cont"] = 1.0 - data["is_terminal"]
+        if "is_terminal" in data:
+            data["cont"] = 1.0 - data["is_terminal"]
         return data
 
     def loss(self, data: Mapping[str, torch.Tensor]):

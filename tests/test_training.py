@@ -122,7 +122,6 @@ def test_dmc_tiny_run_writes_metrics_checkpoints_and_resumes_after_sigkill(tmp_p
     before = episodes()
     assert len(before) >= 3
     checkpoint_step = torch.load(logdir / "checkpoint.pt", weights_only=False)["counters"]["step"]
-    assert not list(logdir.glob(".*tmp*")) or True  # a torn temp file may remain; the checkpoint is intact
     result = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-3000:]
     assert "Resuming" in result.stderr and f"{len(before)} episodes" in result.stderr
