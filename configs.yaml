@@ -59,7 +59,10 @@ defaults:
   dyn_deter: 512             # deterministic state size h
   dyn_stoch: 32              # number of latent variables z
   dyn_discrete: 32           # classes per latent (0 = Gaussian latents of size dyn_stoch)
-  dyn_rec_depth: 2           # GRU applications per step (the cell refines h this many times)
+  dyn_rec_depth: 2           # GRU applications per step: depth 2 is h = GRU(x, GRU(x, h_prev)), the cell
+                             # refining h on the same input. Differs from dreamerv3-torch, the code the paper
+                             # forked: there depth 2 is GRU(GRU(x, h_prev), h_prev) (feeding h back as the input,
+                             # only when dyn_hidden == dyn_deter; its own comment says it is not right)
   dyn_mean_act: none         # Gaussian latents: activation on the mean (none, tanh5)
   dyn_std_act: sigmoid2      # Gaussian latents: std activation (softplus, sigmoid, sigmoid2)
   dyn_min_std: 0.1           # Gaussian latents: floor on the std
@@ -102,7 +105,8 @@ defaults:
   discount_lambda: 0.95
   imag_horizon: 15
   imag_gradient: dynamics    # dynamics (backprop through the model), reinforce, or both
-  imag_gradient_mix: 0.0     # with imag_gradient both: weight of reinforce
+  imag_gradient_mix: 0.0     # with imag_gradient both: weight of the dynamics gradient, 1 - mix of
+                             # reinforce (dreamerv3-torch's and DreamerV2's meaning)
   eval_state_mean: False     # evaluation uses the latent's mean instead of a sample
 
   # --- exploration

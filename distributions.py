@@ -81,8 +81,11 @@ class OneHotCategorical:
     """
 
     def __init__(self, logits: torch.Tensor, unimix: float = 0.0, event_dims: int = 0):
-        self.probs = unimix_probs(logits.float(), unimix)
-        self.logits = torch.log(self.probs)
+        logits = logits.float()
+        self.probs = unimix_probs(logits, unimix)
+        # Normalised log-probabilities. Without unimix a saturated logit underflows a probability
+        # to 0; log_softmax keeps its log finite, so log_prob never computes 0 * log(0) = NaN.
+        self.logits = torch.log(self.probs) if unimix > 0.0 else torch.log_softmax(logits, -1)
         self._event_dims = event_dims
 
     def _sum_events(self, x: torch.Tensor) -> torch.Tensor:
@@ -147,8 +150,10 @@ class GaussianLatent:
 class BoundedNormal(GaussianLatent):
     """Diagonal Gaussian actor head for actions in [-1, 1] (dreamerv3-torch's ``normal``).
 
-    mean = tanh(raw_mean); std = (max_std - min_std) * sigmoid(raw_std + 2) + min_std. Samples are
-    clipped to [-1, 1] with a straight-through gradient. ``[..., A]``; event axis is the last one.
+    mean = tanh(raw_mean); std = (max_std - min_std) * sigmoid(raw_std + 2) + min_std. A sample x
+    outside [-1, 1] is rescaled by the detached factor 1 / |x| (dreamerv3-torch's ``absmax``): its
+    value is sign(x), its gradient the reparameterised one scaled by 1 / |x|.
+    ``[..., A]``; event axis is the last one.
     """
 
     def __init__(self, raw_mean: torch.Tensor, raw_std: torch.Tensor, min_std: float, max_std: float):
@@ -157,7 +162,7 @@ class BoundedNormal(GaussianLatent):
 
     def sample(self) -> torch.Tensor:
         x = super().sample()
-        return x + (x.clamp(-1.0, 1.0) - x).detach()
+        return x * (1.0 / x.abs().clamp(min=1.0)).detach()
 
 
 class SymlogTwoHot:

@@ -314,7 +314,7 @@ def train(config) -> dict[str, Any]:
     logdir.mkdir(parents=True, exist_ok=True)
     tools.save_config(config, logdir / "config.yaml")
     device = tools.resolve_device(config.device)
-    torch.use_deterministic_algorithms(config.deterministic_run)
+    tools.set_deterministic(config.deterministic_run)
     schedule = Schedule.from_config(config)
     tools.set_seed(config.seed)
 

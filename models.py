@@ -245,8 +245,9 @@ class ImagBehavior(nn.Module):
             actor_objective = advantage
         else:
             reinforce = log_probs[:-1].unsqueeze(-1) * advantage.detach()
+            # imag_gradient_mix weighs the dynamics gradient, as in dreamerv3-torch and DreamerV2.
             actor_objective = reinforce if c["gradient"] == "reinforce" else (
-                c["mix"] * reinforce + (1.0 - c["mix"]) * advantage)
+                c["mix"] * advantage + (1.0 - c["mix"]) * reinforce)
         actor_loss = -(weights[:-1] * (actor_objective + c["entropy"] * entropies[:-1].unsqueeze(-1))).mean()
 
         critic_dist = self.critic(feats[:-1].detach())

@@ -39,6 +39,18 @@ def init_hidden_(module: nn.Module) -> None:
         nn.init.zeros_(module.bias)
 
 
+def init_split_linear_(parts: Sequence[nn.Linear]) -> None:
+    """Initialise Linears that together act as one layer on ``cat(inputs)`` (summed outputs) the
+    way :func:`init_hidden_` initialises that fused layer: one weight, fan-in the sum of theirs."""
+    fused = nn.Linear(sum(p.in_features for p in parts), parts[0].out_features, bias=False)
+    init_hidden_(fused)
+    with torch.no_grad():
+        for part, weight in zip(parts, fused.weight.split([p.in_features for p in parts], 1)):
+            part.weight.copy_(weight)
+            if part.bias is not None:
+                part.bias.zero_()
+
+
 def init_output_(module: nn.Module, scale: float) -> None:
     """Uniform with variance ``scale``/fan_avg; ``scale`` 0 gives zero outputs (critic start)."""
     limit = math.sqrt(3.0 * scale / _fan_avg(module.weight))
@@ -340,11 +352,13 @@ class RSSM(nn.Module):
         self.img_out = dense(deter)
         # The posterior's input layer acts on cat(deter, embed); it is split in two Linears so
         # that the embedding half is applied to the whole sequence at once, outside the scan.
+        # Both halves are cut from one fused layer's initialisation (fan-in deter + embed), as
+        # in dreamerv3-torch: initialised separately, the deter half started with ~3x the
+        # reference's std (0.044 vs 0.015 at dmc_vision sizes) and outweighed the observation.
         self.obs_deter = nn.Linear(deter, hidden, bias=False)
         self.obs_embed = nn.Linear(embed_dim, hidden, bias=not norm)
         self.obs_norm = nn.Sequential(nn.LayerNorm(hidden, eps=1e-3) if norm else nn.Identity(), activation(act)())
-        for layer in (self.obs_deter, self.obs_embed):
-            init_hidden_(layer)
+        init_split_linear_((self.obs_deter, self.obs_embed))
         self.img_stat = nn.Linear(hidden, stat_dim)
         self.obs_stat = nn.Linear(hidden, stat_dim)
         init_output_(self.img_stat, 1.0)
@@ -434,13 +448,24 @@ class RSSM(nn.Module):
         """Filter sequences ``embed [B, T, E]``, ``action [B, T, A]`` (the action that led to each
         step), ``is_first [B, T]`` -> ``(posterior, prior)`` with ``[B, T, ...]`` tensors.
 
+        Without ``state`` the first step of every sequence is treated as ``is_first``: it starts
+        from :meth:`initial` and its action is zeroed. With ``state`` (the posterior before step 0)
+        the sequence continues from it.
+
         Only the recurrence runs step by step; the embedding projection and the prior's output
         layers run on the whole sequence at once.
         """
         batch, length = embed.shape[:2]
         embed_proj = self.obs_embed(embed)
         init = self.initial(batch)
-        state = init if state is None else state
+        if state is None:
+            # A window without a given state starts as an episode does: from the initial state
+            # with a zero action (dreamerv3-torch marks every sampled window's first step
+            # is_first). Replay windows mostly start mid-episode; feeding the initial state
+            # with the real previous action would train on inputs that never occur when acting.
+            state = init
+            is_first = is_first.clone()
+            is_first[:, 0] = 1.0
         posts: list[State] = []
         for t in range(length):
             prev, prev_action = self._reset(state, action[:, t], is_first[:, t], init)

@@ -1,5 +1,6 @@
 """Config merge order, command-line overrides and the errors a user sees."""
 
+import os
 import subprocess
 import sys
 
@@ -78,3 +79,20 @@ def test_written_config_reloads(tmp_path):
     c = tools.load_config(["tiny"], ["--seed", "3"])
     tools.save_config(c, tmp_path / "config.yaml")
     assert tools.read_blocks(tmp_path / "config.yaml")["seed"] == 3
+
+
+def test_deterministic_run_sets_the_cublas_workspace_before_cuda_work(monkeypatch):
+    """PyTorch raises at the first CUDA matmul under deterministic algorithms without it."""
+    import torch
+
+    monkeypatch.delenv("CUBLAS_WORKSPACE_CONFIG", raising=False)
+    try:
+        tools.set_deterministic(True)
+        assert torch.are_deterministic_algorithms_enabled()
+        assert os.environ["CUBLAS_WORKSPACE_CONFIG"] == ":4096:8"
+        monkeypatch.setenv("CUBLAS_WORKSPACE_CONFIG", ":16:8")     # a user's own value is kept
+        tools.set_deterministic(True)
+        assert os.environ["CUBLAS_WORKSPACE_CONFIG"] == ":16:8"
+    finally:
+        tools.set_deterministic(False)
+    assert not torch.are_deterministic_algorithms_enabled()

@@ -149,3 +149,67 @@ def test_onehot_samples_follow_the_probabilities():
     assert torch.all(sample.sum(-1) == 1)
     assert torch.allclose(sample.mean(0), probs, atol=0.01)
     assert sample[:, 3].sum() == 0  # a zero-probability class is never drawn
+
+
+def test_onehot_without_unimix_stays_finite_at_a_saturated_logit():
+    logits = torch.tensor([[200.0, 0.0, -5.0]])   # softmax underflows the other classes to 0 in float32
+    dist = D.OneHotCategorical(logits, unimix=0.0)
+    assert dist.probs[0, 1].item() == 0.0
+    chosen, other = torch.tensor([[1.0, 0.0, 0.0]]), torch.tensor([[0.0, 1.0, 0.0]])
+    assert dist.log_prob(chosen).item() == pytest.approx(0.0, abs=1e-6)
+    assert dist.log_prob(other).item() == pytest.approx(-200.0)
+    assert torch.isfinite(dist.entropy()).all() and dist.entropy().item() == pytest.approx(0.0, abs=1e-6)
+    mixed = D.OneHotCategorical(logits, unimix=0.01)          # with unimix: log of the mixed probabilities
+    assert mixed.log_prob(other).item() == pytest.approx(math.log(0.01 / 3), rel=1e-5)
+
+
+def test_bounded_normal_rescales_out_of_range_samples_like_dreamerv3_torch():
+    """absmax: x * sg(1 / max(|x|, 1)) -> value sign(x) outside [-1, 1], gradient scaled by 1 / |x|
+    (a straight-through clip would pass a gradient of 1); inside the range the sample is untouched."""
+    for shift, inside in ((3.0, False), (0.0, True)):
+        dist = D.BoundedNormal(torch.zeros(1, 1), torch.full((1, 1), -10.0), 0.1, 1.0)   # std ~ min_std 0.1
+        dist.loc = torch.full((1, 1), shift, requires_grad=True)
+        torch.manual_seed(1)
+        sample = dist.sample()
+        torch.manual_seed(1)
+        raw = shift + dist.std * torch.randn(1, 1)
+        (grad,) = torch.autograd.grad(sample.sum(), dist.loc)
+        if inside:
+            assert sample.item() == pytest.approx(raw.item()) and grad.item() == pytest.approx(1.0)
+        else:
+            assert sample.item() == pytest.approx(1.0)
+            assert grad.item() == pytest.approx(1.0 / raw.item(), rel=1e-5) and grad.item() < 0.4
+
+
+def test_imag_gradient_mix_weighs_the_dynamics_gradient():
+    """dreamerv3-torch: actor_target = mix * dynamics + (1 - mix) * reinforce."""
+    import copy
+
+    import tools
+
+    vector = ["--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^", "--decoder.mlp_keys", ".*",
+              "--decoder.cnn_keys", "$^"]
+    configs = {name: tools.load_config(["tiny"], vector + ["--imag_gradient", grad, "--imag_gradient_mix", mix])
+               for name, grad, mix in (("dynamics", "dynamics", "0.0"), ("reinforce", "reinforce", "0.0"),
+                                       ("mix1", "both", "1.0"), ("mix0", "both", "0.0"), ("half", "both", "0.5"))}
+    torch.manual_seed(0)
+    wm = models.WorldModel({"position": (2,)}, 1, configs["dynamics"])
+    data = wm.preprocess({"position": torch.randn(2, 4, 2), "action": torch.rand(2, 4, 1) * 2 - 1,
+                          "reward": torch.randn(2, 4), "is_first": torch.zeros(2, 4), "is_terminal": torch.zeros(2, 4)})
+    _, post, _ = wm.loss(data)
+    start = {k: v.detach() for k, v in post.items()}
+    base = models.ImagBehavior(wm.rssm.feat_dim, 1, configs["dynamics"])
+
+    def actor_grad(name):
+        behavior = copy.deepcopy(base)
+        behavior._cfg.update(gradient=configs[name].imag_gradient, mix=configs[name].imag_gradient_mix)
+        torch.manual_seed(3)
+        actor_loss, _, _ = behavior.loss(wm, start)
+        grads = torch.autograd.grad(actor_loss, list(behavior.actor.parameters()))
+        return torch.cat([g.flatten() for g in grads])
+
+    dynamics, reinforce = actor_grad("dynamics"), actor_grad("reinforce")
+    assert not torch.allclose(dynamics, reinforce, atol=1e-6)
+    assert torch.allclose(actor_grad("mix1"), dynamics, atol=1e-6)
+    assert torch.allclose(actor_grad("mix0"), reinforce, atol=1e-6)
+    assert torch.allclose(actor_grad("half"), 0.5 * (dynamics + reinforce), atol=1e-6)

@@ -112,3 +112,71 @@ def test_entropy_head_trains_on_kl_without_touching_the_representation():
     metrics["entropy_loss"].backward()
     assert all(p.grad is None for p in wm.encoder.parameters())          # detached h_t: no representation gradient
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in wm.heads["entropy"].parameters())
+
+
+# --------------------------------------------------------------------------- fidelity with dreamerv3-torch
+
+
+def test_window_without_state_starts_from_the_initial_state_with_a_zero_action():
+    """dreamerv3-torch marks every sampled window's first step is_first; hand-built reference."""
+    rssm = tiny_rssm()
+    embed, action = torch.randn(2, 3, 7), torch.ones(2, 3, 3)   # real, non-zero previous actions
+    torch.manual_seed(5)
+    post, _ = rssm.observe(embed, action, torch.zeros(2, 3))
+    with torch.no_grad():
+        init = rssm.initial(2)
+        x = rssm.img_in(torch.cat([init["stoch"].flatten(1), torch.zeros(2, 3)], -1))
+        deter0 = rssm.cell(x, rssm.cell(x, torch.tanh(rssm.init_deter).expand(2, -1)))   # rec_depth 2
+        x_real = rssm.img_in(torch.cat([init["stoch"].flatten(1), action[:, 0]], -1))
+        deter0_real_action = rssm.cell(x_real, rssm.cell(x_real, torch.tanh(rssm.init_deter).expand(2, -1)))
+    assert torch.allclose(post["deter"][:, 0], deter0, atol=1e-6)
+    assert not torch.allclose(post["deter"][:, 0], deter0_real_action, atol=1e-3)
+    # Step 1 continues from step 0's posterior with the real action (no reset mid-window).
+    with torch.no_grad():
+        x1 = rssm.img_in(torch.cat([post["stoch"][:, 0].flatten(1), action[:, 1]], -1))
+        deter1 = rssm.cell(x1, rssm.cell(x1, post["deter"][:, 0]))
+    assert torch.allclose(post["deter"][:, 1], deter1, atol=1e-6)
+
+
+def test_window_with_a_given_state_continues_from_it():
+    rssm = tiny_rssm()
+    embed, action = torch.randn(2, 2, 7), torch.ones(2, 2, 3)
+    state = {k: v.detach() for k, v in rssm.observe(torch.randn(2, 1, 7), torch.zeros(2, 1, 3),
+                                                    torch.ones(2, 1))[0].items()}
+    state = {k: v[:, -1] for k, v in state.items()}
+    torch.manual_seed(2)
+    post, _ = rssm.observe(embed, action, torch.zeros(2, 2), state)
+    with torch.no_grad():
+        x = rssm.img_in(torch.cat([state["stoch"].flatten(1), action[:, 0]], -1))
+        deter0 = rssm.cell(x, rssm.cell(x, state["deter"]))
+    assert torch.allclose(post["deter"][:, 0], deter0, atol=1e-6)
+
+
+def test_rec_depth_two_applies_the_cell_twice_to_the_same_input():
+    """This library's depth 2: h = GRU(x, GRU(x, h_prev)) (dreamerv3-torch: GRU(GRU(x, h_prev), h_prev))."""
+    torch.manual_seed(0)
+    rssm = networks.RSSM(stoch=5, deter=6, hidden=6, discrete=4, action_dim=3, embed_dim=7, rec_depth=2)
+    state = {k: torch.randn_like(v) for k, v in rssm.initial(2).items()}
+    action = torch.randn(2, 3)
+    with torch.no_grad():
+        x = rssm.img_in(torch.cat([state["stoch"].flatten(1), action], -1))
+        ours = rssm.cell(x, rssm.cell(x, state["deter"]))
+        reference_form = rssm.cell(rssm.cell(x, state["deter"]), state["deter"])
+        got = rssm.img_step(state, action)["deter"]
+    assert torch.allclose(got, ours, atol=1e-6)
+    assert not torch.allclose(got, reference_form, atol=1e-3)
+    rssm.rec_depth = 1
+    with torch.no_grad():
+        assert torch.allclose(rssm.img_step(state, action)["deter"], rssm.cell(x, state["deter"]), atol=1e-6)
+
+
+def test_posterior_input_halves_have_the_std_of_one_fused_layer():
+    """Both halves of Linear(cat(h, embed)) start with std sqrt(1 / fan_avg) of the fused layer."""
+    torch.manual_seed(0)
+    deter, embed, hidden = 256, 2048, 256
+    rssm = networks.RSSM(stoch=4, deter=deter, hidden=hidden, discrete=4, action_dim=2, embed_dim=embed)
+    expected = (1.0 / ((deter + embed + hidden) / 2)) ** 0.5      # 0.0280; separately the h half had 0.0625
+    for layer in (rssm.obs_deter, rssm.obs_embed):
+        assert layer.weight.std().item() == pytest.approx(expected, rel=0.05)
+        assert layer.weight.abs().max().item() <= 2 * expected / 0.87962566103423978 + 1e-6   # truncated at 2 sigma
+    assert rssm.obs_embed.bias is None or torch.equal(rssm.obs_embed.bias, torch.zeros_like(rssm.obs_embed.bias))
