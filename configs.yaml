@@ -144,6 +144,8 @@ defaults:
 dmc_vision:
   steps: 1e6
   action_repeat: 2
+  meta_return_norm: False    # the meta critic learns returns standardised by an EMA of their mean/std
+                             # (not in the paper: meta rewards are ~1e3-1e4 per step, see planner/meta.py)
   train_ratio: 512
   seq_length: 2              # the paper's L for short-horizon control
   encoder: {mlp_keys: '$^', cnn_keys: image}
@@ -191,7 +193,11 @@ no_plan: {use_plan: False}                               # base Dreamer
 plan_mpc: {plan_mpc: True}                               # replan at every step (the paper's "MPC style")
 meta_entropy: {rew_multiplier: 0.0, ent_multiplier: 1.0} # meta reward from entropy only
 meta_reward: {rew_multiplier: 1.0, ent_multiplier: 0.0}  # meta reward from the env reward only
-meta_mix: {rew_multiplier: 0.5, ent_multiplier: 0.5}     # 50/50
+meta_mix: {rew_multiplier: 0.5, ent_multiplier: 0.5}     # 50/50: on DMC and the maze the same balance as
+                             # the default 1.0/1.0, so the paper's "50/50 mixture" IS the default there. With
+                             # advantages normalised per PPO minibatch, halving both only rescales the critic's
+                             # targets (smooth-L1 and Adam are not scale-equivariant, so runs differ slightly;
+                             # not a distinct ablation). Distinct on Crafter, whose default is entropy-only (0/1)
 score_reward: {plan_entropy_weight: 0.0}                 # plans scored by predicted reward only
 score_entropy: {plan_reward_weight: 0.0}                 # plans scored by prior entropy only
 score_entropy_head: {plan_entropy_source: head}          # plans scored by the entropy head's prediction

@@ -42,55 +42,45 @@ from . import candidates, meta, ppo
 from .candidates import CandidateRollout, plan_scores, select_plan
 from .meta import META_REWARD_MODES, MetaBuffer, MetaHead, meta_rewards, replan_draw, replan_probability
 
-__all__ = ["Planner", "PLANNER_DEFAULTS", "META_REWARD_MODES", "CandidateRollout", "MetaBuffer", "MetaHead",
+__all__ = ["Planner", "PLANNER_KEYS", "META_REWARD_MODES", "CandidateRollout", "MetaBuffer", "MetaHead",
            "plan_scores", "select_plan", "meta_rewards", "replan_draw", "replan_probability", "candidates",
            "meta", "ppo"]
 
-# The planner's config keys and defaults (names from the paper's listing, "plan_behavior").
-# The paper also lists `num_meta_action_lwr: 2` ("used in CategoricalSpec"); its meaning is not
-# given anywhere in the paper, so it is left out rather than guessed.
-PLANNER_DEFAULTS: dict[str, Any] = {
-    # --- candidate imagination and scoring
-    "plan_max_horizon": 16,      # H: imagined steps per candidate = the plan's length in actions
-    "plan_choices": 256,         # N: candidates imagined per planning call (one batched forward per step)
-    "plan_reward_weight": 1.0,   # lambda_r: weight of the predicted reward in the plan score (0 = entropy-only ablation)
-    "plan_entropy_weight": 1.0,  # lambda_H: weight of the prior entropy in the plan score (0 = reward-only ablation)
-    "plan_mpc": False,           # True: replan every step (MPC), no meta-head, no PPO
-    "plan_cuda_graph": True,     # on CUDA, capture the planning call as a CUDA graph (falls back to eager)
-    # --- meta-head (PPO) policy and its reward
-    "meta_action_quant": 5,      # categorical size: p in linspace(0, 1, Q); replan iff u < p^2
-    "seq_length": 8,             # L: meta reward = L/2 * sum_{t..t+L} (rew_multiplier*r + ent_multiplier*H(prior))
-    "rew_multiplier": 1.0,       # weight of the env reward in the meta reward (reward-only: 1/0, mix: 0.5/0.5)
-    "ent_multiplier": 1.0,       # weight of the prior entropy in the meta reward (entropy-only: 0/1)
-    "num_cells": 256,            # hidden units of the meta actor and critic (2 layers each, separate nets)
-    "lr": 0.003,                 # Adam learning rate of the meta actor and critic
-    # --- meta-head training
-    "buffer_size": 32768,        # FIFO capacity of the meta-transition buffer
-    "buffer_minimum": 512,       # no PPO update before this many transitions have a meta reward
-    "plan_train_every": 32,      # [steps] one PPO update every this many policy steps
-    "plan_update_size": 32,      # transitions per PPO update: the newest with a meta reward (= plan_train_every:
-                                 # each transition trains in one update, on-policy; larger reuses; 0 = all stored)
-    "num_epochs": 30,            # PPO epochs per update
-    "sub_batch_size": 64,        # PPO minibatch size
-    "clip_epsilon": 0.2,         # PPO ratio clip
-    "gamma": 0.99,               # GAE discount
-    "lmbda": 0.95,               # GAE lambda
-    "entropy_eps": 0.1,          # weight of the meta policy's entropy bonus
+# The planner's config keys and their types (names from the paper's listing, "plan_behavior").
+# The values live in configs.yaml only (one source of truth, with a comment per key); the planner
+# checks that it was given every key, of the right type and range. The paper also lists
+# `num_meta_action_lwr: 2` ("used in CategoricalSpec"); its meaning is not given anywhere in the
+# paper, so it is left out rather than guessed.
+PLANNER_KEYS: dict[str, type] = {
+    # candidate imagination and scoring
+    "plan_max_horizon": int, "plan_choices": int, "plan_reward_weight": float, "plan_entropy_weight": float,
+    "plan_mpc": bool, "plan_cuda_graph": bool,
+    # meta-head (PPO) policy and its reward
+    "meta_action_quant": int, "seq_length": int, "rew_multiplier": float, "ent_multiplier": float,
+    "num_cells": int, "lr": float, "meta_return_norm": bool,
+    # meta-head training
+    "buffer_size": int, "buffer_minimum": int, "plan_train_every": int, "plan_update_size": int,
+    "num_epochs": int, "sub_batch_size": int, "clip_epsilon": float, "gamma": float, "lmbda": float,
+    "entropy_eps": float,
 }
 
 
-def resolve_config(cfg: Mapping[str, Any] | None) -> dict[str, Any]:
+def resolve_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
     """The planner's keys from ``cfg`` (a whole agent config is fine: other keys are ignored),
-    missing ones from :data:`PLANNER_DEFAULTS`, with types coerced and values checked."""
-    cfg = cfg or {}
+    with types coerced and values checked. Every key of :data:`PLANNER_KEYS` must be present:
+    build ``cfg`` from configs.yaml (``tools.load_config``), which holds the values."""
+    missing = [key for key in PLANNER_KEYS if key not in cfg]
+    if missing:
+        raise ValueError(f"planner config lacks {', '.join(missing)}; pass the run's config "
+                         f"(tools.load_config, from configs.yaml) or every key of planner.PLANNER_KEYS")
     out = {}
-    for key, default in PLANNER_DEFAULTS.items():
-        value = cfg[key] if key in cfg else default
+    for key, kind in PLANNER_KEYS.items():
+        value = cfg[key]
         try:
-            if isinstance(default, bool):
+            if kind is bool:
                 if not isinstance(value, bool):
                     raise TypeError
-            elif isinstance(default, int):
+            elif kind is int:
                 if isinstance(value, bool) or float(value) != int(float(value)):
                     raise TypeError
                 value = int(float(value))
@@ -99,7 +89,7 @@ def resolve_config(cfg: Mapping[str, Any] | None) -> dict[str, Any]:
                     raise TypeError
                 value = float(value)
         except (TypeError, ValueError):
-            raise ValueError(f"planner config key '{key}' got {value!r}; expected {type(default).__name__}") from None
+            raise ValueError(f"planner config key '{key}' got {value!r}; expected {kind.__name__}") from None
         out[key] = value
     positive = ("plan_max_horizon", "plan_choices", "meta_action_quant", "seq_length", "num_cells", "buffer_size",
                 "plan_train_every", "num_epochs", "sub_batch_size")
@@ -158,11 +148,11 @@ def _stats(values: list[float]) -> tuple[float, float, float]:
 class Planner:
     """The plan state machine, the candidate rollout and the PPO meta-head with its buffer.
 
-    ``cfg``: any mapping holding the keys of :data:`PLANNER_DEFAULTS` (missing ones default);
+    ``cfg``: any mapping holding every key of :data:`PLANNER_KEYS` (the run's config);
     ``feat_dim`` = ``rssm.feat_dim``, ``embed_dim`` = the encoder's output size, ``action_dim`` A.
     """
 
-    def __init__(self, cfg: Mapping[str, Any] | None, feat_dim: int, embed_dim: int, action_dim: int,
+    def __init__(self, cfg: Mapping[str, Any], feat_dim: int, embed_dim: int, action_dim: int,
                  device: torch.device | str = "cpu"):
         self.cfg = c = resolve_config(cfg)
         self.device = torch.device(device)
@@ -174,7 +164,8 @@ class Planner:
         if self.mpc:
             self.head, self.buffer = None, None
         else:
-            self.head = MetaHead(self.obs_dim, self.quant, c["num_cells"], c["lr"], self.device)
+            self.head = MetaHead(self.obs_dim, self.quant, c["num_cells"], c["lr"], self.device,
+                                 return_norm=c["meta_return_norm"])
             self.buffer = MetaBuffer(c["buffer_size"], self.obs_dim, c["seq_length"], c["rew_multiplier"],
                                      c["ent_multiplier"], self.device)
         # the current plan
@@ -257,7 +248,10 @@ class Planner:
         self._episode["probs"].append(float(replan_prob))
         action = self.plan_actions[self.plan_pos:self.plan_pos + 1].clone()
         self.plan_pos += 1
-        transition["implemented"] = replan
+        # The paper's `implemented` flag: whether the meta-head sent a replan signal. A forced
+        # replan (episode start, plan used up) happens whatever it chose: that step is stored
+        # with `forced` so that PPO leaves it out of the policy loss.
+        transition["implemented"], transition["forced"] = signal, forced
         self._pending = transition
         return action
 
@@ -268,7 +262,7 @@ class Planner:
         transition, self._pending = self._pending, None
         if self.buffer is not None:
             self.buffer.add(transition["obs"], transition["action"], transition["log_prob"], transition["implemented"],
-                            transition["entropy"], float(reward), bool(done))
+                            transition["forced"], transition["entropy"], float(reward), bool(done))
         if done:
             self._end_episode()
 
@@ -293,20 +287,21 @@ class Planner:
         self.plan_active, self.plan_pos = False, 0
         if episode["probs"]:
             mean, std, peak = _stats(episode["probs"])
-            lengths = episode["lengths"] or [0]
+            length_mean, length_std, length_max = _stats(episode["lengths"] or [0])
             self._finished_episode = {
                 "plan_replan_prob_mean": mean, "plan_replan_prob_std": std, "plan_replan_prob_max": peak,
                 "plan_replans": float(episode["replans"]), "plan_forced_replans": float(episode["forced"]),
                 "plan_replan_rate": episode["replans"] / len(episode["probs"]),
-                "plan_length_mean": sum(lengths) / len(lengths), "plan_length_max": float(max(lengths)),
+                "plan_length_mean": length_mean, "plan_length_std": length_std, "plan_length_max": float(length_max),
             }
         self._episode = self._new_episode()
 
     def episode_metrics(self) -> dict[str, float]:
         """Per-episode planner metrics of the episode that just ended (then cleared; {} if none):
         mean/std/max of the sampled replan probability p^2 over its steps, the number of replans
-        (executed, forced ones included) and of forced ones, the replan rate, and the mean and max
-        number of a plan's actions executed before it was replaced (or the episode ended)."""
+        (executed, forced ones included) and of forced ones, the replan rate, and the mean, std
+        (population) and max number of a plan's actions executed before it was replaced (or the
+        episode ended)."""
         out, self._finished_episode = self._finished_episode, None
         return out or {}
 
@@ -354,7 +349,8 @@ class Planner:
             out["plan_ppo_seconds"] = statistics.median(self._ppo_seconds)
             out["plan_ppo_updates"] = float(len(self._ppo_seconds))
             for key in ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction", "reward_mean",
-                        "explained_variance"):
+                        "explained_variance", "value_target_mean", "value_target_std", "policy_fraction",
+                        "return_norm_mean", "return_norm_std"):
                 values = [m[key] for m in self._ppo_metrics if key in m and not math.isnan(m[key])]
                 if values:
                     out[f"meta_{key}"] = sum(values) / len(values)

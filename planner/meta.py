@@ -145,18 +145,59 @@ class CategoricalPolicy(nn.Module):
         return torch.distributions.Categorical(logits=self.net(obs))
 
 
+class ReturnStats(nn.Module):
+    """EMA of the mean and variance of the meta critic's GAE returns (the optional normaliser).
+
+    ``update(returns [B])`` folds one PPO batch in (the first batch sets the statistics); the
+    critic then predicts standardised returns, ``value = critic(obs) * std + mean``.
+    """
+
+    def __init__(self, decay: float = 0.99, eps: float = 1e-4):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(()))
+        self.register_buffer("var", torch.ones(()))
+        self.register_buffer("count", torch.zeros(()))
+        self._decay, self._eps = decay, eps
+
+    @property
+    def std(self) -> torch.Tensor:
+        return (self.var + self._eps).sqrt()
+
+    @torch.no_grad()
+    def update(self, returns: torch.Tensor) -> None:
+        mean, var = returns.mean(), returns.var(unbiased=False)
+        decay = self._decay if self.count > 0 else 0.0
+        self.mean.mul_(decay).add_((1.0 - decay) * mean)
+        self.var.mul_(decay).add_((1.0 - decay) * var)
+        self.count.add_(1.0)
+
+
 class MetaHead(nn.Module):
     """The meta-planner: separate actor and critic MLPs (``num_cells`` units, 2 hidden layers,
     ReLU, He init) on ``device``, each with its own Adam (``lr``; the fused kernel on CPU and CUDA,
-    7x faster than the per-tensor loop on CPU for the ~3M-parameter input layer)."""
+    7x faster than the per-tensor loop on CPU for the ~3M-parameter input layer).
 
-    def __init__(self, obs_dim: int, quant: int, num_cells: int, lr: float, device: torch.device | str = "cpu"):
+    ``return_norm``: the critic predicts returns standardised by :class:`ReturnStats` (meta
+    returns are thousands of nats; an unnormalised critic starting at 0 takes many updates to
+    reach them). Off in the paper.
+    """
+
+    def __init__(self, obs_dim: int, quant: int, num_cells: int, lr: float, device: torch.device | str = "cpu",
+                 return_norm: bool = False):
         super().__init__()
         self.quant = quant
         self.actor = CategoricalPolicy(obs_dim, quant, num_cells).to(device)
         self.critic = ppo.ValueNet(obs_dim, num_cells).to(device)
+        self.return_stats = ReturnStats().to(device) if return_norm else None
         self.actor_opt = ppo.adam(self.actor.parameters(), lr)
         self.critic_opt = ppo.adam(self.critic.parameters(), lr)
+
+    def value(self, obs: torch.Tensor) -> torch.Tensor:
+        """The critic's value of ``obs [B, D]`` in meta-reward units -> ``[B]``."""
+        value = self.critic(obs)
+        if self.return_stats is not None:
+            value = value * self.return_stats.std + self.return_stats.mean
+        return value
 
     def optimizer_state(self) -> dict[str, Any]:
         return {"actor": self.actor_opt.state_dict(), "critic": self.critic_opt.state_dict()}
@@ -174,7 +215,9 @@ class MetaBuffer:
 
     Columns: ``obs [C, D]`` (on ``device``, the PPO observation), and on the host ``action``
     (categorical index), ``log_prob`` (of that index when it was sampled), ``implemented``
-    (1 when a replan was executed at that step: the meta-head's draw or a forced replan),
+    (1 when the meta-head's draw sent a replan signal: the paper's flag), ``forced`` (1 when the
+    replan happened whatever the meta-head chose: episode start or a used-up plan; PPO leaves
+    these steps out of the policy loss),
     ``entropy`` (H(p(z_t | h_t)) of the real prior at that step), ``reward`` (the next base
     reward, the env reward that followed), ``done`` (the episode ended after that step) and
     ``meta_reward`` (see :func:`meta_rewards`; NaN until computable).
@@ -196,6 +239,7 @@ class MetaBuffer:
         self.action = np.zeros(self.capacity, np.int64)
         self.log_prob = np.zeros(self.capacity, np.float32)
         self.implemented = np.zeros(self.capacity, np.float32)
+        self.forced = np.zeros(self.capacity, np.float32)
         self.entropy = np.zeros(self.capacity, np.float32)
         self.reward = np.zeros(self.capacity, np.float32)
         self.done = np.zeros(self.capacity, np.float32)
@@ -220,13 +264,14 @@ class MetaBuffer:
 
     # ------------------------------------------------------------------ writing
 
-    def add(self, obs: torch.Tensor, action: int, log_prob: float, implemented: bool, entropy: float,
-            reward: float, done: bool) -> None:
+    def add(self, obs: torch.Tensor, action: int, log_prob: float, implemented: bool, forced: bool,
+            entropy: float, reward: float, done: bool) -> None:
         row = self.total % self.capacity
         self.obs[row].copy_(obs.reshape(-1))
         self.action[row] = action
         self.log_prob[row] = log_prob
         self.implemented[row] = float(implemented)
+        self.forced[row] = float(forced)
         self.entropy[row] = entropy
         self.reward[row] = reward
         self.done[row] = float(done)
@@ -282,6 +327,7 @@ class MetaBuffer:
         index = torch.as_tensor(rows, device=self.obs.device)
         return {"obs": self.obs[index].cpu(), "action": self.action[rows].copy(),
                 "log_prob": self.log_prob[rows].copy(), "implemented": self.implemented[rows].copy(),
+                "forced": self.forced[rows].copy(),
                 "entropy": self.entropy[rows].copy(), "reward": self.reward[rows].copy(),
                 "done": self.done[rows].copy(), "meta_reward": self.meta_reward[rows].copy(),
                 "first": first, "total": self.total, "ready_until": self.ready_until, "capacity": self.capacity}
@@ -296,7 +342,7 @@ class MetaBuffer:
         rows = self.rows(self.oldest, self.total)
         index = torch.as_tensor(rows, device=self.obs.device)
         self.obs[index] = state["obs"].to(self.obs.device)
-        for name in ("action", "log_prob", "implemented", "entropy", "reward", "done", "meta_reward"):
+        for name in ("action", "log_prob", "implemented", "forced", "entropy", "reward", "done", "meta_reward"):
             getattr(self, name)[rows] = state[name]
 
 
@@ -309,7 +355,11 @@ def train_meta_head(head: MetaHead, buffer: MetaBuffer, update_size: int, gamma:
 
     GAE(gamma, lmbda) runs over them in time order with the stored ``done`` flags; the value of
     the step after the last one bootstraps it (that step is always recorded: a meta reward needs
-    t + L, or an episode end). Returns the :func:`ppo.ppo_update` metrics plus batch statistics.
+    t + L, or an episode end). Forced steps stay in the GAE (their rewards count in the returns
+    of the steps before them) and in the value loss, but not in the policy loss: the meta-head's
+    choice there caused nothing. Returns the :func:`ppo.ppo_update` metrics plus batch
+    statistics: the critic's explained variance of the returns (before the update), the mean
+    and std of the value targets (meta-reward units), the share of policy steps.
     """
     start, stop = buffer.newest_ready(update_size)
     if stop <= start:
@@ -320,20 +370,29 @@ def train_meta_head(head: MetaHead, buffer: MetaBuffer, update_size: int, gamma:
     obs = buffer.obs[index]
     done = torch.as_tensor(buffer.done[rows])
     with torch.no_grad():
-        values = head.critic(obs)
+        values = head.value(obs)
         if stop < buffer.total:
-            bootstrap = head.critic(buffer.obs[stop % buffer.capacity].unsqueeze(0))
+            bootstrap = head.value(buffer.obs[stop % buffer.capacity].unsqueeze(0))
         else:   # every stored transition is ready, so the newest one ended an episode
             bootstrap = torch.zeros(1, device=device)
     next_values = torch.cat([values[1:], bootstrap])
     rewards = torch.as_tensor(buffer.meta_reward[rows], device=device)
     advantages, returns = ppo.gae(rewards, values, next_values, done.to(device), gamma, lmbda)
+    targets = returns
+    if head.return_stats is not None:   # the critic learns standardised returns
+        head.return_stats.update(returns)
+        targets = (returns - head.return_stats.mean) / head.return_stats.std
+    policy_mask = torch.as_tensor(1.0 - buffer.forced[rows], device=device)
     batch = {"obs": obs, "action": torch.as_tensor(buffer.action[rows], device=device),
              "log_prob": torch.as_tensor(buffer.log_prob[rows], device=device),
-             "advantage": advantages, "return": returns}
+             "advantage": advantages, "return": targets, "policy_mask": policy_mask}
     metrics = ppo.ppo_update(head.actor, head.critic, (head.actor_opt, head.critic_opt), batch, num_epochs,
                              sub_batch_size, clip_epsilon, entropy_eps)
     metrics.update(batch_size=float(stop - start), reward_mean=float(rewards.mean()),
                    advantage_std=float(advantages.std(unbiased=False)) if advantages.numel() > 1 else 0.0,
-                   explained_variance=ppo.explained_variance(values, returns))
+                   explained_variance=ppo.explained_variance(values, returns),
+                   value_target_mean=float(returns.mean()), value_target_std=float(returns.std(unbiased=False)),
+                   policy_fraction=float(policy_mask.mean()))
+    if head.return_stats is not None:
+        metrics.update(return_norm_mean=float(head.return_stats.mean), return_norm_std=float(head.return_stats.std))
     return metrics

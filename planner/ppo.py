@@ -60,17 +60,26 @@ def gae(rewards: torch.Tensor, values: torch.Tensor, next_values: torch.Tensor, 
     return adv, adv + values.detach()
 
 
+def masked_mean(x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean of ``x [B]`` over the entries where ``mask [B]`` is 1 (all without a mask); 0 when none is."""
+    if mask is None:
+        return x.mean()
+    return (x * mask).sum() / mask.sum().clamp(min=1.0)
+
+
 def clipped_ppo_loss(new_log_prob: torch.Tensor, old_log_prob: torch.Tensor, advantage: torch.Tensor,
-                     clip_epsilon: float) -> torch.Tensor:
+                     clip_epsilon: float, mask: torch.Tensor | None = None) -> torch.Tensor:
     """PPO's clipped surrogate, as a loss to minimise (scalar):
 
         ratio = exp(new_log_prob - old_log_prob)
         loss  = -mean(min(ratio * A, clip(ratio, 1 - eps, 1 + eps) * A))
+
+    the mean over the samples where ``mask`` is 1 (all without a mask).
     """
     ratio = torch.exp(new_log_prob - old_log_prob.detach())
     advantage = advantage.detach()
     surrogate = torch.minimum(ratio * advantage, ratio.clamp(1.0 - clip_epsilon, 1.0 + clip_epsilon) * advantage)
-    return -surrogate.mean()
+    return -masked_mean(surrogate, mask)
 
 
 def value_loss(prediction: torch.Tensor, target: torch.Tensor, kind: str = "smooth_l1") -> torch.Tensor:
@@ -83,16 +92,22 @@ def value_loss(prediction: torch.Tensor, target: torch.Tensor, kind: str = "smoo
     raise ValueError(f"value_loss kind must be smooth_l1 or mse, got '{kind}'")
 
 
-def entropy_bonus(entropy: torch.Tensor, entropy_eps: float) -> torch.Tensor:
-    """The entropy term of the loss (scalar): ``-entropy_eps * mean(entropy)``."""
-    return -entropy_eps * entropy.mean()
+def entropy_bonus(entropy: torch.Tensor, entropy_eps: float, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """The entropy term of the loss (scalar): ``-entropy_eps * mean(entropy)`` (over ``mask``)."""
+    return -entropy_eps * masked_mean(entropy, mask)
 
 
-def normalize(x: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
-    """Zero mean, unit std (population std); a single element maps to 0."""
-    if x.numel() < 2:
-        return torch.zeros_like(x)
-    return (x - x.mean()) / (x.std(unbiased=False) + eps)
+def normalize(x: torch.Tensor, eps: float = 1e-8, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Zero mean, unit std (population std) over the entries where ``mask`` is 1 (all without
+    one); fewer than two such entries map to 0."""
+    if mask is None:
+        if x.numel() < 2:
+            return torch.zeros_like(x)
+        return (x - x.mean()) / (x.std(unbiased=False) + eps)
+    count = mask.sum()
+    mean = (x * mask).sum() / count.clamp(min=1.0)
+    std = (((x - mean) ** 2 * mask).sum() / count.clamp(min=1.0)).sqrt()
+    return torch.where(count >= 2, (x - mean) / (std + eps), torch.zeros_like(x))
 
 
 # --------------------------------------------------------------------------- networks
@@ -165,6 +180,11 @@ def ppo_update(actor: Callable[[torch.Tensor], torch.distributions.Distribution]
     Returns floats: ``policy_loss``, ``value_loss``, ``entropy``, ``approx_kl`` (mean of
     old - new log-prob), ``clip_fraction`` (share of ratios outside 1 +- eps), ``minibatches``.
     One host synchronisation, at the end.
+
+    ``batch`` may hold ``policy_mask [B]`` (1 = the action was the policy's decision): masked-out
+    samples train the critic only; the surrogate, the entropy bonus, the advantage normalisation
+    and the ratio metrics use the masked-in samples of each minibatch (a minibatch with none
+    trains the critic alone).
     """
     optimizers = [optimizer] if isinstance(optimizer, torch.optim.Optimizer) else list(optimizer)
     if parameters is None:
@@ -183,14 +203,15 @@ def ppo_update(actor: Callable[[torch.Tensor], torch.distributions.Distribution]
             obs = batch["obs"][index]
             old_log_prob = batch["log_prob"][index]
             advantage = batch["advantage"][index]
+            mask = batch["policy_mask"][index] if "policy_mask" in batch else None
             if normalize_advantage:
-                advantage = normalize(advantage)
+                advantage = normalize(advantage, mask=mask)
             dist = actor(obs)
             new_log_prob = dist.log_prob(batch["action"][index])
             entropy = dist.entropy()
-            policy = clipped_ppo_loss(new_log_prob, old_log_prob, advantage, clip_epsilon)
+            policy = clipped_ppo_loss(new_log_prob, old_log_prob, advantage, clip_epsilon, mask=mask)
             value = value_loss(critic(obs), batch["return"][index], value_loss_kind)
-            loss = policy + critic_coef * value + entropy_bonus(entropy, entropy_eps)
+            loss = policy + critic_coef * value + entropy_bonus(entropy, entropy_eps, mask=mask)
             for opt in optimizers:
                 opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -200,9 +221,9 @@ def ppo_update(actor: Callable[[torch.Tensor], torch.distributions.Distribution]
                 opt.step()
             with torch.no_grad():
                 log_ratio = new_log_prob - old_log_prob
-                clipped = ((log_ratio.exp() - 1.0).abs() > clip_epsilon).float().mean()
-                sums += torch.stack([policy.detach(), value.detach(), entropy.detach().mean(),
-                                     (-log_ratio).mean(), clipped])
+                clipped = ((log_ratio.exp() - 1.0).abs() > clip_epsilon).float()
+                sums += torch.stack([policy.detach(), value.detach(), masked_mean(entropy.detach(), mask),
+                                     masked_mean(-log_ratio, mask), masked_mean(clipped, mask)])
             count += 1
     means = (sums / count).tolist()
     names = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")

@@ -127,14 +127,14 @@ def ppo_update_times(config, world_model, device, seq_lengths, repeats):
     out = {}
     feat_dim, embed_dim = world_model.rssm.feat_dim, world_model.encoder.out_dim
     for L in seq_lengths:
-        cfg = dict(planner.PLANNER_DEFAULTS, seq_length=L)
+        cfg = dict(config.to_dict(), seq_length=L)
         p = planner.Planner(cfg, feat_dim, embed_dim, ACTION_DIM, device)
         rng = np.random.default_rng(0)
         count = cfg["buffer_minimum"] + cfg["plan_update_size"] + L + 1
         obs = torch.randn(count, p.obs_dim, device=device)
         for t in range(count):
             p.buffer.add(obs[t], int(rng.integers(cfg["meta_action_quant"])), -1.6, bool(rng.random() < 0.5),
-                         float(rng.uniform(20, 60)), float(rng.normal()), (t + 1) % 250 == 0)
+                         bool(rng.random() < 0.1), float(rng.uniform(20, 60)), float(rng.normal()), (t + 1) % 250 == 0)
         seconds = []
         for i in range(repeats):
             metrics = p.maybe_train(i * cfg["plan_train_every"])
@@ -216,7 +216,7 @@ def main(argv=None) -> None:
     if not args.no_ppo:
         print("\ntiming the meta-head PPO update ...", file=sys.stderr)
         ppo_times = ppo_update_times(config, world_model, device, seq_lengths, max(1, repeats // 2))
-        d = planner.PLANNER_DEFAULTS
+        d = config
         print(f"\n## Meta-head PPO update (s, median; {d['num_epochs']} epochs x minibatches of "
               f"{d['sub_batch_size']} on the newest {d['plan_update_size']} transitions)\n")
         print("| L | " + " | ".join(str(L) for L in seq_lengths) + " |")

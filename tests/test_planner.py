@@ -12,6 +12,7 @@ import torch
 import distributions as D
 import networks
 import planner
+import tools
 from planner import candidates, meta
 
 A, E = 2, 5   # action and embedding sizes of the tiny model
@@ -40,8 +41,14 @@ def observe(rssm, state, prev_action, embed, is_first):
         return rssm.obs_step(state, prev_action, embed, torch.tensor([float(is_first)]))
 
 
-SMALL = dict(plan_max_horizon=4, plan_choices=16, buffer_size=128, buffer_minimum=8, plan_train_every=4,
-             plan_update_size=32, num_epochs=2, sub_batch_size=8, num_cells=16, seq_length=2)
+def planner_config(**overrides):
+    """The planner's keys from configs.yaml (the one source of their values), with ``overrides``."""
+    defaults = tools.load_config()
+    return {**{key: defaults[key] for key in planner.PLANNER_KEYS}, **overrides}
+
+
+SMALL = planner_config(plan_max_horizon=4, plan_choices=16, buffer_size=128, buffer_minimum=8, plan_train_every=4,
+                       plan_update_size=32, num_epochs=2, sub_batch_size=8, num_cells=16, seq_length=2)
 
 
 class Driver:
@@ -281,7 +288,7 @@ def test_meta_reward_on_a_hand_computed_sequence_with_an_episode_end():
     # the buffer computes the same numbers incrementally, as steps arrive
     buffer = meta.MetaBuffer(16, obs_dim=3, seq_length=2, rew_multiplier=1.0, ent_multiplier=1.0)
     for t in range(6):
-        buffer.add(torch.zeros(3), 0, 0.0, False, entropy[t], reward[t], bool(done[t]))
+        buffer.add(torch.zeros(3), 0, 0.0, False, False, entropy[t], reward[t], bool(done[t]))
         if t == 2:
             assert buffer.ready_until == 3      # the episode end completes t = 0, 1, 2 at once
     assert buffer.ready_until == 4 and buffer.num_ready == 4
@@ -294,7 +301,7 @@ def test_meta_reward_on_a_hand_computed_sequence_with_an_episode_end():
 def test_meta_buffer_is_a_fifo():
     buffer = meta.MetaBuffer(5, obs_dim=2, seq_length=1, rew_multiplier=1.0, ent_multiplier=0.0)
     for t in range(8):
-        buffer.add(torch.full((2,), float(t)), t % 5, 0.0, True, 0.0, float(t), False)
+        buffer.add(torch.full((2,), float(t)), t % 5, 0.0, True, False, 0.0, float(t), False)
     assert len(buffer) == 5 and buffer.oldest == 3 and buffer.total == 8
     start, stop = buffer.newest_ready(0)
     rows = buffer.rows(start, stop)
@@ -326,6 +333,7 @@ def test_forced_replan_at_the_end_of_a_plan_and_on_episode_start():
     assert metrics["plan_replans"] == 3 and metrics["plan_forced_replans"] == 3
     assert metrics["plan_length_max"] == H and metrics["plan_replan_prob_max"] == 0.0
     assert metrics["plan_length_mean"] == pytest.approx((4 + 4 + 2) / 3)
+    assert metrics["plan_length_std"] == pytest.approx(np.std([4, 4, 2]))     # population std, 0.943
     drive.step()                                  # the next episode's first step: forced
     assert len(calls) == 4
     assert p.episode_metrics() == {}              # consumed
@@ -396,17 +404,21 @@ def test_meta_observation_layout():
     assert obs[0].tolist() == [1.0] * 3 + [2.0] * 4 + [0.25] + [-1.0] * 2 + [0.5, 1.0] + [5.0] * 4
 
 
-def test_config_defaults_and_validation():
-    cfg = planner.resolve_config({})
-    assert cfg == planner.PLANNER_DEFAULTS
+def test_config_comes_from_configs_yaml_and_is_validated():
+    defaults = tools.load_config()
+    cfg = planner.resolve_config(defaults)          # a whole agent config: the planner takes its keys
+    assert cfg == {key: defaults[key] for key in planner.PLANNER_KEYS}
     assert "num_meta_action_lwr" not in cfg
-    assert planner.resolve_config({"plan_choices": 64.0, "lr": 1, "unrelated": "x"})["plan_choices"] == 64
+    # The planner holds no default values of its own: a partial config names what is missing.
+    with pytest.raises(ValueError, match="lacks plan_choices.*configs.yaml"):
+        planner.resolve_config({k: v for k, v in cfg.items() if k != "plan_choices"})
+    assert planner.resolve_config(dict(cfg, plan_choices=64.0, lr=1, unrelated="x"))["plan_choices"] == 64
     with pytest.raises(ValueError, match="plan_choices"):
-        planner.resolve_config({"plan_choices": 0})
+        planner.resolve_config(dict(cfg, plan_choices=0))
     with pytest.raises(ValueError, match="plan_mpc"):
-        planner.resolve_config({"plan_mpc": "yes"})
+        planner.resolve_config(dict(cfg, plan_mpc="yes"))
     with pytest.raises(ValueError, match="buffer_size"):
-        planner.resolve_config({"buffer_size": 100, "buffer_minimum": 512})
+        planner.resolve_config(dict(cfg, buffer_size=100, buffer_minimum=512))
 
 
 # --------------------------------------------------------------------------- training and state
@@ -484,3 +496,114 @@ def test_bench_script_runs_on_a_tiny_model(tmp_path, capsys):
     assert all(c["flops"] > 0 and c["ratio"] > 0 for c in result["latency"])
     assert result["ppo_update"][0]["L"] == 8
     assert "| H \\ N |" in capsys.readouterr().out
+
+
+# --------------------------------------------------------------------------- forced replans and the meta critic
+
+
+def stored(p, name):
+    start, stop = p.buffer.oldest, p.buffer.total
+    return getattr(p.buffer, name)[p.buffer.rows(start, stop)].tolist()
+
+
+def test_implemented_is_the_meta_heads_signal_and_forced_replans_are_flagged():
+    model = tiny_model()
+    never = planner.Planner(SMALL, model[0].feat_dim, E, A)
+    set_meta_bias(never, 0)                       # p = 0: never signals; replans only when forced
+    drive = Driver(never, model, episode_length=10)
+    for _ in range(10):
+        drive.step()
+    assert stored(never, "implemented") == [0.0] * 10
+    assert stored(never, "forced") == [1.0 if t in (0, 4, 8) else 0.0 for t in range(10)]   # H = 4
+    always = planner.Planner(SMALL, model[0].feat_dim, E, A)
+    set_meta_bias(always, 4)                      # p = 1: signals every step, so a plan never runs out
+    drive = Driver(always, model, episode_length=5)
+    for _ in range(10):
+        drive.step()
+    assert stored(always, "implemented") == [1.0] * 10
+    assert stored(always, "forced") == [1.0, 0, 0, 0, 0] * 2                           # episode starts only
+
+
+def test_ppo_policy_loss_leaves_masked_samples_out():
+    """The actor after an update on a batch with masked-out samples equals the actor after an
+    update on the masked-in samples alone (the critic still sees them all)."""
+    torch.manual_seed(0)
+    obs = torch.randn(6, 4)
+    batch = {"obs": obs, "action": torch.tensor([0, 1, 2, 0, 1, 2]), "log_prob": torch.full((6,), math.log(1 / 3)),
+             "advantage": torch.tensor([1.0, -1.0, 0.5, 100.0, -50.0, 30.0]), "return": torch.randn(6),
+             "policy_mask": torch.tensor([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])}
+    keep = slice(0, 3)
+    subset = {k: v[keep] for k, v in batch.items() if k != "policy_mask"}
+    results = []
+    for data in (batch, subset):
+        torch.manual_seed(1)
+        actor = meta.CategoricalPolicy(4, 3, 8)
+        critic = planner.ppo.ValueNet(4, 8)
+        opts = (torch.optim.Adam(actor.parameters(), 1e-2), torch.optim.Adam(critic.parameters(), 1e-2))
+        planner.ppo.ppo_update(actor, critic, opts, data, num_epochs=1, sub_batch_size=6, clip_epsilon=0.2,
+                               entropy_eps=0.1)
+        results.append(torch.cat([p.detach().flatten() for p in actor.parameters()]))
+    assert torch.allclose(results[0], results[1], atol=1e-6)
+    torch.manual_seed(1)
+    unmasked_actor = meta.CategoricalPolicy(4, 3, 8)
+    planner.ppo.ppo_update(unmasked_actor, planner.ppo.ValueNet(4, 8),
+                           torch.optim.Adam(unmasked_actor.parameters(), 1e-2),
+                           {k: v for k, v in batch.items() if k != "policy_mask"}, 1, 6, 0.2, 0.1)
+    assert not torch.allclose(torch.cat([p.detach().flatten() for p in unmasked_actor.parameters()]), results[0])
+
+
+def test_masked_normalisation_uses_the_masked_in_entries():
+    x, mask = torch.tensor([1.0, 3.0, 1000.0]), torch.tensor([1.0, 1.0, 0.0])
+    out = planner.ppo.normalize(x, mask=mask)
+    assert out[:2].tolist() == pytest.approx([-1.0, 1.0], abs=1e-6)
+    assert planner.ppo.normalize(x, mask=torch.tensor([0.0, 1.0, 0.0])).tolist() == [0.0, 0.0, 0.0]
+    assert planner.ppo.masked_mean(x, mask).item() == 2.0
+
+
+def test_meta_update_trains_the_policy_on_decided_steps_only_and_logs_the_critic():
+    model = tiny_model()
+    p = planner.Planner(SMALL, model[0].feat_dim, E, A)
+    set_meta_bias(p, 0)                           # never signals: a third of the steps are forced
+    drive = Driver(p, model, episode_length=6)
+    for _ in range(24):
+        drive.step()
+    metrics = p.maybe_train(24)
+    start, stop = p.buffer.newest_ready(SMALL["plan_update_size"])
+    forced = p.buffer.forced[p.buffer.rows(start, stop)]
+    assert 0 < forced.mean() < 1
+    assert metrics["meta_policy_fraction"] == pytest.approx(1.0 - forced.mean())
+    for key in ("meta_explained_variance", "meta_value_target_mean", "meta_value_target_std"):
+        assert key in metrics and math.isfinite(metrics[key]), key
+
+
+def test_return_normaliser_statistics_and_value_scale():
+    stats = meta.ReturnStats(decay=0.9)
+    stats.update(torch.tensor([1000.0, 3000.0]))             # the first batch sets them
+    assert stats.mean.item() == 2000.0 and stats.var.item() == 1e6
+    stats.update(torch.tensor([0.0, 0.0]))
+    assert stats.mean.item() == pytest.approx(1800.0) and stats.var.item() == pytest.approx(9e5)
+    head = meta.MetaHead(4, 5, 8, 1e-3, return_norm=True)
+    head.return_stats.update(torch.tensor([1000.0, 3000.0]))
+    obs = torch.randn(3, 4)
+    assert torch.allclose(head.value(obs), head.critic(obs) * head.return_stats.std + 2000.0)
+    assert "return_stats.mean" in head.state_dict()               # checkpointed with the head
+    assert meta.MetaHead(4, 5, 8, 1e-3).return_stats is None      # off by default (as in the paper)
+
+
+def test_meta_critic_with_the_normaliser_fits_large_returns_sooner():
+    """Meta returns are thousands; a critic starting near 0 fits them slowly without the normaliser."""
+    results = {}
+    for norm in (False, True):
+        torch.manual_seed(0)
+        model = tiny_model()
+        p = planner.Planner(dict(SMALL, meta_return_norm=norm), model[0].feat_dim, E, A)
+        drive = Driver(p, model, episode_length=10)
+        variances = []
+        for step in range(1, 81):
+            _, out = drive.step(train_step=step)
+            if out:
+                variances.append(out["meta_explained_variance"])
+        results[norm] = variances
+    assert len(results[True]) == len(results[False]) > 10
+    late = lambda v: float(np.mean(v[-5:]))
+    assert late(results[True]) > late(results[False])
