@@ -227,6 +227,19 @@ def set_seed(seed: int) -> None:
     torch.manual_seed(seed)
 
 
+# cuBLAS is deterministic only with a fixed workspace; PyTorch raises at the first CUDA matmul
+# under use_deterministic_algorithms without it (dreamerv3-torch sets the same value).
+CUBLAS_WORKSPACE = ":4096:8"
+
+
+def set_deterministic(enabled: bool) -> None:
+    """``torch.use_deterministic_algorithms(enabled)``; when enabled also ``CUBLAS_WORKSPACE_CONFIG``
+    (kept if the user set it), which cuBLAS reads at its first call: call this before any CUDA work."""
+    if enabled:
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", CUBLAS_WORKSPACE)
+    torch.use_deterministic_algorithms(enabled)
+
+
 def rng_state() -> dict[str, Any]:
     return {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state(),
             "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None}
@@ -289,19 +302,6 @@ class Logger:
 
         self._logdir = pathlib.Path(logdir)
         # purge_step: on resume, TensorBoard hides events a crashed run wrote past the checkpoint.
-# cuBLAS is deterministic only with a fixed workspace; PyTorch raises at the first CUDA matmul
-# under use_deterministic_algorithms without it (dreamerv3-torch sets the same value).
-CUBLAS_WORKSPACE = ":4096:8"
-
-
-def set_deterministic(enabled: bool) -> None:
-    """``torch.use_deterministic_algorithms(enabled)``; when enabled also ``CUBLAS_WORKSPACE_CONFIG``
-    (kept if the user set it), which cuBLAS reads at its first call: call this before any CUDA work."""
-    if enabled:
-        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", CUBLAS_WORKSPACE)
-    torch.use_deterministic_algorithms(enabled)
-
-
         self._writer = SummaryWriter(str(self._logdir), max_queue=1000, purge_step=purge_step)
         self._jsonl = open(self._logdir / "metrics.jsonl", "a")
 
