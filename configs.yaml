@@ -129,6 +129,8 @@ defaults:
   ent_multiplier: 1.0        # weight of the prior entropy in the meta reward
   num_cells: 256             # hidden units of the meta actor and critic (separate 2-layer MLPs)
   lr: 0.003                  # Adam learning rate of the meta-head
+  meta_return_norm: False    # the meta critic learns returns standardised by an EMA of their mean/std
+                             # (not in the paper: meta rewards are ~1e3-1e4 per step, see planner/meta.py)
   buffer_size: 32768         # meta-transition FIFO capacity
   buffer_minimum: 512        # no PPO update before this many transitions have a meta reward
   plan_train_every: 32       # [steps] one PPO update every this many policy steps
@@ -144,8 +146,6 @@ defaults:
 dmc_vision:
   steps: 1e6
   action_repeat: 2
-  meta_return_norm: False    # the meta critic learns returns standardised by an EMA of their mean/std
-                             # (not in the paper: meta rewards are ~1e3-1e4 per step, see planner/meta.py)
   train_ratio: 512
   seq_length: 2              # the paper's L for short-horizon control
   encoder: {mlp_keys: '$^', cnn_keys: image}
