@@ -143,6 +143,33 @@ defaults:
   entropy_eps: 0.1           # meta policy entropy bonus
   # The listing's num_meta_action_lwr ("used in CategoricalSpec") has no meaning given in the paper: left out.
 
+  # --- the model-free PPO baseline (scripts/ppo.py; Dreamer ignores this block). The paper gives no PPO
+  # settings; defaults are CleanRL's ppo_atari (pixels; Huang et al. 2022, "The 37 implementation details
+  # of PPO") with ppo_continuous_action's Gaussian head and reward scaling. Observation keys: encoder.cnn_keys
+  # and encoder.mlp_keys, as for Dreamer. One env: a rollout is rollout_length steps of that env.
+  ppo:
+    rollout_length: 1024     # [steps] policy steps per update (ppo_atari's batch: 128 steps x 8 envs)
+    epochs: 4                # passes over each rollout (ppo_atari update_epochs)
+    minibatch_size: 256      # samples per gradient step (ppo_atari: 4 minibatches of the 1024-step batch)
+    lr: 2.5e-4               # Adam learning rate (ppo_atari)
+    anneal_lr: True          # decay lr linearly to 0 over steps // rollout_length updates (ppo_atari)
+    adam_eps: 1e-5           # Adam epsilon (CleanRL; Huang et al. detail "Adam epsilon 1e-5")
+    clip: 0.1                # surrogate clip epsilon (ppo_atari; ppo_continuous_action uses 0.2)
+    entropy_coef: 0.01       # entropy bonus weight (ppo_atari; ppo_continuous_action uses 0.0)
+    value_coef: 0.5          # value loss weight (CleanRL)
+    value_loss: mse          # mse = 0.5 * squared error (CleanRL, without value clipping) or smooth_l1
+    gamma: 0.99              # discount (CleanRL)
+    lmbda: 0.95              # GAE lambda (CleanRL)
+    normalize_advantage: True  # zero-mean unit-std advantages per minibatch (CleanRL norm_adv)
+    max_grad_norm: 0.5       # global gradient-norm clip; 0 = none (CleanRL)
+    reward_norm: True        # divide rewards by the running std of the discounted return (gymnasium NormalizeReward, ppo_continuous_action)
+    reward_clip: 10.0        # clip scaled rewards to +-this (NormalizeReward's companion clip in ppo_continuous_action)
+    init_log_std: 0.0        # continuous actions: initial log std of the state-independent Gaussian (ppo_continuous_action)
+    cnn_depth: 32            # Nature CNN channels: depth, 2 depth, 2 depth (32 -> 32, 64, 64 as in ppo_atari)
+    cnn_units: 512           # ReLU units after the conv stack (ppo_atari)
+    mlp_layers: 2            # vector keys: ReLU layers (ppo_continuous_action: 2, with tanh)
+    mlp_units: 64            # vector keys: units per layer (ppo_continuous_action)
+
 dmc_vision:
   steps: 1e6
   action_repeat: 2
@@ -240,3 +267,4 @@ tiny:
   num_epochs: 2
   sub_batch_size: 16
   num_cells: 16
+  ppo: {rollout_length: 128, minibatch_size: 32, cnn_depth: 8, cnn_units: 64}  # scripts/ppo.py: updates within a few hundred steps
