@@ -8,8 +8,7 @@
 # Keys of the paper's listing that nothing in this library reads are left out on purpose:
 #   Q (listed, never used by dreamerv3-torch either), parallel and envs (one env, no vectorising),
 #   offline_traindir/offline_evaldir, traindir/evaldir (the logdir layout is fixed), reset_every,
-#   debug, grayscale, actor.temp, video_pred_log. The Plan2Explore keys (disag_*, expl_extr_scale,
-#   expl_intr_scale) arrive with the Plan2Explore baseline.
+#   debug, grayscale, actor.temp, video_pred_log.
 
 defaults:
   # --- run
@@ -110,8 +109,21 @@ defaults:
   eval_state_mean: False     # evaluation uses the latent's mean instead of a sample
 
   # --- exploration
-  expl_behavior: greedy      # greedy (the task actor) or random
-  expl_until: 0              # [frames] use expl_behavior until then, the task actor after; 0 = always
+  expl_behavior: greedy      # greedy (the task actor), random, or plan2explore (exploration.py; needs use_plan False: the plan2explore block)
+  expl_until: 0              # [frames] act with expl_behavior before this frame, with the task actor from it on;
+                             # 0 = expl_behavior always. Evaluation always uses the task actor (its mode)
+  # Plan2Explore (Sekar et al. 2020): an ensemble predicts disag_target disag_offset steps ahead from the
+  # posterior feature; its spread is the exploration actor-critic's reward. The ensemble's optimiser is
+  # the world model's (AdamW with model_lr, opt_eps, weight_decay, grad_clip); its actor-critic uses actor/critic.
+  disag_target: stoch        # what the ensemble predicts: stoch (z, S*K), deter (h), embed (encoder output) or feat (z and h)
+  disag_log: True            # intrinsic reward = log of the ensemble std (else the std itself)
+  disag_models: 10           # ensemble members (at least 2)
+  disag_offset: 1            # predict the target this many [steps] ahead (0 = the same step)
+  disag_layers: 4            # hidden layers of each member
+  disag_units: 400           # hidden units of each member (layer norm and act as every network)
+  disag_action_cond: False   # members also see the action taken at the input step
+  expl_intr_scale: 1.0       # weight of the disagreement in the exploration reward
+  expl_extr_scale: 0.0       # weight of the reward head's prediction (the task reward) in the exploration reward
 
   # --- the entropy-seeking planner (planner/; the paper's plan_behavior keys)
   use_plan: True             # wrap the training policy with the planner; False = base Dreamer
@@ -217,6 +229,7 @@ maze:
 
 # Baselines and ablations; combine with a suite block, e.g. --configs dmc_vision plan_mpc.
 no_plan: {use_plan: False}                               # base Dreamer
+plan2explore: {expl_behavior: plan2explore, use_plan: False}  # Plan2Explore baseline (base Dreamer + disagreement exploration)
 plan_mpc: {plan_mpc: True}                               # replan at every step (the paper's "MPC style")
 meta_entropy: {rew_multiplier: 0.0, ent_multiplier: 1.0} # meta reward from entropy only
 meta_reward: {rew_multiplier: 1.0, ent_multiplier: 0.0}  # meta reward from the env reward only
@@ -268,3 +281,5 @@ tiny:
   sub_batch_size: 16
   num_cells: 16
   ppo: {rollout_length: 128, minibatch_size: 32, cnn_depth: 8, cnn_units: 64}  # scripts/ppo.py: updates within a few hundred steps
+  disag_layers: 2
+  disag_units: 32

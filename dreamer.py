@@ -49,6 +49,11 @@ class Schedule:
     prefill: int
     updates_per_step: float   # train_ratio / (batch_size * batch_length)
 
+    def explores(self, step: int) -> bool:
+        """Whether policy step ``step`` acts with ``expl_behavior`` (else the task actor): before
+        ``expl_until``, or always when it is 0."""
+        return self.expl_until == 0 or step < self.expl_until
+
     @classmethod
     def from_config(cls, config) -> "Schedule":
         repeat = config.action_repeat
@@ -107,15 +112,22 @@ class Dreamer(nn.Module):
             kind = "discrete" if self.discrete else "continuous"
             raise tools.ConfigError(f"actor.dist '{config.actor.dist}' does not fit the task's {kind} actions; "
                                     f"use actor.dist {'onehot' if self.discrete else 'normal'}")
+        if config.expl_behavior == "plan2explore" and config.use_plan:
+            raise tools.ConfigError("expl_behavior plan2explore acts only with use_plan False (the planner replaces "
+                                    "the exploration policy); use --configs <suite> plan2explore, or --use_plan False")
         self.device = device
         self.world_model = models.WorldModel(self.obs_shapes, self.action_dim, config)
         self.behavior = models.ImagBehavior(self.world_model.rssm.feat_dim, self.action_dim, config)
+        # Plan2Explore is a module (ensemble, exploration actor-critic): in the state_dict as `explorer.*`.
+        self.explorer = exploration.make(config, action_space, self.world_model, self.behavior)
         self.to(device)
-        self._expl = exploration.make(config.expl_behavior, action_space, self.behavior)
         self._eval_state_mean = config.eval_state_mean
         self._amp = lambda: models.autocast(device, config.precision)
         self._wm_loss = maybe_compile(self.world_model.loss, config.compile, "the world-model loss", device)
         self._ac_loss = maybe_compile(self.behavior.loss, config.compile, "the actor-critic loss", device)
+        self._expl_ac_loss = (maybe_compile(self.explorer.behavior.loss, config.compile,
+                                            "the exploration actor-critic loss", device)
+                              if isinstance(self.explorer, exploration.Plan2Explore) else None)
         if config.plan_entropy_source not in ("prior", "head"):
             raise tools.ConfigError(f"plan_entropy_source must be prior or head, got '{config.plan_entropy_source}'")
         self._entropy_fn = self._head_entropy if config.plan_entropy_source == "head" else None
@@ -163,15 +175,17 @@ class Dreamer(nn.Module):
         ``greedy`` (the actor's mode, for evaluation) -> action ``[1, A]``."""
         feat = self.world_model.rssm.get_feat(post)
         if mode == "explore":
-            return self._expl.act(feat)
+            return self.explorer.act(feat)
         policy = self.behavior.actor(feat)
         return policy.sample() if mode == "sample" else policy.mode()
 
     def update(self, batch: Mapping[str, np.ndarray]) -> dict[str, torch.Tensor]:
-        """One world-model step, then one actor-critic step from its posteriors."""
+        """One world-model step, then one actor-critic step from its posteriors (and, for
+        Plan2Explore, one ensemble and one exploration actor-critic step: ``expl_*`` metrics)."""
         data = self.world_model.preprocess(self.to_tensors(batch))
         post, metrics = self.world_model.train_step(data, self._wm_loss, self._amp)
         metrics.update(self.behavior.train_step(self.world_model, post, self._ac_loss, self._amp))
+        metrics.update(self.explorer.update(self.world_model, post, data, self._expl_ac_loss, self._amp))
         return metrics
 
     def planner_state(self) -> dict[str, Any] | None:
@@ -181,14 +195,20 @@ class Dreamer(nn.Module):
         if self.planner is not None and state is not None:
             self.planner.load_state_dict(state)
 
+    def _optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        optimizers = {"model": self.world_model.optimizer, "actor": self.behavior.actor_opt,
+                      "critic": self.behavior.critic_opt}
+        if isinstance(self.explorer, exploration.Plan2Explore):
+            optimizers.update(expl_ensemble=self.explorer.optimizer, expl_actor=self.explorer.behavior.actor_opt,
+                              expl_critic=self.explorer.behavior.critic_opt)
+        return optimizers
+
     def optimizer_state(self) -> dict[str, Any]:
-        return {"model": self.world_model.optimizer.state_dict(), "actor": self.behavior.actor_opt.state_dict(),
-                "critic": self.behavior.critic_opt.state_dict()}
+        return {name: opt.state_dict() for name, opt in self._optimizers().items()}
 
     def load_optimizer_state(self, state: Mapping[str, Any]) -> None:
-        self.world_model.optimizer.load_state_dict(state["model"])
-        self.behavior.actor_opt.load_state_dict(state["actor"])
-        self.behavior.critic_opt.load_state_dict(state["critic"])
+        for name, opt in self._optimizers().items():
+            opt.load_state_dict(state[name])
 
 
 # --------------------------------------------------------------------------- episodes
@@ -364,8 +384,7 @@ def train(config) -> dict[str, Any]:
                     # A resumed run restarts its episode; so does the planner's plan.
                     action = agent.plan(agent.planner, post, prior, embed, len(current) - 1, schedule.time_limit)
                 else:
-                    explore = schedule.expl_until == 0 or counters["step"] < schedule.expl_until
-                    action = agent.act(post, "explore" if explore else "sample")
+                    action = agent.act(post, "explore" if schedule.explores(counters["step"]) else "sample")
             action_np = action[0].cpu().numpy().astype(np.float32)
             obs, reward, terminated, truncated, info = train_env.step(action_np)
             done = terminated or truncated

@@ -224,13 +224,20 @@ class ImagBehavior(nn.Module):
         stack = lambda xs: torch.stack(xs, 0)
         return stack(feats), stack(actions), stack(log_probs), stack(entropies)
 
-    def loss(self, world_model: WorldModel, start: Mapping[str, torch.Tensor]):
-        """Actor and critic losses from posterior ``start`` states ``[B, T]`` -> ``(actor, critic, metrics)``."""
+    def loss(self, world_model: WorldModel, start: Mapping[str, torch.Tensor], reward_fn=None):
+        """Actor and critic losses from posterior ``start`` states ``[B, T]`` -> ``(actor, critic, metrics)``.
+
+        ``reward_fn(feats [H, N, F], actions [H, N, A]) -> [H, N, 1]`` replaces the reward head's
+        prediction (Plan2Explore's intrinsic reward); ``actions[t]`` is the action taken at ``feats[t]``.
+        """
         c = self._cfg
         start = {k: v.reshape(-1, *v.shape[2:]).detach() for k, v in start.items()}
         with frozen(world_model, self.critic):
             feats, actions, log_probs, entropies = self.imagine(world_model.rssm, start, c["horizon"])
-            reward = world_model.heads["reward"](feats).mode()            # [H, N, 1]
+            if reward_fn is None:
+                reward = world_model.heads["reward"](feats).mode()        # [H, N, 1]
+            else:
+                reward = reward_fn(feats, actions)                         # [H, N, 1]
             cont = world_model.heads["cont"](feats).mean()                # [H, N, 1]
             value = self.critic(feats).mode()                              # [H, N, 1]
         discount = c["discount"] * cont
@@ -263,9 +270,12 @@ class ImagBehavior(nn.Module):
         return actor_loss, critic_loss, metrics
 
     def train_step(self, world_model: WorldModel, start: Mapping[str, torch.Tensor], loss_fn=None,
-                   amp=contextlib.nullcontext):
+                   amp=contextlib.nullcontext, reward_fn=None):
         with amp():
-            actor_loss, critic_loss, metrics = (loss_fn or self.loss)(world_model, start)
+            if reward_fn is None:
+                actor_loss, critic_loss, metrics = (loss_fn or self.loss)(world_model, start)
+            else:
+                actor_loss, critic_loss, metrics = (loss_fn or self.loss)(world_model, start, reward_fn)
         self.actor_opt.zero_grad(set_to_none=True)
         self.critic_opt.zero_grad(set_to_none=True)
         # The two losses share no parameters (the critic was frozen in the actor's graph), so one
