@@ -16,6 +16,9 @@ defaults:
   seed: 0
   deterministic_run: False   # torch.use_deterministic_algorithms (slower; for bit-exact reruns)
   steps: 1e6                 # [frames] total environment frames to train for
+  time_budget: null          # wall-clock limit: training stops at whichever of steps and this comes first;
+                             # 24h, 90m, 3600s, 1h30m or seconds; null or 0 = none. A resumed run counts the
+                             # time already spent (checkpoint counter `elapsed`). The paper: 24h on DMC and Crafter
   eval_every: 1e4            # [frames] evaluate every this many frames
   eval_episode_num: 10       # episodes per evaluation (actor mode, no exploration)
   log_every: 1e4             # [frames] write scalars every this many frames
@@ -226,6 +229,48 @@ maze:
   encoder: {mlp_keys: '$^', cnn_keys: 'image|map'}
   decoder: {mlp_keys: '$^', cnn_keys: 'image|map'}
   seq_length: 8              # the paper's L for navigation
+
+# CPU-sized blocks (scripts/run_experiments.py's `_small` experiments; README "Reproducing the paper").
+# cpu_bench: vector observations (DMC's proprioceptive keys, as dmc_proprio) and a 128-unit model.
+# With dmc_vision first (`--configs dmc_vision cpu_bench`) it keeps DMC's L = 2 and reads no pixels.
+cpu_bench:
+  steps: 3e4
+  action_repeat: 2
+  train_ratio: 512
+  eval_every: 5e3
+  eval_episode_num: 3
+  dyn_hidden: 128
+  dyn_deter: 128
+  dyn_stoch: 16
+  dyn_discrete: 16
+  units: 128
+  encoder: {mlp_keys: '.*', cnn_keys: '$^', mlp_layers: 2, mlp_units: 128}
+  decoder: {mlp_keys: '.*', cnn_keys: '$^', mlp_layers: 2, mlp_units: 128}
+
+# maze_small: a 4x4 maze at 32x32 (image and map: the map is drawn on a size x size grid) that one
+# CPU thread trains in about 40 minutes. Use it on top of maze: `--configs maze maze_small`.
+# Sized from `OMP_NUM_THREADS=1 dreamer.py --configs maze maze_small --steps 2000` and `--steps 4000`:
+# after the 1000 random prefill steps, 0.09 CPU-seconds per step (11 steps/s; one update per 16 steps
+# at ~1 s each, the planner's N = 256, H = 16 calls at ~40% of steps): 25k steps ~ 38 min + evals.
+# The paper's default DreamerV3 update (16 x 64 batch, train_ratio 512) would cost 1 s every 2 steps.
+maze_small:
+  steps: 2.5e4
+  time_limit: 500            # [frames]
+  size: [32, 32]
+  maze: {num_rows: 4, num_cols: 4}
+  eval_every: 5e3
+  eval_episode_num: 3
+  dyn_hidden: 128
+  dyn_deter: 128
+  dyn_stoch: 16
+  dyn_discrete: 16
+  units: 128
+  encoder: {cnn_depth: 16, minres: 4}
+  decoder: {cnn_depth: 16, minres: 4}
+  batch_length: 32
+  train_ratio: 32
+  prefill: 1000              # [steps] two random episodes
+  pretrain: 20
 
 # Baselines and ablations; combine with a suite block, e.g. --configs dmc_vision plan_mpc.
 no_plan: {use_plan: False}                               # base Dreamer

@@ -347,7 +347,7 @@ def train(config) -> dict[str, Any]:
         replay.add_episode(episode)
     sample_rng = np.random.default_rng(config.seed)
     counters = {"step": sum(len(e["reward"]) for e in loaded), "updates": 0, "episodes": len(loaded),
-                "train_credit": 0.0, "pretrained": False}
+                "train_credit": 0.0, "pretrained": False, "elapsed": 0.0}  # elapsed: training seconds, all starts
 
     checkpoint_path = logdir / CHECKPOINT
     if checkpoint_path.exists():
@@ -372,8 +372,10 @@ def train(config) -> dict[str, Any]:
     current = [empty_step(obs, agent.action_dim)]
     state, episode_return = None, 0.0
     last_log = last_eval = last_checkpoint = counters["step"]
+    budget = tools.parse_duration(config.time_budget) or float("inf")  # seconds; steps or budget, first wins
+    started, spent_before = time.monotonic(), counters["elapsed"]
     try:
-        while counters["step"] < schedule.total_steps and not stop.requested:
+        while counters["step"] < schedule.total_steps and counters["elapsed"] < budget and not stop.requested:
             # ---- act
             if counters["step"] < schedule.prefill:
                 action = random_policy.act(torch.zeros(1, 1))
@@ -400,6 +402,7 @@ def train(config) -> dict[str, Any]:
             current.append(step)
             episode_return += reward
             counters["step"] += 1
+            counters["elapsed"] = spent_before + time.monotonic() - started
             frames = counters["step"] * config.action_repeat
 
             # ---- episode end
@@ -456,6 +459,10 @@ def train(config) -> dict[str, Any]:
         train_env.close()
         if eval_env is not None:
             eval_env.close()
+    if counters["step"] >= schedule.total_steps or counters["elapsed"] >= budget:  # finished, not stopped
+        tools.write_done_marker(logdir, frames=counters["step"] * config.action_repeat, steps=config.steps,
+                                elapsed_s=counters["elapsed"], time_budget=config.time_budget,
+                                reason="steps" if counters["step"] >= schedule.total_steps else "time_budget")
     return dict(counters)
 
 

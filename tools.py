@@ -8,9 +8,11 @@ from __future__ import annotations
 import difflib
 import io
 import json
+import math
 import os
 import pathlib
 import random
+import re
 import time
 from typing import Any, Iterable, Mapping
 
@@ -189,7 +191,48 @@ def load_config(names: Iterable[str] = (), overrides: Iterable[str] = (), path=C
             raise ConfigError(f"unknown config key '{key}' on the command line; closest valid names: {_closest(key, valid)}")
         _set_nested(config, key, _check_type(key, value, valid[key]))
         i += 2
+    if "time_budget" in config:
+        try:
+            parse_duration(config["time_budget"])
+        except ValueError as error:
+            raise ConfigError(f"config key 'time_budget' got {config['time_budget']!r}: {error}") from None
     return Config(config)
+
+
+DURATION_FORMS = "a duration such as 24h, 90m, 3600s, 1h30m, 1.5d or a number of seconds; null or 0 for none"
+_DURATION_UNITS = {"s": 1.0, "m": 60.0, "h": 3600.0, "d": 86400.0}
+_NUMBER = r"(?:\d+(?:\.\d*)?|\.\d+)"
+
+
+def parse_duration(value: Any) -> float | None:
+    """A wall-clock budget -> seconds, or None for no budget.
+
+    ``"24h"`` -> 86400.0, ``"90m"`` -> 5400.0, ``"1h30m"`` -> 5400.0, ``"3600s"``, ``"3600"`` and
+    ``3600`` -> 3600.0; ``None``, ``0``, ``"0"``, ``"null"``, ``"none"`` and ``""`` -> None.
+    Anything else (a negative number, an unknown unit, a bool) raises ValueError naming the forms.
+    """
+    bad = ValueError(f"expected {DURATION_FORMS}")
+    if value is None:
+        return None
+    if isinstance(value, bool):
+        raise bad
+    if isinstance(value, (int, float)):
+        seconds = float(value)
+    elif isinstance(value, str):
+        text = re.sub(r"\s+", "", value).lower()
+        if text in ("", "null", "none", "~"):
+            return None
+        if re.fullmatch(_NUMBER, text):
+            seconds = float(text)
+        elif re.fullmatch(rf"(?:{_NUMBER}[smhd])+", text):
+            seconds = sum(float(n) * _DURATION_UNITS[u] for n, u in re.findall(rf"({_NUMBER})([smhd])", text))
+        else:
+            raise bad
+    else:
+        raise bad
+    if not math.isfinite(seconds) or seconds < 0:
+        raise bad
+    return seconds or None
 
 
 def save_config(config: Config, path: pathlib.Path) -> None:
@@ -216,6 +259,25 @@ def atomic_torch_save(obj: Any, path: pathlib.Path) -> None:
     buffer = io.BytesIO()
     torch.save(obj, buffer)
     atomic_write_bytes(path, buffer.getvalue())
+
+
+# A finished run's logdir holds this file, written after its final checkpoint: ``{"frames": ...,
+# "elapsed_s": ..., "reason": "steps" | "time_budget", ...}``. scripts/run_experiments.py skips a run
+# whose marker shows it reached the steps (or spent the time budget) it is asked for.
+DONE_MARKER = "done.json"
+
+
+def write_done_marker(logdir: pathlib.Path, **info: Any) -> None:
+    atomic_write_bytes(pathlib.Path(logdir) / DONE_MARKER, (json.dumps(info, sort_keys=True) + "\n").encode())
+
+
+def read_done_marker(logdir: pathlib.Path) -> dict[str, Any] | None:
+    """The marker's contents, or None when the run has not finished (or the file is unreadable)."""
+    try:
+        info = json.loads((pathlib.Path(logdir) / DONE_MARKER).read_text())
+    except (OSError, ValueError):
+        return None
+    return info if isinstance(info, dict) else None
 
 
 # --------------------------------------------------------------------------- seeding, devices

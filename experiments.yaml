@@ -1,0 +1,146 @@
+# The paper's experiments, by name, for scripts/run_experiments.py:
+#
+#   python scripts/run_experiments.py --list                   # names and run counts
+#   python scripts/run_experiments.py maze_porosity --dry-run  # every run and its exact command
+#   python scripts/run_experiments.py dmc_small --workers 2    # run (resumes; finished runs are skipped)
+#
+# A run is (experiment, task, method, seed); its logdir is <root>/<experiment>/<task>/<method>/<seed>
+# and its command is
+#   <method.script> --configs <suite.blocks> <method.blocks> [--blocks ...] [--task T] --seed S --logdir L
+#                   <suite.set> <task's set> <method.set> [--set ...] [--steps ...]
+# (later --key value wins). Every experiment NAME also exists as NAME_small: the same tasks and
+# methods on the suite's CPU-sized `small` blocks (configs.yaml: maze_small, cpu_bench), with the
+# first three seeds and without the suite's `set` (no 24h budget).
+#
+# Ablations and sweeps are self-contained: they also list the reference methods their figures
+# show (dreamer, plan). Those runs repeat the main experiment's command exactly; to reuse the main
+# grid's runs instead, run only the new variants with --methods.
+
+# What a method runs: a script, blocks appended after the suite's, --key value overrides, and
+# steps_scale (a fraction of the run's resolved `steps`).
+methods:
+  dreamer:      {script: dreamer.py, blocks: [no_plan]}                 # base DreamerV3, no planner
+  plan:         {script: dreamer.py}                                    # the paper's planner (use_plan: True is the default)
+  plan2explore: {script: dreamer.py, blocks: [no_plan, plan2explore]}   # ensemble-disagreement baseline
+  ppo:          {script: scripts/ppo.py}                                # model-free PPO (same CLI as dreamer.py)
+  # "We run all MPC ablation variants for 90% of the normal experiments' step count" (Ablation Study).
+  plan_mpc:     {script: dreamer.py, blocks: [plan_mpc], steps_scale: 0.9}
+  # Meta-reward variants (rew_multiplier, ent_multiplier). The meta-head's PPO normalises advantages
+  # per minibatch, so scaling both weights by the same factor keeps their balance and changes only
+  # the critic's target scale (nearly the same training; smooth-L1 and Adam are not scale-equivariant):
+  # meta_mix (0.5, 0.5) is the default (1.0, 1.0) on DMC and the maze. Crafter's default is entropy-only (0.0, 1.0) =
+  # meta_entropy. Each suite below therefore lists `plan` (its default) plus the two other variants,
+  # so that no two runs of an experiment are the same training.
+  meta_entropy: {script: dreamer.py, blocks: [meta_entropy]}            # (0, 1)
+  meta_reward:  {script: dreamer.py, blocks: [meta_reward]}             # (1, 0)
+  meta_mix:     {script: dreamer.py, blocks: [meta_mix]}                # (0.5, 0.5)
+  # Candidate count N (plan_choices); 256 is the default. "Very small candidate sets (e.g. N=16)
+  # can reduce performance" (Appendix "Sensitivity to candidate count").
+  plan_N16:     {script: dreamer.py, set: {plan_choices: 16}}
+  plan_N64:     {script: dreamer.py, set: {plan_choices: 64}}
+  plan_N256:    {script: dreamer.py, set: {plan_choices: 256}}
+  # Meta horizon L (seq_length): the values of the paper's PPO sequence table (Appendix "Timing",
+  # L in {2, 4, 8, 16}), and Crafter's default 32. DMC's default is 2, the maze's 8.
+  plan_L2:      {script: dreamer.py, set: {seq_length: 2}}
+  plan_L4:      {script: dreamer.py, set: {seq_length: 4}}
+  plan_L8:      {script: dreamer.py, set: {seq_length: 8}}
+  plan_L16:     {script: dreamer.py, set: {seq_length: 16}}
+  plan_L32:     {script: dreamer.py, set: {seq_length: 32}}
+
+# A suite: its config blocks, the paper's seeds, overrides for every run, and its CPU-sized form.
+suites:
+  maze:
+    blocks: [maze]                       # 350k steps (the paper: "approximate convergence for Dreamer")
+    seeds: [0, 409, 412, 643, 996]
+    small: {blocks: [maze, maze_small]}
+  dmc:
+    blocks: [dmc_vision]
+    seeds: [0, 413, 604, 765, 891]
+    set: {time_budget: 24h}              # "a fixed 24-hour wall-clock budget per method"
+    small: {blocks: [dmc_vision, cpu_bench]}   # proprioceptive vectors instead of pixels, L = 2 kept
+  crafter:
+    blocks: [crafter]
+    seeds: [0, 11, 413, 891, 920]
+    set: {time_budget: 24h}
+    # Crafter has no vector observation: cpu_bench's RSSM and heads, on pixels with a small CNN,
+    # and Crafter's action_repeat 1 back (cpu_bench sets DMC's 2).
+    small:
+      blocks: [crafter, cpu_bench]
+      set:
+        action_repeat: 1
+        encoder: {mlp_keys: '$^', cnn_keys: image, cnn_depth: 16}
+        decoder: {mlp_keys: '$^', cnn_keys: image, cnn_depth: 16}
+
+# An experiment: one or more groups, each a suite x tasks x methods (x the suite's seeds).
+# tasks: a list of task names (each run gets --task NAME), or name: {overrides} (the suite's own
+# task, e.g. the maze with its porosity).
+experiments:
+  maze_porosity:
+    about: maze episode length across porosities (Figure "Episode lengths across porosity levels")
+    groups:
+      - suite: maze
+        tasks:
+          maze_p0:   {maze.porosity: 0.0}
+          maze_p0.1: {maze.porosity: 0.1}
+          maze_p0.2: {maze.porosity: 0.2}
+          maze_p0.4: {maze.porosity: 0.4}
+          maze_p0.6: {maze.porosity: 0.6}
+          maze_p0.8: {maze.porosity: 0.8}
+        methods: [dreamer, plan, plan2explore, ppo]
+
+  dmc:
+    about: six DMC-vision tasks, 24h each (Figure "DMC-Vision learning curves")
+    groups:
+      - suite: dmc
+        tasks: [dmc_cartpole_swingup, dmc_walker_walk, dmc_cheetah_run, dmc_reacher_hard,
+                dmc_acrobot_swingup, dmc_hopper_hop]
+        methods: [dreamer, plan, plan2explore]
+
+  crafter:
+    about: Crafter returns, 24h each (Figure "Episode returns during Crafter training")
+    groups:
+      - suite: crafter
+        tasks: [crafter_reward]
+        methods: [dreamer, plan, plan2explore]
+
+  ablate_mpc:
+    about: MPC-style replanning at every step, 90% of the steps (Figure "ObjectNav / Crafter ablations")
+    groups:
+      # The paper does not say which porosity its maze ablation uses: the maze block's default, 0.
+      - suite: maze
+        tasks: {maze_p0: {maze.porosity: 0.0}}
+        methods: [dreamer, plan, plan_mpc]
+      - suite: crafter
+        tasks: [crafter_reward]
+        methods: [dreamer, plan, plan_mpc]
+
+  ablate_meta_reward:
+    about: meta reward entropy-only / reward-only / 50-50 (Figures "Crafter / DMC entropy/reward ablation")
+    groups:
+      # "representative DMC-Vision tasks": the four of the sensitivity sweeps.
+      - suite: dmc
+        tasks: [dmc_cartpole_swingup, dmc_walker_walk, dmc_hopper_hop, dmc_reacher_hard]
+        methods: [dreamer, meta_entropy, meta_reward, plan]    # plan = (1, 1), trains as the 50/50 mix
+      - suite: crafter
+        tasks: [crafter_reward]
+        methods: [dreamer, plan, meta_reward, meta_mix]        # plan = Crafter's entropy-only default
+
+  sweep_choices:
+    about: candidate count N (Appendix "Sensitivity to candidate count")
+    groups:
+      - suite: dmc
+        tasks: [dmc_cartpole_swingup, dmc_walker_walk, dmc_hopper_hop, dmc_reacher_hard]
+        methods: [plan_N16, plan_N64, plan_N256]
+      - suite: crafter
+        tasks: [crafter_reward]
+        methods: [plan_N16, plan_N64, plan_N256]
+
+  sweep_seq_length:
+    about: meta horizon L (Appendix "Sensitivity to commitment / meta horizon")
+    groups:
+      - suite: dmc
+        tasks: [dmc_cartpole_swingup, dmc_walker_walk, dmc_hopper_hop, dmc_reacher_hard]
+        methods: [plan_L2, plan_L4, plan_L8, plan_L16]
+      - suite: crafter
+        tasks: [crafter_reward]
+        methods: [plan_L2, plan_L4, plan_L8, plan_L16, plan_L32]

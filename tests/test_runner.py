@@ -1,0 +1,319 @@
+"""scripts/run_experiments.py: the grid of experiments.yaml, skip/resume, the local and Ray
+backends; the time_budget key (parse, stop early, count the time of earlier starts)."""
+
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+import dreamer
+import tools
+from tests import synthetic  # noqa: F401  (registers PushRight-v0)
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+import run_experiments as rx  # noqa: E402
+
+SPEC = rx.load_experiments()
+# Two real dreamer.py runs at tiny size: the small maze (32x32, 4x4 cells) with the tiny model.
+TINY_MAZE = ["maze_porosity_small", "--tasks", "maze_p0.8", "--methods", "dreamer", "--blocks", "tiny",
+             "--steps", "300", "--set", "log_every=100", "--threads", "1"]
+
+
+def runs(experiment, **kwargs):
+    return rx.expand(SPEC, experiment, pathlib.Path("/r"), **kwargs)
+
+
+# --------------------------------------------------------------------------- the grid
+
+
+@pytest.mark.parametrize("experiment, count", [
+    ("maze_porosity", 6 * 4 * 5), ("dmc", 6 * 3 * 5), ("crafter", 3 * 5),
+    ("maze_porosity_small", 6 * 4 * 3), ("dmc_small", 6 * 3 * 3), ("crafter_small", 3 * 3),
+    ("ablate_mpc", 2 * 3 * 5), ("ablate_mpc_small", 2 * 3 * 3),
+    ("ablate_meta_reward", (4 * 4 + 4) * 5), ("sweep_choices", (4 * 3 + 3) * 5),
+    ("sweep_seq_length", (4 * 4 + 5) * 5),
+])
+def test_grid_expands_to_the_papers_runs(experiment, count):
+    expanded = runs(experiment)
+    assert len(expanded) == count
+    assert len({r.logdir for r in expanded}) == count  # no two runs share a logdir
+
+
+def test_maze_porosity_logdirs_and_commands():
+    expanded = runs("maze_porosity")
+    assert {r.task for r in expanded} == {"maze_p0", "maze_p0.1", "maze_p0.2", "maze_p0.4", "maze_p0.6", "maze_p0.8"}
+    assert {r.seed for r in expanded} == {0, 409, 412, 643, 996}
+    by_method = {r.method: r for r in expanded if r.task == "maze_p0.1" and r.seed == 409}
+    assert set(by_method) == {"dreamer", "plan", "plan2explore", "ppo"}
+    run = by_method["plan2explore"]
+    assert run.logdir == pathlib.Path("/r/maze_porosity/maze_p0.1/plan2explore/409")
+    assert run.command("python") == ["python", "dreamer.py", "--configs", "maze", "no_plan", "plan2explore",
+                                     "--maze.porosity", "0.1", "--seed", "409", "--logdir", str(run.logdir)]
+    assert by_method["dreamer"].configs == ("maze", "no_plan")
+    assert by_method["plan"].configs == ("maze",)
+    assert by_method["ppo"].script == "scripts/ppo.py" and by_method["ppo"].configs == ("maze",)
+
+
+def test_dmc_and_crafter_commands_carry_task_seeds_and_the_24h_budget():
+    dmc = runs("dmc")
+    assert {r.seed for r in dmc} == {0, 413, 604, 765, 891}
+    run = next(r for r in dmc if r.task == "dmc_hopper_hop" and r.method == "plan" and r.seed == 413)
+    assert run.command("python") == ["python", "dreamer.py", "--configs", "dmc_vision", "--time_budget", "24h",
+                                     "--task", "dmc_hopper_hop", "--seed", "413", "--logdir",
+                                     "/r/dmc/dmc_hopper_hop/plan/413"]
+    assert {r.seed for r in runs("crafter")} == {0, 11, 413, 891, 920}
+    assert {r.task for r in runs("crafter")} == {"crafter_reward"}
+
+
+def test_small_variants_use_cpu_blocks_first_three_seeds_and_no_budget():
+    maze = runs("maze_porosity_small")
+    assert {r.seed for r in maze} == {0, 409, 412}
+    assert all(r.configs[:2] == ("maze", "maze_small") for r in maze)
+    dmc = runs("dmc_small")
+    assert all(r.configs[:2] == ("dmc_vision", "cpu_bench") and "--time_budget" not in r.overrides for r in dmc)
+    assert {r.seed for r in runs("crafter_small")} == {0, 11, 413}
+    assert str(runs("dmc_small")[0].logdir).startswith("/r/dmc_small/")
+
+
+@pytest.fixture
+def blocks_read_once(monkeypatch):
+    """configs.yaml parsed once for the test, not once per load_config (pure-Python YAML: 0.1 s)."""
+    blocks = tools.read_blocks()
+    monkeypatch.setattr(tools, "read_blocks", lambda path=None: json.loads(json.dumps(blocks)))
+
+
+def test_every_run_of_every_experiment_resolves_to_a_valid_config(blocks_read_once):
+    missing = {"plan2explore"} - set(tools.read_blocks())  # being added; skip its runs until it exists
+    seen = set()
+    for name in rx.experiment_names(SPEC):
+        for run in runs(name):
+            if run.script != "dreamer.py" or missing & set(run.configs) or (run.configs, run.overrides) in seen:
+                continue
+            seen.add((run.configs, run.overrides))
+            config = tools.load_config(run.configs, [*run.overrides, "--seed", str(run.seed)])
+            assert config.seed == run.seed
+
+
+def _behaviour(config):
+    """The config minus what names a run, with the meta-reward weights up to scale (PPO normalises
+    advantages per minibatch: (0.5, 0.5) trains as (1, 1))."""
+    data = config.to_dict()
+    data.pop("logdir"), data.pop("seed")
+    total = data["rew_multiplier"] + data["ent_multiplier"]
+    data["rew_multiplier"], data["ent_multiplier"] = data["rew_multiplier"] / total, data["ent_multiplier"] / total
+    return json.dumps(data, sort_keys=True)
+
+
+@pytest.mark.parametrize("experiment", ["ablate_mpc", "ablate_meta_reward", "sweep_choices", "sweep_seq_length",
+                                        "ablate_meta_reward_small"])
+def test_no_two_variants_of_an_ablation_train_the_same(experiment, blocks_read_once):
+    groups = {}
+    for run in runs(experiment, seeds=1):
+        groups.setdefault(run.task, []).append(
+            _behaviour(tools.load_config(run.configs, [*run.overrides, "--seed", "0"])))
+    for task, behaviours in groups.items():
+        assert len(set(behaviours)) == len(behaviours), task
+
+
+def test_meta_reward_variants_are_the_distinct_ones():
+    methods = lambda task: {r.method for r in runs("ablate_meta_reward") if r.task == task}
+    assert methods("dmc_walker_walk") == {"dreamer", "meta_entropy", "meta_reward", "plan"}
+    assert methods("crafter_reward") == {"dreamer", "plan", "meta_reward", "meta_mix"}
+
+
+def test_mpc_runs_get_ninety_percent_of_the_steps():
+    mpc = [r for r in runs("ablate_mpc") if r.method == "plan_mpc"]
+    maze = next(r for r in mpc if r.task == "maze_p0")
+    assert maze.overrides[-2:] == ("--steps", "315000")  # 0.9 x the maze's 3.5e5
+    scaled = [r for r in runs("ablate_mpc", steps=500) if r.method == "plan_mpc"]
+    assert all(r.overrides.count("--steps") == 1 and r.overrides[-2:] == ("--steps", "450") for r in scaled)
+    plain = [r for r in runs("ablate_mpc", steps=500) if r.method == "plan"]
+    assert all(r.overrides[-2:] == ("--steps", "500") for r in plain)
+
+
+def test_overrides_seeds_blocks_and_filters_pass_through():
+    expanded = runs("maze_porosity_small", steps=500, seeds=2, sets=["train_ratio=64", "--maze.blur=1"],
+                    blocks=["tiny"], methods=["dreamer", "plan"], tasks=["maze_p0.2"])
+    assert len(expanded) == 2 * 2
+    for run in expanded:
+        assert run.configs[-1] == "tiny"
+        assert run.overrides[-6:] == ("--train_ratio", "64", "--maze.blur", "1", "--steps", "500")
+    with pytest.raises(rx.ExperimentError, match="key=value"):
+        runs("dmc", sets=["train_ratio"])
+    with pytest.raises(rx.ExperimentError, match="unknown method"):
+        runs("dmc", methods=["planx"])
+    with pytest.raises(rx.ExperimentError, match="closest: maze_porosity"):
+        runs("maze_porosit")
+
+
+def test_dry_run_lists_every_run_with_its_command(capsys):
+    assert rx.main(["maze_porosity", "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert out.strip().endswith("120 runs")
+    assert "python scripts/ppo.py --configs maze --maze.porosity 0.8 --seed 996 --logdir" in out
+    assert rx.main(["--list"]) == 0
+    listing = capsys.readouterr().out
+    assert "maze_porosity " in listing and " 120 runs" in listing and "maze_porosity_small" in listing
+    assert rx.main(["no_such_experiment", "--dry-run"]) == 2
+
+
+# --------------------------------------------------------------------------- finished or not
+
+
+def test_a_finished_run_is_skipped_and_a_shorter_or_unfinished_one_is_not(tmp_path, capsys):
+    run = rx.expand(SPEC, "maze_porosity_small", tmp_path, tasks=["maze_p0"], methods=["plan"], seeds=1,
+                    steps=500)[0]
+    run.logdir.mkdir(parents=True)
+    assert not rx.is_finished(run)  # no marker (never run, or interrupted)
+    tools.write_done_marker(run.logdir, frames=400, elapsed_s=10.0, reason="steps")
+    assert not rx.is_finished(run)  # finished at 400 frames, asked for 500: relaunch to continue
+    tools.write_done_marker(run.logdir, frames=500, elapsed_s=10.0, reason="steps")
+    assert rx.is_finished(run)
+    budget = rx.expand(SPEC, "maze_porosity_small", tmp_path / "b", tasks=["maze_p0"], methods=["plan"], seeds=1,
+                       steps=500, sets=["time_budget=5s"])[0]
+    budget.logdir.mkdir(parents=True)
+    tools.write_done_marker(budget.logdir, frames=100, elapsed_s=5.2, reason="time_budget")
+    assert rx.is_finished(budget)
+    # The runner starts nothing for it and says so.
+    code = rx.main(["maze_porosity_small", "--tasks", "maze_p0", "--methods", "plan", "--seeds", "1",
+                    "--steps", "500", "--root", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert code == 0 and "skip   maze_porosity_small/maze_p0/plan/0" in out
+    assert "0 done, 0 failed, 1 skipped" in out and not run.log_path.exists()
+
+
+def test_failed_runs_are_reported_with_their_log_and_the_others_carry_on(tmp_path, capsys):
+    ok = tmp_path / "ok.py"
+    ok.write_text("import sys; print('trained', sys.argv[1:])\n")
+    spec = {"methods": {"good": {"script": str(ok)}, "bad": {"script": "scripts/no_such_script.py"}},
+            "suites": {"s": {"blocks": ["tiny"], "seeds": [0, 1]}},
+            "experiments": {"e": {"groups": [{"suite": "s", "tasks": ["t"], "methods": ["bad", "good"]}]}}}
+    path = tmp_path / "experiments.yaml"
+    path.write_text(json.dumps(spec))  # JSON is YAML
+    code = rx.main(["e", "--experiments", str(path), "--root", str(tmp_path / "runs"), "--workers", "2"])
+    out = capsys.readouterr().out
+    assert code == 1
+    assert "2 done, 2 failed, 0 skipped" in out
+    for seed in (0, 1):
+        log = tmp_path / "runs" / "e" / "t" / "bad" / str(seed) / "run.log"
+        assert f"failed: e/t/bad/{seed} (exit 2): {log}" in out and "no_such_script" in log.read_text()
+        assert "trained" in (tmp_path / "runs" / "e" / "t" / "good" / str(seed) / "run.log").read_text()
+
+
+# --------------------------------------------------------------------------- time_budget
+
+
+@pytest.mark.parametrize("text, seconds", [("24h", 86400.0), ("90m", 5400.0), ("3600s", 3600.0), ("3600", 3600.0),
+                                           (3600, 3600.0), (2.5, 2.5), ("1h30m", 5400.0), ("1.5d", 129600.0),
+                                           (None, None), (0, None), ("0", None), ("null", None), ("", None)])
+def test_parse_duration(text, seconds):
+    assert tools.parse_duration(text) == seconds
+
+
+@pytest.mark.parametrize("bad", ["abc", "24x", "-5", -1, "h", "1h-2m", True, [1]])
+def test_parse_duration_rejects_bad_values(bad):
+    with pytest.raises(ValueError, match="24h, 90m, 3600s"):
+        tools.parse_duration(bad)
+
+
+def test_bad_time_budget_is_a_one_line_config_error():
+    with pytest.raises(tools.ConfigError) as error:
+        tools.load_config([], ["--time_budget", "24hours"])
+    message = str(error.value)
+    assert "'time_budget'" in message and "'24hours'" in message and "90m" in message and "\n" not in message
+    assert tools.load_config([], ["--time_budget", "90m"]).time_budget == "90m"
+    assert tools.load_config([]).time_budget is None
+
+
+PUSH_RIGHT = ["--use_plan", "False", "--task", "gym_tests.synthetic:PushRight-v0", "--action_repeat", "1",
+              "--time_limit", "50", "--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^", "--decoder.mlp_keys", ".*",
+              "--decoder.cnn_keys", "$^", "--device", "cpu", "--steps", "1e6", "--prefill", "50",
+              "--log_every", "50", "--checkpoint_every", "1e9"]
+
+
+@pytest.mark.slow
+def test_time_budget_stops_early_and_a_resumed_run_counts_the_time_spent(tmp_path):
+    config = lambda budget: tools.load_config(["tiny"], [*PUSH_RIGHT, "--logdir", str(tmp_path), "--time_budget", budget])
+    first = dreamer.train(config("3s"))
+    assert 3.0 <= first["elapsed"] < 6.0 and 0 < first["step"] < 1e6
+    marker = tools.read_done_marker(tmp_path)
+    assert marker["reason"] == "time_budget" and marker["frames"] == first["step"]
+    started = time.monotonic()
+    second = dreamer.train(config("6s"))  # 3 s more, not 6: the first start's seconds count
+    assert 6.0 <= second["elapsed"] < 9.0 and second["step"] > first["step"]
+    assert time.monotonic() - started < second["elapsed"]  # this start trained ~3 s, not ~6
+    again = dreamer.train(config("6s"))  # spent: nothing more to do
+    assert again["step"] == second["step"]
+
+
+# --------------------------------------------------------------------------- real runs
+
+
+def _check_finished(logdir, frames):
+    marker = tools.read_done_marker(logdir)
+    assert marker is not None and marker["frames"] == frames and marker["reason"] == "steps", (logdir / "run.log").read_text()[-3000:]
+
+
+@pytest.mark.slow
+def test_local_backend_runs_two_tiny_runs_in_parallel(tmp_path, capsys):
+    code = rx.main([*TINY_MAZE, "--seeds", "2", "--workers", "2", "--root", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert "2 runs, 2 at a time, 1 thread(s) each" in out and "2 done, 0 failed, 0 skipped" in out
+    lines = out.splitlines()
+    first_end = next(i for i, line in enumerate(lines) if line.startswith("[1/2]"))
+    assert sum(line.startswith("start") for line in lines[:first_end]) == 2  # both ran at once
+    for seed in (0, 409):
+        logdir = tmp_path / "maze_porosity_small" / "maze_p0.8" / "dreamer" / str(seed)
+        _check_finished(logdir, 300)
+        assert (logdir / "checkpoint.pt").exists() and (logdir / "metrics.jsonl").exists()
+    # Again: both finished, so both are skipped.
+    assert rx.main([*TINY_MAZE, "--seeds", "2", "--workers", "2", "--root", str(tmp_path)]) == 0
+    assert "0 done, 0 failed, 2 skipped" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_an_interrupted_run_resumes_where_it_stopped(tmp_path):
+    cmd = [sys.executable, "scripts/run_experiments.py", *TINY_MAZE, "--seeds", "1", "--root", str(tmp_path),
+           "--set", "checkpoint_every=50", "--steps", "600"]  # 600: time to stop it before it ends
+    logdir = tmp_path / "maze_porosity_small" / "maze_p0.8" / "dreamer" / "0"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    runner = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.time() + 300
+    while time.time() < deadline and not (logdir / "checkpoint.pt").exists():
+        assert runner.poll() is None, runner.stdout.read()
+        time.sleep(0.2)
+    runner.send_signal(signal.SIGTERM)  # the runner sends it on; dreamer.py checkpoints and exits
+    out, _ = runner.communicate(timeout=300)
+    assert runner.returncode == 130 and "1 interrupted" in out, out
+    assert tools.read_done_marker(logdir) is None
+    import torch
+
+    stopped_at = torch.load(logdir / "checkpoint.pt", weights_only=False)["counters"]["step"]
+    assert 0 < stopped_at < 600
+    result = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0 and "1 done, 0 failed" in result.stdout, result.stdout
+    log = (logdir / "run.log").read_text()
+    assert log.count("=== ") == 2 and f"Resuming {logdir} at step {stopped_at}" in log
+    _check_finished(logdir, 600)
+
+
+@pytest.mark.slow
+def test_ray_backend_runs_two_tiny_runs(tmp_path, capsys):
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, num_gpus=0, include_dashboard=False, log_to_driver=False)
+    try:
+        code = rx.main([*TINY_MAZE, "--seeds", "2", "--backend", "ray", "--root", str(tmp_path)])
+    finally:
+        ray.shutdown()
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert "submitted 2 Ray tasks (1 CPU, 0 GPU each)" in out and "2 done, 0 failed" in out
+    for seed in (0, 409):
+        _check_finished(tmp_path / "maze_porosity_small" / "maze_p0.8" / "dreamer" / str(seed), 300)
