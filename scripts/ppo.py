@@ -49,6 +49,7 @@ import argparse
 import math
 import pathlib
 import sys
+import time
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -342,10 +343,14 @@ def train(config) -> dict[str, Any]:
         if checkpoint["counters"]["step"] >= schedule.total_steps:
             print(f"{logdir} has finished ({checkpoint['counters']['step']} of {schedule.total_steps} steps); "
                   f"raise --steps to train on", file=sys.stderr)
+            if tools.read_done_marker(logdir) is None:
+                tools.write_done_marker(logdir, frames=checkpoint["counters"]["step"] * config.action_repeat,
+                                        steps=config.steps, elapsed_s=checkpoint["counters"].get("elapsed", 0.0),
+                                        time_budget=config.time_budget, reason="steps")
             return dict(checkpoint["counters"])
     logdir.mkdir(parents=True, exist_ok=True)
     tools.save_config(config, logdir / "config.yaml")
-    torch.use_deterministic_algorithms(config.deterministic_run)
+    tools.set_deterministic(config.deterministic_run)
     tools.set_seed(config.seed)
 
     env = envs.make_env(config.task, dreamer.env_config(config, schedule), seed=config.seed)
@@ -355,7 +360,7 @@ def train(config) -> dict[str, Any]:
     optimizer = ppo.adam(net.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
     rollout = Rollout(cfg.rollout_length, obs_spaces, net.keys, net.action_dim, net.discrete, device)
     scaler = RewardScaler(cfg.gamma, cfg.reward_clip, cfg.reward_norm)
-    counters = {"step": 0, "updates": 0, "episodes": 0}
+    counters = {"step": 0, "updates": 0, "episodes": 0, "elapsed": 0.0}   # elapsed: training seconds, all starts
     num_updates = max(1, schedule.total_steps // cfg.rollout_length)
 
     if checkpoint is not None:
@@ -408,8 +413,10 @@ def train(config) -> dict[str, Any]:
     obs, _ = env.reset(seed=config.seed + counters["episodes"])
     episode_return, episode_length = 0.0, 0
     last_log = last_checkpoint = counters["step"]
+    budget = tools.parse_duration(config.time_budget) or float("inf")  # seconds; steps or budget, first wins
+    started, spent_before = time.monotonic(), counters.get("elapsed", 0.0)
     try:
-        while counters["step"] < schedule.total_steps and not stop.requested:
+        while counters["step"] < schedule.total_steps and counters["elapsed"] < budget and not stop.requested:
             # ---- act
             batch = to_batch(obs)
             with torch.no_grad():
@@ -427,6 +434,7 @@ def train(config) -> dict[str, Any]:
             episode_return += reward
             episode_length += 1
             counters["step"] += 1
+            counters["elapsed"] = spent_before + time.monotonic() - started
             frames = counters["step"] * config.action_repeat
 
             # ---- episode end
@@ -465,6 +473,10 @@ def train(config) -> dict[str, Any]:
         progress.close()
         logger.close()
         env.close()
+    if counters["step"] >= schedule.total_steps or counters["elapsed"] >= budget:  # finished, not stopped
+        tools.write_done_marker(logdir, frames=counters["step"] * config.action_repeat, steps=config.steps,
+                                elapsed_s=counters["elapsed"], time_budget=config.time_budget,
+                                reason="steps" if counters["step"] >= schedule.total_steps else "time_budget")
     return dict(counters)
 
 

@@ -226,6 +226,18 @@ def test_stopped_run_resumes_from_its_step_without_repeating_metric_steps(tmp_pa
     again = run_script(*PUSH_RIGHT, "--steps", str(target), "--logdir", str(logdir))
     assert again.returncode == 0 and "has finished" in again.stderr
     assert read_metrics(logdir) == metrics
+    done = tools.read_done_marker(logdir)             # the experiment runner skips it
+    assert done is not None and done["frames"] >= target and done["reason"] == "steps"
+
+
+def test_time_budget_stops_a_ppo_run_and_marks_it_done(tmp_path):
+    logdir = tmp_path / "budget"
+    start = time.monotonic()
+    run = run_script(*PUSH_RIGHT, "--steps", "100000", "--time_budget", "3s", "--logdir", str(logdir))
+    assert run.returncode == 0, run.stderr
+    assert time.monotonic() - start < 60
+    done = tools.read_done_marker(logdir)
+    assert done["reason"] == "time_budget" and 3.0 <= done["elapsed_s"] < 10.0 and done["frames"] < 100000
 
 
 def test_config_errors_exit_2_with_one_line(tmp_path, capsys):
@@ -253,4 +265,5 @@ def test_maze_tiny_run_trains_and_logs_episode_and_maze_metrics(tmp_path):
     assert (logdir / "config.yaml").exists() and list(logdir.glob("events.out.tfevents.*"))
     assert tools.read_blocks(logdir / "config.yaml")["ppo"]["rollout_length"] == 128
     counters = torch.load(logdir / "checkpoint.pt", weights_only=False)["counters"]
-    assert counters == {"step": 600, "updates": 4, "episodes": 3}
+    assert {k: counters[k] for k in ("step", "updates", "episodes")} == {"step": 600, "updates": 4, "episodes": 3}
+    assert counters["elapsed"] > 0
