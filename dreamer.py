@@ -459,28 +459,36 @@ def train(config) -> dict[str, Any]:
         train_env.close()
         if eval_env is not None:
             eval_env.close()
-    if counters["step"] >= schedule.total_steps or counters["elapsed"] >= budget:  # finished, not stopped
-        tools.write_done_marker(logdir, frames=counters["step"] * config.action_repeat, steps=config.steps,
-                                elapsed_s=counters["elapsed"], time_budget=config.time_budget,
-                                reason="steps" if counters["step"] >= schedule.total_steps else "time_budget")
+    mark_done_if_finished(logdir, counters, schedule.total_steps, budget, config)
     return dict(counters)
 
 
-def parse_args(argv: list[str]):
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+def mark_done_if_finished(logdir: pathlib.Path, counters: Mapping[str, Any], total_steps: int, budget: float,
+                          config) -> None:
+    """Write ``done.json`` when the run reached its steps or its time budget (not when it was stopped)."""
+    if counters["step"] >= total_steps or counters["elapsed"] >= budget:
+        tools.write_done_marker(logdir, frames=counters["step"] * config.action_repeat, steps=config.steps,
+                                elapsed_s=counters["elapsed"], time_budget=config.time_budget,
+                                reason="steps" if counters["step"] >= total_steps else "time_budget")
+
+
+def parse_args(argv: list[str], description: str = __doc__):
+    parser = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter,
                                      epilog="Any config key can be set as --key value (nested: --actor.lr 3e-5).")
     parser.add_argument("--configs", nargs="*", default=[], help="named blocks of configs.yaml, merged in order")
     args, rest = parser.parse_known_args(argv)
     return tools.load_config(args.configs, rest)
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, train_fn=None, description: str = __doc__) -> int:
+    """Parse the command line and run ``train_fn`` (default :func:`train`); a problem the user
+    fixes exits 2 with one line."""
     import envs
     from envs import gl
 
     try:
-        config = parse_args(sys.argv[1:] if argv is None else argv)
-        train(config)
+        config = parse_args(sys.argv[1:] if argv is None else argv, description)
+        (train_fn or train)(config)
     except (tools.ConfigError, envs.UnknownTaskError, gl.HeadlessGLError, ImportError) as error:
         # Problems the user fixes (a key, a task name, a missing package): one line, no traceback.
         print(f"error: {error}", file=sys.stderr)

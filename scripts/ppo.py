@@ -45,7 +45,6 @@ vectorisation (the library runs one env per process). Choices made here:
 
 from __future__ import annotations
 
-import argparse
 import math
 import pathlib
 import sys
@@ -473,33 +472,13 @@ def train(config) -> dict[str, Any]:
         progress.close()
         logger.close()
         env.close()
-    if counters["step"] >= schedule.total_steps or counters["elapsed"] >= budget:  # finished, not stopped
-        tools.write_done_marker(logdir, frames=counters["step"] * config.action_repeat, steps=config.steps,
-                                elapsed_s=counters["elapsed"], time_budget=config.time_budget,
-                                reason="steps" if counters["step"] >= schedule.total_steps else "time_budget")
+    dreamer.mark_done_if_finished(logdir, counters, schedule.total_steps, budget, config)
     return dict(counters)
 
 
-def parse_args(argv: list[str]):
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
-                                     epilog="Any config key can be set as --key value (nested: --ppo.lr 1e-4).")
-    parser.add_argument("--configs", nargs="*", default=[], help="named blocks of configs.yaml, merged in order")
-    args, rest = parser.parse_known_args(argv)
-    return tools.load_config(args.configs, rest)
-
-
 def main(argv: list[str] | None = None) -> int:
-    import envs
-    from envs import gl
-
-    try:
-        config = parse_args(sys.argv[1:] if argv is None else argv)
-        train(config)
-    except (tools.ConfigError, envs.UnknownTaskError, gl.HeadlessGLError, ImportError) as error:
-        # Problems the user fixes (a key, a task name, a missing package): one line, no traceback.
-        print(f"error: {error}", file=sys.stderr)
-        return 2
-    return 0
+    """Dreamer's command line and error handling, with this file's ``train``."""
+    return dreamer.main(argv, train_fn=train, description=__doc__)
 
 
 if __name__ == "__main__":
