@@ -302,12 +302,12 @@ def load_checkpoint(path: pathlib.Path, agent: Dreamer, counters: dict[str, Any]
     try:
         checkpoint = torch.load(path, map_location=agent.device, weights_only=False)
         agent.load_state_dict(checkpoint["agent"])
+        agent.load_optimizer_state(checkpoint["optimizers"])
+        agent.load_planner_state(checkpoint.get("planner"))
     except Exception as error:
         raise tools.ConfigError(f"cannot resume from {path}: {type(error).__name__}: {error}. The checkpoint does "
-                                f"not fit this config (a changed model key?); use a new --logdir or the run's "
-                                f"config.yaml settings") from error
-    agent.load_optimizer_state(checkpoint["optimizers"])
-    agent.load_planner_state(checkpoint.get("planner"))
+                                f"not fit this config (a changed model, planner or expl_behavior key?); use a new "
+                                f"--logdir or the run's config.yaml settings") from error
     counters.update(checkpoint["counters"])
     tools.set_rng_state(checkpoint["rng"])
     sample_rng.bit_generator.state = checkpoint["sample_rng"]

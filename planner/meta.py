@@ -343,7 +343,8 @@ class MetaBuffer:
         index = torch.as_tensor(rows, device=self.obs.device)
         self.obs[index] = state["obs"].to(self.obs.device)
         for name in ("action", "log_prob", "implemented", "forced", "entropy", "reward", "done", "meta_reward"):
-            getattr(self, name)[rows] = state[name]
+            # Checkpoints from before the `forced` column: their rows train as they did then.
+            getattr(self, name)[rows] = state[name] if name in state else 0.0
 
 
 # --------------------------------------------------------------------------- training

@@ -209,6 +209,15 @@ def expand(spec: Mapping[str, Any], experiment: str, root: pathlib.Path, *, step
 # --------------------------------------------------------------------------- finished or not
 
 
+def exit_status(run: Run, code: int) -> str:
+    """``done`` for a run that exited 0 and finished (its done marker), ``interrupted`` for one
+    that exited 0 without finishing (stopped by a signal from elsewhere: rerun to resume),
+    ``failed`` otherwise."""
+    if code != 0:
+        return "failed"
+    return "done" if is_finished(run) else "interrupted"
+
+
 def is_finished(run: Run) -> bool:
     """True when the run's done marker shows it reached the frames its config asks for, or spent its
     time budget. A marker from a shorter run (the steps were raised since) does not count."""
@@ -349,7 +358,7 @@ def run_local(runs: Sequence[Run], workers: int, threads: int, gpus: int) -> lis
             reporter.start(run)
             started = time.monotonic()
             code = launch(run.command(), str(ROOT), str(run.log_path), env, on_start=children.append)
-            status = "interrupted" if stop.is_set() else ("done" if code == 0 else "failed")
+            status = "interrupted" if stop.is_set() else exit_status(run, code)
             outcome = Outcome(run, status, time.monotonic() - started, code)
             reporter.end(outcome)
             return outcome
@@ -424,7 +433,7 @@ def _run_ray_tasks(ray, runs: Sequence[Run], cpus: float, gpus: float | None) ->
                 except Exception as error:  # a task that Ray itself lost (node died, worker crashed)
                     print(f"{run.name}: Ray task failed: {type(error).__name__}: {error}", file=sys.stderr)
                     code, seconds = -1, time.monotonic() - started[ref]
-                outcome = Outcome(run, "done" if code == 0 else "failed", seconds, code)
+                outcome = Outcome(run, exit_status(run, code), seconds, code)
                 reporter.end(outcome)
                 outcomes[run] = outcome
     except KeyboardInterrupt:
@@ -432,6 +441,11 @@ def _run_ray_tasks(ray, runs: Sequence[Run], cpus: float, gpus: float | None) ->
         for ref, run in pending.items():
             ray.cancel(ref)
             outcomes[run] = Outcome(run, "interrupted", time.monotonic() - started[ref])
+        # ray.cancel only asks: wait until the tasks have passed SIGTERM on and their runs have
+        # checkpointed, before a Ray instance of ours shuts down (else a run could outlive it and
+        # a rerun would put a second process on its logdir).
+        with contextlib.suppress(Exception):
+            ray.wait(list(pending), num_returns=len(pending), timeout=130)
     return [outcomes[run] for run in runs]
 
 

@@ -607,3 +607,14 @@ def test_meta_critic_with_the_normaliser_fits_large_returns_sooner():
     assert len(results[True]) == len(results[False]) > 10
     late = lambda v: float(np.mean(v[-5:]))
     assert late(results[True]) > late(results[False])
+
+
+def test_buffer_restores_a_checkpoint_from_before_the_forced_column():
+    buffer = meta.MetaBuffer(8, 2, 1, 1.0, 1.0)
+    for t in range(3):
+        buffer.add(torch.zeros(2), 1, -1.0, True, True, 1.0, 1.0, False)
+    state = buffer.state_dict()
+    del state["forced"]
+    restored = meta.MetaBuffer(8, 2, 1, 1.0, 1.0)
+    restored.load_state_dict(state)
+    assert restored.total == 3 and restored.forced[:3].tolist() == [0.0, 0.0, 0.0]

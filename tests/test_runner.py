@@ -89,15 +89,18 @@ def blocks_read_once(monkeypatch):
 
 
 def test_every_run_of_every_experiment_resolves_to_a_valid_config(blocks_read_once):
-    missing = {"plan2explore"} - set(tools.read_blocks())  # being added; skip its runs until it exists
+    import ppo as ppo_baseline  # scripts/ppo.py (scripts/ is on sys.path above)
     seen = set()
     for name in rx.experiment_names(SPEC):
         for run in runs(name):
-            if run.script != "dreamer.py" or missing & set(run.configs) or (run.configs, run.overrides) in seen:
+            assert run.script in ("dreamer.py", "scripts/ppo.py"), run.script
+            if (run.configs, run.overrides) in seen:
                 continue
             seen.add((run.configs, run.overrides))
             config = tools.load_config(run.configs, [*run.overrides, "--seed", str(run.seed)])
             assert config.seed == run.seed
+            if run.script == "scripts/ppo.py":
+                ppo_baseline.validate(config.ppo)
 
 
 def _behaviour(config):
@@ -189,8 +192,10 @@ def test_a_finished_run_is_skipped_and_a_shorter_or_unfinished_one_is_not(tmp_pa
 
 
 def test_failed_runs_are_reported_with_their_log_and_the_others_carry_on(tmp_path, capsys):
-    ok = tmp_path / "ok.py"
-    ok.write_text("import sys; print('trained', sys.argv[1:])\n")
+    ok = tmp_path / "ok.py"   # "trains" and marks its logdir finished, as dreamer.py does
+    ok.write_text("import json, pathlib, sys; print('trained', sys.argv[1:]); "
+                  "logdir = pathlib.Path(sys.argv[sys.argv.index('--logdir') + 1]); "
+                  "(logdir / 'done.json').write_text(json.dumps({'frames': 10**9}))\n")
     spec = {"methods": {"good": {"script": str(ok)}, "bad": {"script": "scripts/no_such_script.py"}},
             "suites": {"s": {"blocks": ["tiny"], "seeds": [0, 1]}},
             "experiments": {"e": {"groups": [{"suite": "s", "tasks": ["t"], "methods": ["bad", "good"]}]}}}
@@ -204,6 +209,19 @@ def test_failed_runs_are_reported_with_their_log_and_the_others_carry_on(tmp_pat
         log = tmp_path / "runs" / "e" / "t" / "bad" / str(seed) / "run.log"
         assert f"failed: e/t/bad/{seed} (exit 2): {log}" in out and "no_such_script" in log.read_text()
         assert "trained" in (tmp_path / "runs" / "e" / "t" / "good" / str(seed) / "run.log").read_text()
+
+
+def test_a_run_that_exits_0_without_finishing_is_interrupted_not_done(tmp_path, capsys):
+    """dreamer.py exits 0 when a signal from elsewhere stops it; only done.json means finished."""
+    quits = tmp_path / "quits.py"
+    quits.write_text("print('stopped by SIGTERM, checkpoint written')\n")
+    spec = {"methods": {"quits": {"script": str(quits)}}, "suites": {"s": {"blocks": ["tiny"], "seeds": [0]}},
+            "experiments": {"e": {"groups": [{"suite": "s", "tasks": ["t"], "methods": ["quits"]}]}}}
+    path = tmp_path / "experiments.yaml"
+    path.write_text(json.dumps(spec))
+    code = rx.main(["e", "--experiments", str(path), "--root", str(tmp_path / "runs")])
+    out = capsys.readouterr().out
+    assert code == 130 and "0 done" in out and "1 interrupted" in out and "interrupted: e/t/quits/0" in out
 
 
 # --------------------------------------------------------------------------- time_budget

@@ -78,6 +78,13 @@ def test_checkpoint_that_does_not_fit_is_a_clear_error(tmp_path):
         dreamer.train(push_right_config(tmp_path, "--steps", "120", "--dyn_deter", "64"))
 
 
+def test_a_planner_checkpoint_that_does_not_fit_is_a_clear_error(tmp_path):
+    planned = ["--use_plan", "True", "--prefill", "100"]
+    dreamer.train(push_right_config(tmp_path, "--steps", "110", *planned))
+    with pytest.raises(tools.ConfigError, match="cannot resume.*planner"):   # the meta critic's state differs
+        dreamer.train(push_right_config(tmp_path, "--steps", "120", *planned, "--meta_return_norm", "True"))
+
+
 @pytest.mark.slow
 def test_tiny_agent_learns_push_right(tmp_path):
     """A random policy earns about 0 on PushRight; the tiny agent learns to push right (~45) on at
