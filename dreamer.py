@@ -224,9 +224,11 @@ def stack_episode(steps: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     return {k: np.stack([s[k] for s in steps]) for k in steps[0]}
 
 
-def run_episodes(env, agent: Dreamer, episodes: int, seed: int, time_limit: int) -> list[dict[str, float]]:
+def run_episodes(env, agent: Dreamer, episodes: int, seed: int, time_limit: int,
+                 should_stop=lambda: False) -> list[dict[str, float]] | None:
     """Evaluation: the actor's mode (or, with ``eval_plan``, the planner with the training meta-head's
-    weights on a planner of its own), no exploration, no training -> one summary per episode."""
+    weights on a planner of its own), no exploration, no training -> one summary per episode, or
+    None when ``should_stop()`` turned true (checked every step: the evaluation is abandoned)."""
     summaries = []
     planner = agent.eval_planner
     if planner is not None and planner.head is not None:  # plan_mpc has no meta-head
@@ -236,6 +238,9 @@ def run_episodes(env, agent: Dreamer, episodes: int, seed: int, time_limit: int)
         obs, _ = env.reset(seed=seed + i)
         state, done, total, length = None, False, 0.0, 0
         while not done:
+            if should_stop():
+                agent.train()
+                return None
             post, prior, embed = agent.observe(obs, state, is_first=length == 0)
             if planner is not None:
                 action = agent.plan(planner, post, prior, embed, length, time_limit)
@@ -347,11 +352,13 @@ def train(config) -> dict[str, Any]:
         replay.add_episode(episode)
     sample_rng = np.random.default_rng(config.seed)
     counters = {"step": sum(len(e["reward"]) for e in loaded), "updates": 0, "episodes": len(loaded),
-                "train_credit": 0.0, "pretrained": False, "elapsed": 0.0}  # elapsed: training seconds, all starts
+                "train_credit": 0.0, "pretrain_done": 0, "elapsed": 0.0}  # elapsed: training seconds, all starts
 
     checkpoint_path = logdir / CHECKPOINT
     if checkpoint_path.exists():
         load_checkpoint(checkpoint_path, agent, counters, sample_rng, train_env)
+        if counters.pop("pretrained", False) and not counters["pretrain_done"]:   # a checkpoint from before the counter
+            counters["pretrain_done"] = config.pretrain
         trim_metrics(logdir / "metrics.jsonl", counters["step"] * config.action_repeat)
         print(f"Resuming {logdir} at step {counters['step']} ({len(loaded)} episodes, {len(replay)} replay steps)",
               file=sys.stderr)
@@ -393,7 +400,7 @@ def train(config) -> dict[str, Any]:
             state = (post, action) if post is not None else None
             if post is not None and agent.planner is not None:
                 agent.planner.record(reward, done)
-                accumulator.add(agent.planner.maybe_train(counters["step"] + 1))
+                accumulator.add(agent.planner.maybe_train(counters["step"] + 1, should_stop=lambda: stop.requested))
             step = {**{k: np.asarray(v) for k, v in obs.items()}, "action": action_np, "reward": np.float32(reward),
                     "is_first": np.float32(0.0), "is_last": np.float32(done), "is_terminal": np.float32(terminated)}
             if len(current) == 1:
@@ -420,15 +427,22 @@ def train(config) -> dict[str, Any]:
 
             # ---- learn
             if counters["step"] >= schedule.prefill and len(replay) >= config.batch_length:
-                if not counters["pretrained"]:
-                    updates, counters["pretrained"] = config.pretrain, True
+                pretraining = counters["pretrain_done"] < config.pretrain   # a counter: a resumed run does the rest
+                if pretraining:
+                    updates = config.pretrain - counters["pretrain_done"]
+                    print(f"pretraining: {updates} updates", file=sys.stderr, flush=True)
                 else:
                     counters["train_credit"] += schedule.updates_per_step
                     updates = int(counters["train_credit"])
                     counters["train_credit"] -= updates
-                for _ in range(updates):
+                for done_updates in range(updates):
+                    if stop.requested:   # between updates; what is left waits for the resumed run
+                        if not pretraining:
+                            counters["train_credit"] += updates - done_updates
+                        break
                     accumulator.add(agent.update(replay.sample(config.batch_size, config.batch_length, sample_rng)))
                     counters["updates"] += 1
+                    counters["pretrain_done"] += int(pretraining)
 
             # ---- log, evaluate, checkpoint
             if counters["step"] - last_log >= schedule.log_every:
@@ -443,8 +457,10 @@ def train(config) -> dict[str, Any]:
             if counters["step"] - last_eval >= schedule.eval_every:
                 eval_env = eval_env or envs.make_env(config.task, env_config(config, schedule), seed=config.seed + 10**6)
                 summaries = run_episodes(eval_env, agent, config.eval_episode_num,
-                                         seed=config.seed + 10**6 + counters["step"], time_limit=schedule.time_limit)
-                logger.write(frames, {k: float(np.mean([s[k] for s in summaries])) for k in summaries[0]})
+                                         seed=config.seed + 10**6 + counters["step"], time_limit=schedule.time_limit,
+                                         should_stop=lambda: stop.requested)
+                if summaries:   # None: a stop request abandoned the evaluation
+                    logger.write(frames, {k: float(np.mean([s[k] for s in summaries])) for k in summaries[0]})
                 last_eval = counters["step"]
             if counters["step"] - last_checkpoint >= schedule.checkpoint_every:
                 save_checkpoint()
@@ -459,6 +475,10 @@ def train(config) -> dict[str, Any]:
         train_env.close()
         if eval_env is not None:
             eval_env.close()
+    if stop.requested:
+        print(f"stopped at step {counters['step']} ({counters['step'] * config.action_repeat} frames, "
+              f"{counters['updates']} updates); checkpoint written to {checkpoint_path}; rerun the same command "
+              f"to resume", file=sys.stderr)
     mark_done_if_finished(logdir, counters, schedule.total_steps, budget, config)
     return dict(counters)
 

@@ -307,9 +307,10 @@ class Planner:
 
     # ------------------------------------------------------------------ training
 
-    def maybe_train(self, env_steps: int) -> dict[str, float]:
+    def maybe_train(self, env_steps: int, should_stop: Callable[[], bool] | None = None) -> dict[str, float]:
         """One PPO update of the meta-head when ``plan_train_every`` policy steps have passed since
-        the last one and ``buffer_minimum`` transitions have a meta reward -> metrics, else {}."""
+        the last one and ``buffer_minimum`` transitions have a meta reward -> metrics, else {}.
+        ``should_stop()`` is asked between PPO epochs (a stop request cuts the update short)."""
         if self.mpc:
             return {}
         c = self.cfg
@@ -319,7 +320,8 @@ class Planner:
             return {}
         start = time.perf_counter()
         metrics = meta.train_meta_head(self.head, self.buffer, c["plan_update_size"], c["gamma"], c["lmbda"],
-                                       c["num_epochs"], c["sub_batch_size"], c["clip_epsilon"], c["entropy_eps"])
+                                       c["num_epochs"], c["sub_batch_size"], c["clip_epsilon"], c["entropy_eps"],
+                                       should_stop=should_stop)
         seconds = time.perf_counter() - start   # ppo_update ends with a host sync
         self._last_train = env_steps
         self.updates += 1

@@ -351,7 +351,8 @@ class MetaBuffer:
 
 
 def train_meta_head(head: MetaHead, buffer: MetaBuffer, update_size: int, gamma: float, lmbda: float,
-                    num_epochs: int, sub_batch_size: int, clip_epsilon: float, entropy_eps: float) -> dict[str, float]:
+                    num_epochs: int, sub_batch_size: int, clip_epsilon: float, entropy_eps: float,
+                    should_stop=None) -> dict[str, float]:
     """One PPO update of ``head`` on the newest ``update_size`` ready transitions (0 = all ready).
 
     GAE(gamma, lmbda) runs over them in time order with the stored ``done`` flags; the value of
@@ -388,7 +389,7 @@ def train_meta_head(head: MetaHead, buffer: MetaBuffer, update_size: int, gamma:
              "log_prob": torch.as_tensor(buffer.log_prob[rows], device=device),
              "advantage": advantages, "return": targets, "policy_mask": policy_mask}
     metrics = ppo.ppo_update(head.actor, head.critic, (head.actor_opt, head.critic_opt), batch, num_epochs,
-                             sub_batch_size, clip_epsilon, entropy_eps)
+                             sub_batch_size, clip_epsilon, entropy_eps, should_stop=should_stop)
     metrics.update(batch_size=float(stop - start), reward_mean=float(rewards.mean()),
                    advantage_std=float(advantages.std(unbiased=False)) if advantages.numel() > 1 else 0.0,
                    explained_variance=ppo.explained_variance(values, returns),

@@ -164,7 +164,8 @@ def ppo_update(actor: Callable[[torch.Tensor], torch.distributions.Distribution]
                clip_epsilon: float, entropy_eps: float, critic_coef: float = 1.0, value_loss_kind: str = "smooth_l1",
                normalize_advantage: bool = True, max_grad_norm: float | None = None,
                parameters: Sequence[torch.Tensor] | None = None,
-               generator: torch.Generator | None = None) -> dict[str, float]:
+               generator: torch.Generator | None = None,
+               should_stop: Callable[[], bool] | None = None) -> dict[str, float]:
     """Minibatch epochs of clipped PPO on one batch -> mean metrics over all minibatches.
 
     ``batch`` holds flat ``[B, ...]`` tensors: ``obs``, ``action``, ``log_prob`` (of the action
@@ -181,6 +182,9 @@ def ppo_update(actor: Callable[[torch.Tensor], torch.distributions.Distribution]
     old - new log-prob), ``clip_fraction`` (share of ratios outside 1 +- eps), ``minibatches``.
     One host synchronisation, at the end.
 
+    ``should_stop()`` is asked between epochs: when it is true the update ends there (a stop
+    request from SIGTERM need not wait for the remaining epochs).
+
     ``batch`` may hold ``policy_mask [B]`` (1 = the action was the policy's decision): masked-out
     samples train the critic only; the surrogate, the entropy bonus, the advantage normalisation
     and the ratio metrics use the masked-in samples of each minibatch (a minibatch with none
@@ -196,7 +200,9 @@ def ppo_update(actor: Callable[[torch.Tensor], torch.distributions.Distribution]
     sub = max(1, min(int(sub_batch_size), size))
     sums = torch.zeros(5, device=device)
     count = 0
-    for _ in range(num_epochs):
+    for epoch in range(num_epochs):
+        if epoch and should_stop is not None and should_stop():
+            break
         order = torch.randperm(size, generator=generator).to(device)
         for start in range(0, size, sub):
             index = order[start:start + sub]

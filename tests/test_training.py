@@ -153,3 +153,69 @@ def test_dmc_tiny_run_writes_metrics_checkpoints_and_resumes_after_sigkill(tmp_p
             "actor_loss", "critic_loss", "image_loss", "reward_loss", "cont_loss"} <= set().union(*metrics)
     assert list(logdir.glob("events.out.tfevents.*"))
     assert (logdir / "config.yaml").exists()
+
+
+# --------------------------------------------------------------------------- stop requests
+
+
+def start_and_signal_when(cmd, marker: str, timeout: float = 300.0, delay: float = 0.0):
+    """Start ``cmd``, wait until its stderr prints ``marker`` (and ``delay`` seconds more), send
+    SIGTERM -> ``(process, seconds from SIGTERM to exit, stderr)``."""
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    lines, deadline = [], time.time() + timeout
+    for line in proc.stderr:
+        lines.append(line)
+        if marker in line or time.time() > deadline:
+            break
+    assert any(marker in line for line in lines), "".join(lines)[-2000:]
+    time.sleep(delay)
+    sent = time.monotonic()
+    proc.send_signal(signal.SIGTERM)
+    rest = proc.communicate(timeout=120)[1]
+    return proc, time.monotonic() - sent, "".join(lines) + rest
+
+
+@pytest.mark.slow
+def test_sigterm_during_pretrain_stops_within_seconds_and_the_resumed_run_does_the_rest(tmp_path):
+    logdir = tmp_path / "run"
+    cmd = [sys.executable, "dreamer.py", "--configs", "tiny", *PUSH_RIGHT, "--steps", "130", "--prefill", "100",
+           "--pretrain", "400", "--logdir", str(logdir)]
+    proc, seconds, stderr = start_and_signal_when(cmd, "pretraining: 400 updates", delay=2.0)
+    assert proc.returncode == 0 and seconds < 15, (proc.returncode, seconds, stderr[-2000:])
+    assert "stopped at step" in stderr and "rerun the same command to resume" in stderr
+    counters = torch.load(logdir / "checkpoint.pt", weights_only=False)["counters"]
+    assert counters["pretrain_done"] < 400 and not (logdir / tools.DONE_MARKER).exists()
+    result = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert f"pretraining: {400 - counters['pretrain_done']} updates" in result.stderr
+    final = torch.load(logdir / "checkpoint.pt", weights_only=False)["counters"]
+    assert final["pretrain_done"] == 400 and final["step"] == 130 and (logdir / tools.DONE_MARKER).exists()
+
+
+def test_a_stop_request_abandons_an_evaluation(tmp_path):
+    import envs
+
+    config = push_right_config(tmp_path)
+    env = envs.make_env(config.task, dreamer.env_config(config, dreamer.Schedule.from_config(config)), seed=0)
+    agent = dreamer.Dreamer(env.observation_space, env.action_space, config, torch.device("cpu"))
+    calls = []
+    should_stop = lambda: calls.append(1) or len(calls) > 30        # a request arrives at step 30
+    assert dreamer.run_episodes(env, agent, 3, seed=0, time_limit=50, should_stop=should_stop) is None
+    assert len(calls) == 31 and agent.training                         # stopped mid-episode, back in train mode
+    summaries = dreamer.run_episodes(env, agent, 2, seed=0, time_limit=50)
+    assert len(summaries) == 2 and all(s["eval_length"] == 50 for s in summaries)
+
+
+def test_a_stop_request_ends_the_meta_heads_ppo_update_between_epochs():
+    import planner
+
+    torch.manual_seed(0)
+    actor, critic = planner.meta.CategoricalPolicy(4, 3, 8), planner.ppo.ValueNet(4, 8)
+    batch = {"obs": torch.randn(16, 4), "action": torch.randint(0, 3, (16,)), "log_prob": torch.full((16,), -1.1),
+             "advantage": torch.randn(16), "return": torch.randn(16)}
+    opt = torch.optim.Adam([*actor.parameters(), *critic.parameters()], 1e-3)
+    asked = []
+    metrics = planner.ppo.ppo_update(actor, critic, opt, batch, num_epochs=30, sub_batch_size=8, clip_epsilon=0.2,
+                                     entropy_eps=0.0, should_stop=lambda: asked.append(1) or len(asked) >= 2)
+    assert metrics["minibatches"] == 2 * 2                               # two epochs of two minibatches, then stop
