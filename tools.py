@@ -191,15 +191,97 @@ def load_config(names: Iterable[str] = (), overrides: Iterable[str] = (), path=C
             raise ConfigError(f"unknown config key '{key}' on the command line; closest valid names: {_closest(key, valid)}")
         _set_nested(config, key, _check_type(key, value, valid[key]))
         i += 2
-    if "time_budget" in config:
-        try:
-            parse_duration(config["time_budget"])
-        except ValueError as error:
-            raise ConfigError(f"config key 'time_budget' got {config['time_budget']!r}: {error}") from None
+    check_ranges(config)
     return Config(config)
 
 
+# --------------------------------------------------------------------------- value ranges
+
+
+def _is_regex(value: Any) -> bool:
+    try:
+        re.compile(value)
+    except (re.error, TypeError):
+        return False
+    return True
+
+
+def _is_duration(value: Any) -> bool:
+    try:
+        parse_duration(value)
+    except ValueError:
+        return False
+    return True
+
+
+def _logdir_ok(value: Any) -> bool:
+    return value is None or not pathlib.Path(value).expanduser().exists() or pathlib.Path(value).expanduser().is_dir()
+
+
 DURATION_FORMS = "a duration such as 24h, 90m, 3600s, 1h30m, 1.5d or a number of seconds; null or 0 for none"
+_ABOVE_0 = (lambda v: v > 0, "a number > 0")
+_COUNT = (lambda v: v >= 1, "an integer >= 1")
+_COUNT_0 = (lambda v: v >= 0, "an integer >= 0")
+_RATE = (lambda v: 0.0 <= v <= 1.0, "a number in [0, 1]")
+_REGEX = (_is_regex, "a regular expression that compiles (e.g. image|map, '.*', '$^' for none)")
+
+
+def _one_of(*choices: str):
+    return (lambda v: v in choices, f"one of {', '.join(choices)}")
+
+
+# The allowed range of every key that has one (types are checked at merge, against `defaults`).
+# Checked after defaults, blocks and the command line are merged; a failure is one line naming
+# the key, the value and what is allowed. Keys of scripts/ppo.py's `ppo` block: ppo.validate.
+RANGES: dict[str, tuple[Any, str]] = {
+    # run and schedule [frames or steps]
+    "steps": _ABOVE_0, "eval_every": _ABOVE_0, "log_every": _ABOVE_0, "checkpoint_every": _ABOVE_0,
+    "eval_episode_num": _COUNT, "expl_until": (lambda v: v >= 0, "a number >= 0 (0 = always)"),
+    "time_budget": (_is_duration, DURATION_FORMS),
+    "logdir": (_logdir_ok, "a directory, or a path that does not exist yet (a run's own logdir resumes)"),
+    # environment
+    "action_repeat": _COUNT, "time_limit": _ABOVE_0, "prefill": _COUNT_0,
+    "size": (lambda v: len(v) == 2 and all(isinstance(x, int) and not isinstance(x, bool) and x > 0 for x in v),
+             "two positive integers [height, width]"),
+    # world model
+    "dyn_hidden": _COUNT, "dyn_deter": _COUNT, "dyn_stoch": _COUNT, "dyn_discrete": _COUNT_0, "dyn_rec_depth": _COUNT,
+    "units": _COUNT, "unimix_ratio": _RATE, "kl_free": (lambda v: v >= 0, "a number >= 0"),
+    "dyn_scale": (lambda v: v >= 0, "a number >= 0"), "rep_scale": (lambda v: v >= 0, "a number >= 0"),
+    "encoder.cnn_keys": _REGEX, "encoder.mlp_keys": _REGEX, "decoder.cnn_keys": _REGEX, "decoder.mlp_keys": _REGEX,
+    "encoder.cnn_depth": _COUNT, "decoder.cnn_depth": _COUNT, "encoder.minres": _COUNT, "decoder.minres": _COUNT,
+    "encoder.mlp_layers": _COUNT_0, "decoder.mlp_layers": _COUNT_0,
+    "encoder.mlp_units": _COUNT, "decoder.mlp_units": _COUNT,
+    "initial": _one_of("learned", "zeros"),
+    # training
+    "batch_size": _COUNT, "batch_length": (lambda v: v >= 2, "an integer >= 2"), "train_ratio": _ABOVE_0,
+    "pretrain": _COUNT_0, "model_lr": _ABOVE_0, "dataset_size": _COUNT, "grad_clip": _ABOVE_0,
+    # actor-critic
+    "discount": _RATE, "discount_lambda": _RATE, "imag_horizon": (lambda v: v >= 2, "an integer >= 2"),
+    "imag_gradient": _one_of("dynamics", "reinforce", "both"), "imag_gradient_mix": _RATE,
+    "actor.unimix_ratio": _RATE, "actor.lr": _ABOVE_0, "critic.lr": _ABOVE_0,
+    "actor.dist": _one_of("normal", "onehot"), "critic.slow_target_fraction": _RATE,
+    "critic.slow_target_update": _COUNT,
+    # exploration
+    "expl_behavior": _one_of("greedy", "random", "plan2explore"),
+    "disag_target": _one_of("stoch", "deter", "embed", "feat"), "disag_models": (lambda v: v >= 2, "an integer >= 2"),
+    "disag_offset": _COUNT_0, "disag_layers": _COUNT, "disag_units": _COUNT,
+    # planner
+    "plan_max_horizon": _COUNT, "plan_choices": _COUNT, "plan_entropy_source": _one_of("prior", "head"),
+    "meta_action_quant": (lambda v: v >= 2, "an integer >= 2"), "seq_length": _COUNT, "num_cells": _COUNT,
+    "lr": _ABOVE_0, "buffer_size": _COUNT, "buffer_minimum": _COUNT_0, "plan_train_every": _COUNT,
+    "plan_update_size": _COUNT_0, "num_epochs": _COUNT, "sub_batch_size": _COUNT, "clip_epsilon": _ABOVE_0,
+    "gamma": _RATE, "lmbda": _RATE, "entropy_eps": (lambda v: v >= 0, "a number >= 0"),
+}
+
+
+def check_ranges(config: Mapping[str, Any]) -> None:
+    """Raise :class:`ConfigError` for the first key of :data:`RANGES` whose value is out of range."""
+    flat = _flatten(config)
+    for key, (allowed, description) in RANGES.items():
+        if key in flat and not (flat[key] is None and key in ("logdir", "time_budget")) and not allowed(flat[key]):
+            raise ConfigError(f"config key '{key}' got {flat[key]!r}; allowed: {description}")
+
+
 _DURATION_UNITS = {"s": 1.0, "m": 60.0, "h": 3600.0, "d": 86400.0}
 _NUMBER = r"(?:\d+(?:\.\d*)?|\.\d+)"
 

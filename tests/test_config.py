@@ -96,3 +96,38 @@ def test_deterministic_run_sets_the_cublas_workspace_before_cuda_work(monkeypatc
     finally:
         tools.set_deterministic(False)
     assert not torch.are_deterministic_algorithms_enabled()
+
+
+@pytest.mark.parametrize("args, key, allowed", [
+    (["--action_repeat", "0"], "action_repeat", "integer >= 1"),
+    (["--steps", "-5"], "steps", "> 0"),
+    (["--encoder.cnn_keys", "["], "encoder.cnn_keys", "regular expression"),
+    (["--batch_length", "1"], "batch_length", ">= 2"),
+    (["--discount", "1.5"], "discount", "[0, 1]"),
+    (["--unimix_ratio", "-0.1"], "unimix_ratio", "[0, 1]"),
+    (["--discount_lambda", "2"], "discount_lambda", "[0, 1]"),
+    (["--size", "[64, 0]"], "size", "two positive integers"),
+    (["--size", "[64]"], "size", "two positive integers"),
+    (["--plan_choices", "0"], "plan_choices", ">= 1"),
+    (["--dataset_size", "0"], "dataset_size", ">= 1"),
+    (["--imag_gradient", "both_ways"], "imag_gradient", "dynamics, reinforce, both"),
+])
+def test_out_of_range_values_are_one_line_errors_naming_key_value_and_range(args, key, allowed):
+    with pytest.raises(tools.ConfigError) as error:
+        tools.load_config([], args)
+    message = str(error.value)
+    assert f"config key '{key}'" in message and allowed in message and "\n" not in message
+
+
+def test_a_logdir_that_is_a_file_is_refused_and_bad_values_exit_2_without_a_traceback(tmp_path, capsys):
+    not_a_dir = tmp_path / "file"
+    not_a_dir.write_text("x")
+    assert dreamer.main(["--configs", "tiny", "--logdir", str(not_a_dir)]) == 2
+    err = capsys.readouterr().err
+    assert "config key 'logdir'" in err and "a directory" in err and "Traceback" not in err
+    for args in (["--action_repeat", "0"], ["--steps", "-5"], ["--encoder.cnn_keys", "["]):
+        assert dreamer.main(["--configs", "tiny", *args, "--logdir", str(tmp_path / "run")]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and args[0][2:] in err and "Traceback" not in err
+    assert not (tmp_path / "run").exists()                 # nothing was started
+    tools.load_config(["tiny"], ["--logdir", str(tmp_path)])   # an existing directory is fine (it resumes)
