@@ -11,6 +11,7 @@ from __future__ import annotations
 import datetime
 import io
 import pathlib
+import sys
 import uuid
 from typing import Mapping
 
@@ -79,8 +80,15 @@ def save_episode(directory: pathlib.Path, episode: Mapping[str, np.ndarray]) -> 
     return path
 
 
+DAMAGED = "damaged"
+
+
 def load_episodes(directory: pathlib.Path, max_steps: int | None = None) -> list[dict[str, np.ndarray]]:
-    """The newest episodes in ``directory`` holding at most ``max_steps`` steps, oldest first."""
+    """The newest episodes in ``directory`` holding at most ``max_steps`` steps, oldest first.
+
+    A file that cannot be read (writes are atomic, so it was damaged afterwards: a disk error, a
+    bad copy) is moved to ``directory/damaged/`` with a one-line warning; nothing is deleted.
+    """
     directory = pathlib.Path(directory)
     if not directory.exists():
         return []
@@ -89,8 +97,15 @@ def load_episodes(directory: pathlib.Path, max_steps: int | None = None) -> list
         try:
             with np.load(path) as data:
                 episode = {k: data[k] for k in data.files}
-        except Exception as error:  # a torn file cannot exist (atomic writes); anything else is loud
-            raise RuntimeError(f"cannot read replay episode {path}: {error}; delete it to continue") from error
+            if "reward" not in episode:
+                raise ValueError("no 'reward' array")
+        except Exception as error:
+            quarantine = directory / DAMAGED
+            quarantine.mkdir(exist_ok=True)
+            path.rename(quarantine / path.name)
+            print(f"warning: cannot read replay episode {path.name} ({type(error).__name__}: {error}); moved it to "
+                  f"{quarantine} and going on without it", file=sys.stderr)
+            continue
         total += len(episode["reward"])
         if max_steps is not None and total > max_steps and episodes:
             break

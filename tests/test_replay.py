@@ -48,3 +48,16 @@ def test_episodes_round_trip_newest_first_capped(tmp_path):
     assert np.array_equal(loaded[2]["image"], episodes[2]["image"])
     assert [len(e["reward"]) for e in replay_lib.load_episodes(tmp_path, max_steps=9)] == [4, 5]
     assert not list(tmp_path.glob(".*tmp*"))  # atomic writes leave no temp files
+
+
+def test_a_damaged_episode_is_quarantined_and_loading_goes_on(tmp_path, capsys):
+    episodes = [{k: np.stack([step(i)[k] for i in range(n)]) for k in step(0)} for n in (3, 4)]
+    paths = [replay_lib.save_episode(tmp_path, episode) for episode in episodes]
+    paths[0].write_bytes(paths[0].read_bytes()[:40])          # truncated on disk after it was written
+    loaded = replay_lib.load_episodes(tmp_path)
+    assert [len(e["reward"]) for e in loaded] == [4]
+    assert not paths[0].exists() and (tmp_path / "damaged" / paths[0].name).exists()   # moved, not deleted
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and paths[0].name in err and "damaged" in err
+    assert [len(e["reward"]) for e in replay_lib.load_episodes(tmp_path)] == [4]       # quiet the second time
+    assert capsys.readouterr().err == ""
