@@ -94,6 +94,7 @@ defaults:
   batch_length: 64
   train_ratio: 512           # replayed steps per policy step: one update every batch_size*batch_length/train_ratio steps
   pretrain: 100              # updates run once when training starts
+  max_nonfinite_updates: 10  # an update with a non-finite loss or gradient is skipped; this many in a row stop the run
   model_lr: 1e-4
   opt_eps: 1e-8
   grad_clip: 1000            # world-model gradient-norm clip

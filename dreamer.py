@@ -186,6 +186,10 @@ class Dreamer(nn.Module):
         post, metrics = self.world_model.train_step(data, self._wm_loss, self._amp)
         metrics.update(self.behavior.train_step(self.world_model, post, self._ac_loss, self._amp))
         metrics.update(self.explorer.update(self.world_model, post, data, self._expl_ac_loss, self._amp))
+        # clip_and_step skipped every optimiser step whose gradient norm was not finite; the loop
+        # counts such updates (nonfinite_updates) and stops after max_nonfinite_updates in a row.
+        norms = [v for k, v in metrics.items() if k.endswith("grad_norm")]
+        metrics["nonfinite"] = ~torch.isfinite(torch.stack(norms)).all()
         return metrics
 
     def planner_state(self) -> dict[str, Any] | None:
@@ -291,34 +295,87 @@ def env_config(config, schedule: Schedule) -> dict[str, Any]:
             "crafter": config.crafter.to_dict(), "maze": config.maze.to_dict()}
 
 
+def previous_checkpoint(path: pathlib.Path) -> pathlib.Path:
+    return path.with_name(path.stem + ".prev" + path.suffix)
+
+
 def write_checkpoint(path: pathlib.Path, agent: Dreamer, counters: Mapping[str, Any],
-                     sample_rng: np.random.Generator, env=None) -> None:
-    """Models, optimisers, counters, every RNG and the env's own state, written atomically."""
+                     sample_rng: np.random.Generator, env=None) -> bool:
+    """Models, optimisers, counters, every RNG and the env's own state, written atomically; the
+    one it replaces becomes ``<name>.prev.pt``. A model with a non-finite parameter is never
+    written (the files on disk stay the last finite ones) -> False."""
+    if not all(bool(torch.isfinite(p).all()) for p in agent.parameters()):
+        print(f"warning: not writing {path}: the model has non-finite parameters; the checkpoints on disk are "
+              f"the last finite ones", file=sys.stderr)
+        return False
     env = getattr(env, "unwrapped", env)
     env_state = env.state_dict() if hasattr(env, "state_dict") else None
     tools.atomic_torch_save({"agent": agent.state_dict(), "optimizers": agent.optimizer_state(),
                              "planner": agent.planner_state(), "counters": dict(counters), "rng": tools.rng_state(),
-                             "sample_rng": sample_rng.bit_generator.state, "env": env_state}, path)
+                             "sample_rng": sample_rng.bit_generator.state, "env": env_state}, path,
+                            keep_previous=previous_checkpoint(path))
+    return True
+
+
+def read_checkpoint(path: pathlib.Path, device) -> tuple[pathlib.Path, dict[str, Any]] | None:
+    """The newest readable of ``path`` and its ``.prev`` copy -> ``(path used, contents)``, or None
+    when neither exists; an unreadable one is passed over with a one-line warning."""
+    errors = []
+    for candidate in (path, previous_checkpoint(path)):
+        if not candidate.exists():
+            continue
+        try:
+            return candidate, torch.load(candidate, map_location=device, weights_only=False)
+        except Exception as error:
+            errors.append(f"{candidate.name}: {type(error).__name__}: {error}")
+            print(f"warning: cannot read {candidate} ({type(error).__name__}); trying the previous checkpoint",
+                  file=sys.stderr)
+    if errors:
+        raise tools.ConfigError(f"no readable checkpoint in {path.parent} ({'; '.join(errors)}); move them away "
+                                f"to start the run over from its episodes")
+    return None
+
+
+def config_differences(previous: Mapping[str, Any] | None, config) -> list[str]:
+    """``key: old -> new`` for every key whose value differs between two configs (run keys aside)."""
+    if not previous:
+        return []
+    flatten = lambda d, pre="": {k2: v2 for k, v in d.items() for k2, v2 in (
+        flatten(v, f"{pre}{k}.").items() if isinstance(v, Mapping) else [(f"{pre}{k}", v)])}
+    old, new = flatten(previous), flatten(config.to_dict())
+    ignored = {"logdir", "steps", "time_budget", "device", "eval_every", "log_every", "checkpoint_every"}
+    return [f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in sorted(set(old) | set(new))
+            if k not in ignored and old.get(k) != new.get(k)]
 
 
 def load_checkpoint(path: pathlib.Path, agent: Dreamer, counters: dict[str, Any],
-                    sample_rng: np.random.Generator, env=None) -> None:
-    """Restore what :func:`write_checkpoint` wrote, in place."""
+                    sample_rng: np.random.Generator, env=None, previous_config: Mapping[str, Any] | None = None,
+                    config=None) -> pathlib.Path | None:
+    """Restore what :func:`write_checkpoint` wrote, in place (from ``.prev`` when the newest cannot
+    be read) -> the file used, or None when there is none. ``previous_config`` (the logdir's
+    config.yaml before this start) names the keys that differ when the checkpoint does not fit."""
+    found = read_checkpoint(path, agent.device)
+    if found is None:
+        return None
+    used, checkpoint = found
     try:
-        checkpoint = torch.load(path, map_location=agent.device, weights_only=False)
         agent.load_state_dict(checkpoint["agent"])
         agent.load_optimizer_state(checkpoint["optimizers"])
         agent.load_planner_state(checkpoint.get("planner"))
     except Exception as error:
-        raise tools.ConfigError(f"cannot resume from {path}: {type(error).__name__}: {error}. The checkpoint does "
-                                f"not fit this config (a changed model, planner or expl_behavior key?); use a new "
-                                f"--logdir or the run's config.yaml settings") from error
+        differ = config_differences(previous_config, config) if config is not None else []
+        hint = (f"keys that differ from the run's config.yaml: {', '.join(differ[:8])}" if differ else
+                "a changed model, planner or expl_behavior key?")
+        raise tools.ConfigError(f"cannot resume from {used}: {type(error).__name__}: {error}. The checkpoint does "
+                                f"not fit this config ({hint}); use a new --logdir or the run's config.yaml "
+                                f"settings") from error
     counters.update(checkpoint["counters"])
     tools.set_rng_state(checkpoint["rng"])
     sample_rng.bit_generator.state = checkpoint["sample_rng"]
     env = getattr(env, "unwrapped", env)
     if checkpoint.get("env") is not None and hasattr(env, "load_state_dict"):
         env.load_state_dict(checkpoint["env"])
+    return used
 
 
 def trim_metrics(path: pathlib.Path, last_step: int) -> None:
@@ -337,6 +394,16 @@ def train(config) -> dict[str, Any]:
         raise tools.ConfigError("no logdir: pass --logdir runs/NAME (an existing logdir resumes)")
     logdir = pathlib.Path(config.logdir).expanduser()
     logdir.mkdir(parents=True, exist_ok=True)
+    lock = tools.LogdirLock(logdir)   # one run per logdir
+    lock.acquire()
+    try:
+        return _train(config, logdir, envs)
+    finally:
+        lock.release()
+
+
+def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
+    previous_config = tools.read_blocks(logdir / "config.yaml") if (logdir / "config.yaml").exists() else None
     tools.save_config(config, logdir / "config.yaml")
     device = tools.resolve_device(config.device)
     tools.set_deterministic(config.deterministic_run)
@@ -352,16 +419,17 @@ def train(config) -> dict[str, Any]:
         replay.add_episode(episode)
     sample_rng = np.random.default_rng(config.seed)
     counters = {"step": sum(len(e["reward"]) for e in loaded), "updates": 0, "episodes": len(loaded),
-                "train_credit": 0.0, "pretrain_done": 0, "elapsed": 0.0}  # elapsed: training seconds, all starts
+                "train_credit": 0.0, "pretrain_done": 0, "elapsed": 0.0,  # elapsed: training seconds, all starts
+                "nonfinite_updates": 0, "env_errors": 0}
 
     checkpoint_path = logdir / CHECKPOINT
-    if checkpoint_path.exists():
-        load_checkpoint(checkpoint_path, agent, counters, sample_rng, train_env)
+    used = load_checkpoint(checkpoint_path, agent, counters, sample_rng, train_env, previous_config, config)
+    if used is not None:
         if counters.pop("pretrained", False) and not counters["pretrain_done"]:   # a checkpoint from before the counter
             counters["pretrain_done"] = config.pretrain
         trim_metrics(logdir / "metrics.jsonl", counters["step"] * config.action_repeat)
-        print(f"Resuming {logdir} at step {counters['step']} ({len(loaded)} episodes, {len(replay)} replay steps)",
-              file=sys.stderr)
+        print(f"Resuming {logdir} at step {counters['step']} from {used.name} ({len(loaded)} episodes, "
+              f"{len(replay)} replay steps)", file=sys.stderr)
     # TensorBoard drops events at and after purge_step: those a crash logged past the checkpoint.
     logger = tools.Logger(logdir, purge_step=counters["step"] * config.action_repeat + 1 if counters["step"] else None)
 
@@ -375,12 +443,28 @@ def train(config) -> dict[str, Any]:
     step_timer.rate(counters["step"]), update_timer.rate(counters["updates"])
     random_policy = exploration.Random(train_env.action_space)
     eval_env = None
-    obs, _ = train_env.reset(seed=config.seed + counters["episodes"])
+
+    def reset_env(env):
+        """Reset ``env``; a failing reset rebuilds it (3 tries) -> ``(env, first observation)``."""
+        for attempt in range(3):
+            try:
+                return env, env.reset(seed=config.seed + counters["episodes"])[0]
+            except Exception as error:   # a simulator fault: count it, rebuild, try again
+                counters["env_errors"] += 1
+                last = error
+                with contextlib.suppress(Exception):
+                    env.close()
+                env = envs.make_env(config.task, env_config(config, schedule), seed=config.seed + attempt + 1)
+        raise tools.RunError(f"the {config.task} env fails on every reset ({type(last).__name__}: {last}); "
+                             f"the run stops (checkpoint written)")
+
+    train_env, obs = reset_env(train_env)
     current = [empty_step(obs, agent.action_dim)]
     state, episode_return = None, 0.0
     last_log = last_eval = last_checkpoint = counters["step"]
     budget = tools.parse_duration(config.time_budget) or float("inf")  # seconds; steps or budget, first wins
     started, spent_before = time.monotonic(), counters["elapsed"]
+    nonfinite_in_a_row, run_error = 0, None
     try:
         while counters["step"] < schedule.total_steps and counters["elapsed"] < budget and not stop.requested:
             # ---- act
@@ -395,7 +479,25 @@ def train(config) -> dict[str, Any]:
                 else:
                     action = agent.act(post, "explore" if schedule.explores(counters["step"]) else "sample")
             action_np = action[0].cpu().numpy().astype(np.float32)
-            obs, reward, terminated, truncated, info = train_env.step(action_np)
+            try:
+                obs, reward, terminated, truncated, info = train_env.step(action_np)
+            except Exception as error:   # a simulator fault ends the episode as truncated; the env is rebuilt
+                counters["env_errors"] += 1
+                print(f"warning: {config.task} env step failed ({type(error).__name__}: {error}); the episode ends "
+                      f"here ({len(current) - 1} steps kept) and the env is rebuilt", file=sys.stderr)
+                if post is not None and agent.planner is not None:
+                    agent.planner.record(0.0, True)
+                    agent.planner.episode_metrics()
+                if len(current) > 1:
+                    current[-1] = dict(current[-1], is_last=np.float32(1.0))
+                    replay_lib.save_episode(episode_dir, stack_episode(current))
+                    counters["episodes"] += 1
+                with contextlib.suppress(Exception):
+                    train_env.close()
+                train_env = envs.make_env(config.task, env_config(config, schedule), seed=config.seed)
+                train_env, obs = reset_env(train_env)
+                current, state, episode_return = [empty_step(obs, agent.action_dim)], None, 0.0
+                continue
             done = terminated or truncated
             state = (post, action) if post is not None else None
             if post is not None and agent.planner is not None:
@@ -422,7 +524,7 @@ def train(config) -> dict[str, Any]:
                 if agent.planner is not None and post is not None:
                     scalars.update(agent.planner.episode_metrics())
                 logger.write(frames, scalars)
-                obs, _ = train_env.reset(seed=config.seed + counters["episodes"])
+                train_env, obs = reset_env(train_env)
                 current, state, episode_return = [empty_step(obs, agent.action_dim)], None, 0.0
 
             # ---- learn
@@ -440,7 +542,18 @@ def train(config) -> dict[str, Any]:
                         if not pretraining:
                             counters["train_credit"] += updates - done_updates
                         break
-                    accumulator.add(agent.update(replay.sample(config.batch_size, config.batch_length, sample_rng)))
+                    metrics = agent.update(replay.sample(config.batch_size, config.batch_length, sample_rng))
+                    if bool(metrics.pop("nonfinite")):   # skipped: parameters and optimiser state untouched
+                        counters["nonfinite_updates"] += 1
+                        nonfinite_in_a_row += 1
+                        if nonfinite_in_a_row >= config.max_nonfinite_updates:
+                            raise tools.RunError(
+                                f"{nonfinite_in_a_row} updates in a row had a non-finite loss or gradient (all "
+                                f"skipped); the run stops with its last finite checkpoint. Lower the learning "
+                                f"rates or check the data")
+                    else:
+                        nonfinite_in_a_row = 0
+                        accumulator.add(metrics)
                     counters["updates"] += 1
                     counters["pretrain_done"] += int(pretraining)
 
@@ -451,7 +564,9 @@ def train(config) -> dict[str, Any]:
                     scalars.update(agent.planner.log_metrics())
                 scalars.update(fps=step_timer.rate(counters["step"]) * config.action_repeat,
                                updates_per_second=update_timer.rate(counters["updates"]),
-                               updates=float(counters["updates"]), replay_steps=float(len(replay)))
+                               updates=float(counters["updates"]), replay_steps=float(len(replay)),
+                               nonfinite_updates=float(counters["nonfinite_updates"]),
+                               env_errors=float(counters["env_errors"]))
                 logger.write(frames, scalars)
                 last_log = counters["step"]
             if counters["step"] - last_eval >= schedule.eval_every:
@@ -467,20 +582,36 @@ def train(config) -> dict[str, Any]:
                 last_checkpoint = counters["step"]
             progress.update(1)
             progress.set_postfix_str(f"updates {counters['updates']}, ep {counters['episodes']}", refresh=False)
+    except OSError as error:
+        if not tools.is_disk_full(error):
+            raise
+        run_error = disk_full(error)
     finally:
-        save_checkpoint()
+        try:
+            save_checkpoint()
+        except OSError as error:
+            if not tools.is_disk_full(error):
+                raise
+            run_error = run_error or disk_full(error)
         stop.uninstall()
         progress.close()
         logger.close()
         train_env.close()
         if eval_env is not None:
             eval_env.close()
+    if run_error is not None:
+        raise run_error
     if stop.requested:
         print(f"stopped at step {counters['step']} ({counters['step'] * config.action_repeat} frames, "
               f"{counters['updates']} updates); checkpoint written to {checkpoint_path}; rerun the same command "
               f"to resume", file=sys.stderr)
     mark_done_if_finished(logdir, counters, schedule.total_steps, budget, config)
     return dict(counters)
+
+
+def disk_full(error: OSError) -> "tools.RunError":
+    return tools.RunError(f"disk full while writing {error.filename or 'a file'}: the files written before are "
+                          f"intact (writes are atomic); free space and rerun the same command to resume")
 
 
 def mark_done_if_finished(logdir: pathlib.Path, counters: Mapping[str, Any], total_steps: int, budget: float,
@@ -513,6 +644,14 @@ def main(argv: list[str] | None = None, train_fn=None, description: str = __doc_
         # Problems the user fixes (a key, a task name, a missing package): one line, no traceback.
         print(f"error: {error}", file=sys.stderr)
         return 2
+    except tools.RunError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 1
+    except OSError as error:
+        if not tools.is_disk_full(error):
+            raise
+        print(f"error: {disk_full(error)}", file=sys.stderr)
+        return 1
     return 0
 
 

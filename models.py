@@ -76,8 +76,12 @@ def frozen(*modules: nn.Module):
 
 
 def clip_and_step(optimizer: torch.optim.Optimizer, params: Iterable[torch.Tensor], clip: float) -> torch.Tensor:
+    """Clip the gradient norm and step -> the norm. A non-finite norm (a NaN or inf loss or
+    gradient) skips the step: parameters and optimiser state stay as they were. The check is one
+    host sync per optimiser step."""
     norm = torch.nn.utils.clip_grad_norm_(list(params), clip)
-    optimizer.step()
+    if bool(torch.isfinite(norm)):
+        optimizer.step()
     return norm
 
 

@@ -5,7 +5,9 @@ No model code lives here.
 
 from __future__ import annotations
 
+import contextlib
 import difflib
+import errno
 import io
 import json
 import math
@@ -28,6 +30,11 @@ NULLABLE_TYPES: dict[str, type] = {"logdir": str, "camera": int}
 
 class ConfigError(ValueError):
     """A config problem the user can fix: unknown key, wrong type, unknown block."""
+
+
+class RunError(RuntimeError):
+    """A fault that stops a run, said in one line (a full disk, an env that fails every reset,
+    repeated non-finite updates); the checkpoint on disk is the last good one."""
 
 
 # --------------------------------------------------------------------------- config
@@ -254,7 +261,7 @@ RANGES: dict[str, tuple[Any, str]] = {
     "initial": _one_of("learned", "zeros"),
     # training
     "batch_size": _COUNT, "batch_length": (lambda v: v >= 2, "an integer >= 2"), "train_ratio": _ABOVE_0,
-    "pretrain": _COUNT_0, "model_lr": _ABOVE_0, "dataset_size": _COUNT, "grad_clip": _ABOVE_0,
+    "pretrain": _COUNT_0, "max_nonfinite_updates": _COUNT, "model_lr": _ABOVE_0, "dataset_size": _COUNT, "grad_clip": _ABOVE_0,
     # actor-critic
     "discount": _RATE, "discount_lambda": _RATE, "imag_horizon": (lambda v: v >= 2, "an integer >= 2"),
     "imag_gradient": _one_of("dynamics", "reinforce", "both"), "imag_gradient_mix": _RATE,
@@ -326,21 +333,81 @@ def save_config(config: Config, path: pathlib.Path) -> None:
 # --------------------------------------------------------------------------- files
 
 
-def atomic_write_bytes(path: pathlib.Path, data: bytes) -> None:
-    """Write to a temp file in the same folder, fsync, then rename over ``path``."""
+def atomic_write_bytes(path: pathlib.Path, data: bytes, keep_previous: pathlib.Path | None = None) -> None:
+    """Write to a temp file in the same folder, fsync, then rename over ``path``. A failed write
+    (a full disk: ``OSError`` ENOSPC) removes its temp file and leaves ``path`` as it was.
+    ``keep_previous``: the old ``path`` is renamed there first (a crash between the two renames
+    leaves the old file there and no ``path``)."""
     path = pathlib.Path(path)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    if keep_previous is not None and path.exists():
+        os.replace(path, keep_previous)
     os.replace(tmp, path)
 
 
-def atomic_torch_save(obj: Any, path: pathlib.Path) -> None:
+def atomic_torch_save(obj: Any, path: pathlib.Path, keep_previous: pathlib.Path | None = None) -> None:
     buffer = io.BytesIO()
     torch.save(obj, buffer)
-    atomic_write_bytes(path, buffer.getvalue())
+    atomic_write_bytes(path, buffer.getvalue(), keep_previous)
+
+
+def is_disk_full(error: BaseException) -> bool:
+    return isinstance(error, OSError) and error.errno == errno.ENOSPC
+
+
+class LogdirLock:
+    """``logdir/lock`` holds the pid of the process that runs there: a second process is refused
+    in one line; a lock whose process is gone (killed) is taken over."""
+
+    def __init__(self, logdir: pathlib.Path):
+        self.path = pathlib.Path(logdir) / "lock"
+        self._held = False
+
+    def acquire(self) -> None:
+        for _ in range(2):
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            except FileExistsError:
+                try:
+                    pid = int(self.path.read_text().strip() or 0)
+                except (OSError, ValueError):
+                    pid = 0
+                if pid and pid != os.getpid() and _process_alive(pid):
+                    raise ConfigError(f"{self.path.parent} is in use by process {pid} (its lock file {self.path}); "
+                                      f"stop it first, or use another --logdir") from None
+                with contextlib.suppress(FileNotFoundError):
+                    self.path.unlink()   # left by a process that is gone: take it over
+                continue
+            with os.fdopen(fd, "w") as f:
+                f.write(f"{os.getpid()}\n")
+            self._held = True
+            return
+        raise ConfigError(f"cannot take the lock {self.path}; another process keeps creating it")
+
+    def release(self) -> None:
+        if self._held:
+            with contextlib.suppress(FileNotFoundError):
+                self.path.unlink()
+            self._held = False
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 # A finished run's logdir holds this file, written after its final checkpoint: ``{"frames": ...,

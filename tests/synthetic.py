@@ -31,3 +31,31 @@ class PushRight(gym.Env):
 
 
 gym.register("PushRight-v0", entry_point=PushRight)
+
+
+class FlakyPushRight(PushRight):
+    """PushRight whose ``step`` raises once, at the 30th step of its second episode (a simulated
+    physics error); a rebuilt instance does not raise again (class-level flag)."""
+
+    raised = False
+
+    def reset(self, seed=None, options=None):
+        self._episodes = getattr(self, "_episodes", 0) + 1
+        return super().reset(seed=seed, options=options)
+
+    def step(self, action):
+        if self._episodes == 2 and self._t == 29 and not FlakyPushRight.raised:
+            FlakyPushRight.raised = True
+            raise RuntimeError("simulated PhysicsError")
+        return super().step(action)
+
+
+class BrokenReset(PushRight):
+    """An env that fails on every reset."""
+
+    def reset(self, seed=None, options=None):
+        raise RuntimeError("simulated GL error on reset")
+
+
+gym.register("FlakyPushRight-v0", entry_point=FlakyPushRight)
+gym.register("BrokenReset-v0", entry_point=BrokenReset)
