@@ -403,6 +403,9 @@ def train(config) -> dict[str, Any]:
 
 
 def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
+    for directory in (logdir, logdir / "train_eps"):   # temp files of writes a kill interrupted
+        if directory.exists():
+            tools.remove_stale_temp_files(directory)
     previous_config = tools.read_blocks(logdir / "config.yaml") if (logdir / "config.yaml").exists() else None
     tools.save_config(config, logdir / "config.yaml")
     device = tools.resolve_device(config.device)
@@ -418,7 +421,8 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
     for episode in loaded:
         replay.add_episode(episode)
     sample_rng = np.random.default_rng(config.seed)
-    counters = {"step": sum(len(e["reward"]) for e in loaded), "updates": 0, "episodes": len(loaded),
+    # An episode file holds its first observation and one entry per env step.
+    counters = {"step": sum(len(e["reward"]) - 1 for e in loaded), "updates": 0, "episodes": len(loaded),
                 "train_credit": 0.0, "pretrain_done": 0, "elapsed": 0.0,  # elapsed: training seconds, all starts
                 "nonfinite_updates": 0, "env_errors": 0}
 

@@ -15,6 +15,7 @@ import os
 import pathlib
 import random
 import re
+import shutil
 import time
 from typing import Any, Iterable, Mapping
 
@@ -350,8 +351,30 @@ def atomic_write_bytes(path: pathlib.Path, data: bytes, keep_previous: pathlib.P
             tmp.unlink()
         raise
     if keep_previous is not None and path.exists():
-        os.replace(path, keep_previous)
+        # Link the old file to a temp name and rename that over keep_previous, so that `path`
+        # exists at every moment (a kill between two renames would leave no `path`).
+        link = keep_previous.with_name(f".{keep_previous.name}.tmp{os.getpid()}")
+        with contextlib.suppress(FileNotFoundError):
+            link.unlink()
+        try:
+            os.link(path, link)
+        except OSError:   # a filesystem without hard links
+            shutil.copy2(path, link)
+        os.replace(link, keep_previous)
     os.replace(tmp, path)
+
+
+def remove_stale_temp_files(directory: pathlib.Path) -> int:
+    """Delete the temp files of :func:`atomic_write_bytes` left in ``directory`` by processes that
+    are gone (killed mid-write) -> how many."""
+    removed = 0
+    for tmp in pathlib.Path(directory).glob(".*.tmp*"):
+        pid = tmp.name.rsplit(".tmp", 1)[-1]
+        if pid.isdigit() and int(pid) != os.getpid() and not _process_alive(int(pid)):
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+                removed += 1
+    return removed
 
 
 def atomic_torch_save(obj: Any, path: pathlib.Path, keep_previous: pathlib.Path | None = None) -> None:

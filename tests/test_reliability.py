@@ -155,3 +155,25 @@ def test_a_full_disk_at_start_up_is_one_line_too(tmp_path, monkeypatch, capsys):
     assert dreamer.main(["--configs", "tiny", *PUSH_RIGHT, "--logdir", str(tmp_path)]) == 1
     monkeypatch.undo()
     assert capsys.readouterr().err.strip().splitlines()[-1].startswith("error: disk full while writing")
+
+
+def test_checkpoint_rotation_keeps_the_current_file_present_and_stale_temp_files_go(tmp_path):
+    path, prev = tmp_path / "checkpoint.pt", tmp_path / "checkpoint.prev.pt"
+    tools.atomic_write_bytes(path, b"one", keep_previous=prev)
+    tools.atomic_write_bytes(path, b"two", keep_previous=prev)
+    assert path.read_bytes() == b"two" and prev.read_bytes() == b"one"
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    (tmp_path / f".checkpoint.pt.tmp{dead.pid}").write_bytes(b"half")      # a write a kill interrupted
+    (tmp_path / f".checkpoint.pt.tmp{os.getpid()}").write_bytes(b"mine")   # this process's own: kept
+    assert tools.remove_stale_temp_files(tmp_path) == 1
+    assert (tmp_path / f".checkpoint.pt.tmp{os.getpid()}").exists()
+
+
+def test_a_run_restarted_from_its_episodes_counts_env_steps(tmp_path):
+    """An episode file holds the first observation and one entry per env step."""
+    dreamer.train(config(tmp_path, "--steps", "100", "--checkpoint_every", "1000"))   # two 50-step episodes
+    (tmp_path / "checkpoint.pt").unlink()
+    dreamer.previous_checkpoint(tmp_path / "checkpoint.pt").unlink(missing_ok=True)
+    counters = dreamer.train(config(tmp_path, "--steps", "100", "--checkpoint_every", "1000"))
+    assert counters["step"] == 100 and counters["episodes"] == 2                    # nothing more to do
