@@ -219,3 +219,21 @@ def test_a_stop_request_ends_the_meta_heads_ppo_update_between_epochs():
     metrics = planner.ppo.ppo_update(actor, critic, opt, batch, num_epochs=30, sub_batch_size=8, clip_epsilon=0.2,
                                      entropy_eps=0.0, should_stop=lambda: asked.append(1) or len(asked) >= 2)
     assert metrics["minibatches"] == 2 * 2                               # two epochs of two minibatches, then stop
+
+
+@pytest.mark.slow
+def test_sigterm_during_an_update_burst_keeps_the_unrun_updates_for_the_resumed_run(tmp_path):
+    logdir = tmp_path / "run"
+    # train_ratio 6400 at batch 4 x 16: 100 updates after every policy step.
+    cmd = [sys.executable, "dreamer.py", "--configs", "tiny", *PUSH_RIGHT, "--steps", "80", "--prefill", "60",
+           "--pretrain", "1", "--train_ratio", "6400", "--logdir", str(logdir)]
+    proc, seconds, stderr = start_and_signal_when(cmd, "pretraining: 1 updates", delay=2.0)
+    assert proc.returncode == 0 and seconds < 15, (proc.returncode, seconds, stderr[-2000:])
+    counters = torch.load(logdir / "checkpoint.pt", weights_only=False)["counters"]
+    assert counters["train_credit"] >= 1 and counters["step"] < 80     # stopped inside a burst; the rest is owed
+    owed = counters["updates"] + counters["train_credit"]
+    result = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert result.returncode == 0, result.stderr[-2000:]
+    final = torch.load(logdir / "checkpoint.pt", weights_only=False)["counters"]
+    steps_left = 80 - counters["step"]
+    assert final["updates"] == pytest.approx(owed + 100 * steps_left, abs=1)   # none lost, none repeated
