@@ -238,29 +238,30 @@ def run_episodes(env, agent: Dreamer, episodes: int, seed: int, time_limit: int,
     if planner is not None and planner.head is not None:  # plan_mpc has no meta-head
         planner.head.load_state_dict(agent.planner.head.state_dict())
     agent.eval()
-    for i in range(episodes):
-        obs, _ = env.reset(seed=seed + i)
-        state, done, total, length = None, False, 0.0, 0
-        while not done:
-            if should_stop():
-                agent.train()
-                return None
-            post, prior, embed = agent.observe(obs, state, is_first=length == 0)
+    try:
+        for i in range(episodes):
+            obs, _ = env.reset(seed=seed + i)
+            state, done, total, length = None, False, 0.0, 0
+            while not done:
+                if should_stop():
+                    return None
+                post, prior, embed = agent.observe(obs, state, is_first=length == 0)
+                if planner is not None:
+                    action = agent.plan(planner, post, prior, embed, length, time_limit)
+                else:
+                    action = agent.act(post, "greedy")
+                obs, reward, terminated, truncated, _ = env.step(action[0].cpu().numpy())
+                done = terminated or truncated
+                if planner is not None:
+                    planner.record(reward, done)
+                state = (post, action)
+                total, length = total + reward, length + 1
+            summary = {"eval_return": total, "eval_length": float(length)}
             if planner is not None:
-                action = agent.plan(planner, post, prior, embed, length, time_limit)
-            else:
-                action = agent.act(post, "greedy")
-            obs, reward, terminated, truncated, _ = env.step(action[0].cpu().numpy())
-            done = terminated or truncated
-            if planner is not None:
-                planner.record(reward, done)
-            state = (post, action)
-            total, length = total + reward, length + 1
-        summary = {"eval_return": total, "eval_length": float(length)}
-        if planner is not None:
-            summary.update({f"eval_{k}": v for k, v in planner.episode_metrics().items()})
-        summaries.append(summary)
-    agent.train()
+                summary.update({f"eval_{k}": v for k, v in planner.episode_metrics().items()})
+            summaries.append(summary)
+    finally:
+        agent.train()
     return summaries
 
 
@@ -304,7 +305,7 @@ def write_checkpoint(path: pathlib.Path, agent: Dreamer, counters: Mapping[str, 
     """Models, optimisers, counters, every RNG and the env's own state, written atomically; the
     one it replaces becomes ``<name>.prev.pt``. A model with a non-finite parameter is never
     written (the files on disk stay the last finite ones) -> False."""
-    if not all(bool(torch.isfinite(p).all()) for p in agent.parameters()):
+    if not bool(torch.stack([torch.isfinite(p).all() for p in agent.parameters()]).all()):   # one sync
         print(f"warning: not writing {path}: the model has non-finite parameters; the checkpoints on disk are "
               f"the last finite ones", file=sys.stderr)
         return False
@@ -448,17 +449,20 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
     random_policy = exploration.Random(train_env.action_space)
     eval_env = None
 
+    def rebuild_env(env):
+        with contextlib.suppress(Exception):
+            env.close()
+        return envs.make_env(config.task, env_config(config, schedule), seed=config.seed + counters["env_errors"])
+
     def reset_env(env):
         """Reset ``env``; a failing reset rebuilds it (3 tries) -> ``(env, first observation)``."""
-        for attempt in range(3):
+        for _ in range(3):
             try:
                 return env, env.reset(seed=config.seed + counters["episodes"])[0]
             except Exception as error:   # a simulator fault: count it, rebuild, try again
                 counters["env_errors"] += 1
                 last = error
-                with contextlib.suppress(Exception):
-                    env.close()
-                env = envs.make_env(config.task, env_config(config, schedule), seed=config.seed + attempt + 1)
+                env = rebuild_env(env)
         raise tools.RunError(f"the {config.task} env fails on every reset ({type(last).__name__}: {last}); "
                              f"the run stops (checkpoint written)")
 
@@ -496,10 +500,7 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
                     current[-1] = dict(current[-1], is_last=np.float32(1.0))
                     replay_lib.save_episode(episode_dir, stack_episode(current))
                     counters["episodes"] += 1
-                with contextlib.suppress(Exception):
-                    train_env.close()
-                train_env = envs.make_env(config.task, env_config(config, schedule), seed=config.seed)
-                train_env, obs = reset_env(train_env)
+                train_env, obs = reset_env(rebuild_env(train_env))
                 current, state, episode_return = [empty_step(obs, agent.action_dim)], None, 0.0
                 continue
             done = terminated or truncated

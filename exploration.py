@@ -175,15 +175,11 @@ class Plan2Explore(nn.Module):
     def __init__(self, world_model: models.WorldModel, action_dim: int, config):
         super().__init__()
         rssm = world_model.rssm
-        if config.disag_models < 2:
-            raise tools.ConfigError(f"disag_models must be at least 2 (the reward is their standard deviation), "
-                                    f"got {config.disag_models}")
+        # disag_models >= 2 (the reward is their std), disag_layers >= 0 and disag_units >= 1 are
+        # checked with every key's range at config load (tools.RANGES); this one spans two keys.
         if not 0 <= config.disag_offset < config.batch_length:
             raise tools.ConfigError(f"disag_offset must be in [0, batch_length) = [0, {config.batch_length}), "
                                     f"got {config.disag_offset}")
-        if config.disag_layers < 0 or config.disag_units < 1:
-            raise tools.ConfigError(f"disag_layers must be >= 0 and disag_units >= 1, got "
-                                    f"{config.disag_layers} and {config.disag_units}")
         self.target = config.disag_target
         self.target_dim = target_size(config.disag_target, rssm, world_model.encoder.out_dim)
         self.action_cond = bool(config.disag_action_cond)

@@ -276,10 +276,7 @@ class ImagBehavior(nn.Module):
     def train_step(self, world_model: WorldModel, start: Mapping[str, torch.Tensor], loss_fn=None,
                    amp=contextlib.nullcontext, reward_fn=None):
         with amp():
-            if reward_fn is None:
-                actor_loss, critic_loss, metrics = (loss_fn or self.loss)(world_model, start)
-            else:
-                actor_loss, critic_loss, metrics = (loss_fn or self.loss)(world_model, start, reward_fn)
+            actor_loss, critic_loss, metrics = (loss_fn or self.loss)(world_model, start, reward_fn)
         self.actor_opt.zero_grad(set_to_none=True)
         self.critic_opt.zero_grad(set_to_none=True)
         # The two losses share no parameters (the critic was frozen in the actor's graph), so one

@@ -240,7 +240,8 @@ def _one_of(*choices: str):
 
 # The allowed range of every key that has one (types are checked at merge, against `defaults`).
 # Checked after defaults, blocks and the command line are merged; a failure is one line naming
-# the key, the value and what is allowed. Keys of scripts/ppo.py's `ppo` block: ppo.validate.
+# the key, the value and what is allowed. Components check only what spans keys (e.g. Plan2Explore's
+# disag_offset < batch_length).
 RANGES: dict[str, tuple[Any, str]] = {
     # run and schedule [frames or steps]
     "steps": _ABOVE_0, "eval_every": _ABOVE_0, "log_every": _ABOVE_0, "checkpoint_every": _ABOVE_0,
@@ -272,13 +273,17 @@ RANGES: dict[str, tuple[Any, str]] = {
     # exploration
     "expl_behavior": _one_of("greedy", "random", "plan2explore"),
     "disag_target": _one_of("stoch", "deter", "embed", "feat"), "disag_models": (lambda v: v >= 2, "an integer >= 2"),
-    "disag_offset": _COUNT_0, "disag_layers": _COUNT, "disag_units": _COUNT,
+    "disag_offset": _COUNT_0, "disag_layers": _COUNT_0, "disag_units": _COUNT,
     # planner
     "plan_max_horizon": _COUNT, "plan_choices": _COUNT, "plan_entropy_source": _one_of("prior", "head"),
     "meta_action_quant": (lambda v: v >= 2, "an integer >= 2"), "seq_length": _COUNT, "num_cells": _COUNT,
     "lr": _ABOVE_0, "buffer_size": _COUNT, "buffer_minimum": _COUNT_0, "plan_train_every": _COUNT,
     "plan_update_size": _COUNT_0, "num_epochs": _COUNT, "sub_batch_size": _COUNT, "clip_epsilon": _ABOVE_0,
     "gamma": _RATE, "lmbda": _RATE, "entropy_eps": (lambda v: v >= 0, "a number >= 0"),
+    # the model-free PPO baseline (scripts/ppo.py)
+    "ppo.rollout_length": _COUNT, "ppo.epochs": _COUNT, "ppo.minibatch_size": _COUNT,
+    "ppo.value_loss": _one_of("mse", "smooth_l1"), "ppo.gamma": _RATE, "ppo.lmbda": _RATE,
+    "ppo.mlp_layers": _COUNT, "ppo.mlp_units": _COUNT, "ppo.cnn_depth": _COUNT, "ppo.cnn_units": _COUNT,
 }
 
 
@@ -337,8 +342,8 @@ def save_config(config: Config, path: pathlib.Path) -> None:
 def atomic_write_bytes(path: pathlib.Path, data: bytes, keep_previous: pathlib.Path | None = None) -> None:
     """Write to a temp file in the same folder, fsync, then rename over ``path``. A failed write
     (a full disk: ``OSError`` ENOSPC) removes its temp file and leaves ``path`` as it was.
-    ``keep_previous``: the old ``path`` is renamed there first (a crash between the two renames
-    leaves the old file there and no ``path``)."""
+    ``keep_previous``: the old ``path`` is kept there (hard-linked, then renamed into place, so
+    that ``path`` exists at every moment)."""
     path = pathlib.Path(path)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     try:

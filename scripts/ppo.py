@@ -109,8 +109,6 @@ class ActorCritic(nn.Module):
         if not self.cnn_shapes and not self.mlp_shapes:
             raise tools.ConfigError(f"ppo: encoder.cnn_keys '{cnn_keys}' and encoder.mlp_keys '{mlp_keys}' select none "
                                     f"of the observations {sorted(obs_shapes)}")
-        if cfg.mlp_layers < 1 or cfg.mlp_units < 1 or cfg.cnn_depth < 1 or cfg.cnn_units < 1:
-            raise tools.ConfigError("ppo.mlp_layers, ppo.mlp_units, ppo.cnn_depth and ppo.cnn_units must be >= 1")
         self.discrete = bool(getattr(action_space, "discrete", False))
         self.action_dim = int(action_space.shape[0])
         self.register_buffer("low", torch.as_tensor(action_space.low, dtype=torch.float32), persistent=False)
@@ -308,15 +306,6 @@ def update(net: ActorCritic, optimizer: torch.optim.Optimizer, rollout: Rollout,
     return scalars
 
 
-def validate(cfg) -> None:
-    if cfg.rollout_length < 1 or cfg.epochs < 1 or cfg.minibatch_size < 1:
-        raise tools.ConfigError("ppo.rollout_length, ppo.epochs and ppo.minibatch_size must be >= 1")
-    if cfg.value_loss not in ("mse", "smooth_l1"):
-        raise tools.ConfigError(f"ppo.value_loss must be mse or smooth_l1, got '{cfg.value_loss}'")
-    if not 0.0 <= cfg.gamma <= 1.0 or not 0.0 <= cfg.lmbda <= 1.0:
-        raise tools.ConfigError(f"ppo.gamma and ppo.lmbda must lie in [0, 1], got {cfg.gamma} and {cfg.lmbda}")
-
-
 # --------------------------------------------------------------------------- run
 
 
@@ -327,7 +316,6 @@ def train(config) -> dict[str, Any]:
     if not config.logdir:
         raise tools.ConfigError("no logdir: pass --logdir runs/NAME (an existing logdir resumes)")
     cfg = config.ppo
-    validate(cfg)
     logdir = pathlib.Path(config.logdir).expanduser()
     schedule = dreamer.Schedule.from_config(config)
     device = tools.resolve_device(config.device)

@@ -43,6 +43,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+import dreamer  # noqa: E402
 import tools  # noqa: E402
 
 EXPERIMENTS_PATH = ROOT / "experiments.yaml"
@@ -227,7 +228,7 @@ def is_finished(run: Run) -> bool:
     config = _resolve(run.configs, run.overrides)  # the seed changes neither steps nor time_budget
     if config is None:
         return False
-    target = int(float(config.steps)) // config.action_repeat * config.action_repeat
+    target = dreamer.Schedule.from_config(config).total_steps * config.action_repeat   # frames, as the run counts
     if float(marker.get("frames", -1)) >= target:
         return True
     budget = tools.parse_duration(config.time_budget)
