@@ -35,7 +35,8 @@ State = Mapping[str, torch.Tensor]
 
 # Names of the summary vector's entries (RolloutResult.summary), in order.
 SUMMARY_NAMES = ("chosen_score", "chosen_entropy", "chosen_reward", "candidate_score", "candidate_entropy",
-                 "candidate_reward")
+                 "candidate_reward", "candidate_score_std", "candidate_entropy_std", "candidate_reward_std",
+                 "candidate_mode_distance", "chosen_mode_rank")
 
 
 def plan_scores(rewards: torch.Tensor, entropies: torch.Tensor, reward_weight: float = 1.0,
@@ -54,8 +55,13 @@ class RolloutResult:
 
     ``actions [H, N, A]``, ``feats [H, N, F]``, ``rewards [H, N]``, ``entropies [H, N]``,
     ``scores [N]``, ``best []`` (long), ``plan_actions [H, A]`` and ``final_feat [F]`` of the best
-    candidate, ``summary [6]`` (:data:`SUMMARY_NAMES`: the chosen plan's score, its per-step mean
-    entropy and reward, and the same three averaged over all candidates).
+    candidate, ``summary [11]`` (:data:`SUMMARY_NAMES`: the chosen plan's score, its per-step mean
+    entropy and reward; the same three averaged over all candidates and their std across the N
+    candidates (per-candidate means for entropy and reward); the mean L2 distance of the
+    candidates' first actions from the actor's mode at the start state; and ``chosen_mode_rank``,
+    the fraction of candidates whose first action lies strictly closer to that mode than the
+    chosen one's: 0 when the planner picks the actor's own most likely move, about 0.5 when its
+    choice is unrelated to it).
     """
 
     __slots__ = ("actions", "feats", "rewards", "entropies", "scores", "best", "plan_actions", "final_feat",
@@ -163,6 +169,7 @@ class CandidateRollout:
         H, N = self.horizon, self.num_candidates
         state = {k: v.expand(N, *v.shape[1:]) for k, v in start.items()}
         feat = rssm.get_feat(state)
+        start_mode = actor(feat[:1]).mode()        # [1, A]: what the actor alone would do
         for h in range(H):
             action = actor(feat).sample()
             state = rssm.img_step(state, action)
@@ -181,7 +188,11 @@ class CandidateRollout:
                               b["entropies"].index_select(1, pick).mean(),
                               b["rewards"].index_select(1, pick).mean()])
         means = torch.stack([b["scores"].mean(), b["entropies"].mean(), b["rewards"].mean()])
-        b["summary"].copy_(torch.cat([chosen, means]))
+        spreads = torch.stack([b["scores"].std(correction=0), b["entropies"].mean(0).std(correction=0),
+                               b["rewards"].mean(0).std(correction=0)])
+        mode_distance = (b["actions"][0].float() - start_mode.float()).norm(dim=-1)       # [N]
+        closer = (mode_distance < mode_distance.index_select(0, pick)).float().mean()
+        b["summary"].copy_(torch.cat([chosen, means, spreads, torch.stack([mode_distance.mean(), closer])]))
 
     def _capture(self, rssm, reward_head: Callable, actor: Callable, start: State) -> None:
         self._static_start = {k: v.clone() for k, v in start.items()}

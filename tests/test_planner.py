@@ -159,6 +159,29 @@ def test_selection_is_the_argmax_of_the_weighted_score(weights):
     assert summary["chosen_score"] >= summary["candidate_score"] - 1e-6
 
 
+def test_summary_spreads_and_mode_rank_are_recomputed_from_the_candidates():
+    rssm, head, actor = sign_reward_model()
+    with torch.no_grad():
+        start = rssm.initial(1)
+        mode = actor(rssm.get_feat(start)).mode()[0]                        # [A]
+    rollout = candidates.CandidateRollout(num_candidates=64, horizon=3, reward_weight=1.0, entropy_weight=0.0)
+    torch.manual_seed(3)
+    result = rollout(rssm, head, actor, start)
+    summary = result.summary_dict()
+    scores = result.scores
+    assert math.isclose(summary["candidate_score_std"], float(((scores - scores.mean()) ** 2).mean().sqrt()),
+                        rel_tol=1e-4, abs_tol=1e-5)
+    assert summary["candidate_score_std"] > 0.1                          # the candidates do differ here
+    per_candidate_reward = result.rewards.mean(0)
+    assert math.isclose(summary["candidate_reward_std"], float(per_candidate_reward.std(correction=0)),
+                        rel_tol=1e-4, abs_tol=1e-5)
+    distance = [float((result.actions[0, n] - mode).norm()) for n in range(64)]
+    best = int(result.best)
+    assert math.isclose(summary["candidate_mode_distance"], sum(distance) / 64, rel_tol=1e-4)
+    closer = sum(d < distance[best] for d in distance) / 64
+    assert math.isclose(summary["chosen_mode_rank"], closer, abs_tol=1e-6)
+
+
 def test_plan_scores_pure_function():
     rewards = torch.tensor([[1.0, 0.0], [2.0, 1.0]])
     entropies = torch.tensor([[0.5, 3.0], [0.5, 3.0]])
