@@ -165,6 +165,32 @@ class WorldModel(nn.Module):
                        posterior_entropy=self.rssm.get_dist(post).entropy().mean())
         return model_loss, post, metrics
 
+    @torch.no_grad()
+    def open_loop(self, data: Mapping[str, torch.Tensor], context: int = 5) -> dict[str, torch.Tensor]:
+        """Open-loop prediction, as DreamerV3's ``video_pred``: observe the first ``context`` steps
+        of each ``[B, T]`` sequence (``data`` preprocessed), then imagine the rest from the
+        recorded actions alone (prior samples, no observations).
+
+        -> ``{key: [B, T, ...]}`` decoded means for every decoder key (observed steps
+        reconstructed, later steps predicted), plus ``prior_entropy [B, T]`` (H(p(z|h)) along the
+        same states) and ``reward [B, T]`` (the reward head's prediction).
+        """
+        if not 0 < context < data["action"].shape[1]:
+            raise ValueError(f"open_loop: context ({context}) must lie in 1..T-1 (T = {data['action'].shape[1]})")
+        embed = self.encoder({k: v[:, :context] for k, v in data.items()})
+        post, _ = self.rssm.observe(embed, data["action"][:, :context], data["is_first"][:, :context])
+        state = {k: v[:, -1] for k, v in post.items()}
+        imagined = []
+        for t in range(context, data["action"].shape[1]):
+            state = self.rssm.img_step(state, data["action"][:, t])
+            imagined.append(state)
+        states = {k: torch.cat([post[k], torch.stack([s[k] for s in imagined], 1)], 1) for k in post}
+        feat = self.rssm.get_feat(states)
+        out = {key: dist.mode() for key, dist in self.heads["decoder"](feat).items()}
+        out["prior_entropy"] = self.rssm.get_dist(self.rssm.prior_stats(states["deter"])).entropy()
+        out["reward"] = self.heads["reward"](feat).mode().squeeze(-1)
+        return out
+
     def train_step(self, data: Mapping[str, torch.Tensor], loss_fn=None, amp=contextlib.nullcontext):
         """One optimiser step -> ``(posterior states [B, T] detached, metrics)``."""
         with amp():

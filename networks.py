@@ -386,6 +386,10 @@ class RSSM(nn.Module):
         stoch = state["stoch"]
         return torch.cat([stoch.reshape(*stoch.shape[: stoch.dim() - (2 if self.discrete else 1)], -1), state["deter"]], -1)
 
+    def prior_stats(self, deter: torch.Tensor) -> State:
+        """The prior's distribution parameters p(z | h) for ``deter [..., D]`` (no sample)."""
+        return self._stats(self.img_stat(self.img_out(deter)))
+
     def _prior_from_deter(self, deter: torch.Tensor, sample: bool = True) -> State:
         state = self._stats(self.img_stat(self.img_out(deter)))
         dist = self.get_dist(state)

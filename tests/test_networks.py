@@ -180,3 +180,30 @@ def test_posterior_input_halves_have_the_std_of_one_fused_layer():
         assert layer.weight.std().item() == pytest.approx(expected, rel=0.05)
         assert layer.weight.abs().max().item() <= 2 * expected / 0.87962566103423978 + 1e-6   # truncated at 2 sigma
     assert rssm.obs_embed.bias is None or torch.equal(rssm.obs_embed.bias, torch.zeros_like(rssm.obs_embed.bias))
+
+
+def test_open_loop_prediction_ignores_observations_after_the_context():
+    import models
+
+    cfg = tools.load_config(["tiny"], ["--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^",
+                                       "--decoder.mlp_keys", ".*", "--decoder.cnn_keys", "$^"])
+    torch.manual_seed(0)
+    wm = models.WorldModel({"position": (2,)}, 1, cfg)
+    batch = {"position": torch.randn(2, 6, 2), "action": torch.randn(2, 6, 1), "reward": torch.randn(2, 6),
+             "is_first": torch.zeros(2, 6), "is_terminal": torch.zeros(2, 6)}
+    changed = dict(batch, position=batch["position"].clone())
+    changed["position"][:, 3:] += 10.0                          # only what comes after the context
+    torch.manual_seed(1)
+    first = wm.open_loop(wm.preprocess(batch), context=3)
+    torch.manual_seed(1)
+    second = wm.open_loop(wm.preprocess(changed), context=3)
+    assert first["position"].shape == (2, 6, 2) and first["prior_entropy"].shape == (2, 6)
+    assert first["reward"].shape == (2, 6)
+    assert torch.allclose(first["position"], second["position"])  # the prediction never saw them
+    # The context steps are the posterior's reconstruction: the same as the loss's decoder input.
+    changed["position"][:, :3] += 10.0
+    torch.manual_seed(1)
+    third = wm.open_loop(wm.preprocess(changed), context=3)
+    assert not torch.allclose(first["position"][:, :3], third["position"][:, :3])
+    with pytest.raises(ValueError, match="context"):
+        wm.open_loop(wm.preprocess(batch), context=6)
