@@ -1,0 +1,305 @@
+"""Why does (or doesn't) the planner help? Diagnose finished runs from their checkpoint and replay.
+
+    python scripts/diagnose.py runs/maze_porosity_small/maze_p0.4/*/* --out results/small/diagnosis
+
+For each run directory (config.yaml, checkpoint.pt, train_eps/), with the final weights:
+
+* **World model**: open-loop prediction error. ``--sequences`` windows of ``--length`` steps from
+  the newest episodes; ``--context`` steps observed, the rest imagined from the recorded actions
+  (:meth:`models.WorldModel.open_loop`). Per image key, the mean squared error per pixel (images
+  in [0, 1]) at each imagined step, beside the error of repeating the last observed frame (a model
+  that learned nothing about motion scores about that). Also the posterior-prior KL on the same
+  windows.
+* **Entropy signal**: the newest ``--episodes`` episodes filtered step by step; the prior entropy
+  H(p(z_t | h_t)) (what the planner scores) and the KL at steps that enter new ground versus steps
+  on ground the episode has already covered. New ground is read from the maze's ``map``
+  observation (visited map cells are white and stay white): a step is new when the white count
+  rises above every earlier count of the episode. Needs a ``map`` key (the maze); skipped otherwise.
+* **Candidates**: from ``--states`` posterior states of those episodes, the planner's own
+  :class:`planner.candidates.CandidateRollout` (the run's N, H and score weights, the task actor,
+  prior entropy): the spread of the candidates' scores, entropies and rewards, how far the best
+  candidate's score lies above the mean in units of the spread, and ``chosen_mode_rank`` (0: the
+  chosen first action is the one nearest the actor's mode; ~0.5: unrelated). For a run without the
+  planner this asks what the planner *would* choose with that run's model and actor.
+* **Training curves**: the first and last values (mean of ``--curve-points`` logs) of the world
+  model's, the meta-head's and the planner's metrics in metrics.jsonl.
+
+Writes ``<out>/diagnosis.json`` (everything, per run), ``<out>/diagnosis.csv`` (one row per run,
+the headline numbers) and ``<out>/open_loop_error.png``, ``<out>/entropy_new_vs_seen.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import pathlib
+import sys
+
+import numpy as np
+import torch
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import dreamer  # noqa: E402
+import envs  # noqa: E402
+import replay as replay_lib  # noqa: E402
+import tools  # noqa: E402
+from planner import candidates  # noqa: E402
+
+CURVE_KEYS = ("kl", "prior_entropy", "posterior_entropy", "image_loss", "map_loss", "reward_loss",
+              "episode_length", "boxes_found", "visited_fraction", "map_coverage",
+              "meta_value_loss", "meta_explained_variance", "meta_entropy", "plan_replan_rate",
+              "plan_length_mean", "plan_candidate_score_std", "plan_candidate_entropy_std",
+              "plan_chosen_mode_rank", "plan_candidate_mode_distance", "plan_latency_median")
+
+
+def load_run(logdir: pathlib.Path, device: str = "cpu"):
+    """A finished (or checkpointed) run -> ``(config, agent with its final weights, episodes)``."""
+    logdir = pathlib.Path(logdir)
+    for needed in ("config.yaml", dreamer.CHECKPOINT):
+        if not (logdir / needed).exists():
+            raise tools.ConfigError(f"{logdir} has no {needed}: is it a run directory (runs/.../<seed>)?")
+    config = tools.Config(tools.read_blocks(logdir / "config.yaml"))
+    schedule = dreamer.Schedule.from_config(config)
+    env = envs.make_env(config.task, dreamer.env_config(config, schedule), seed=config.seed)
+    agent = dreamer.Dreamer(env.observation_space, env.action_space, config, torch.device(device))
+    env.close()
+    _, checkpoint = dreamer.read_checkpoint(logdir / dreamer.CHECKPOINT, agent.device)
+    agent.load_state_dict(checkpoint["agent"])
+    agent.eval()
+    episodes = replay_lib.load_episodes(logdir / "train_eps")
+    if not episodes:
+        raise tools.ConfigError(f"{logdir}/train_eps holds no episodes")
+    return config, agent, episodes
+
+
+def new_ground(map_frames: np.ndarray) -> np.ndarray:
+    """``map [T, H, W, 3] uint8`` -> ``bool [T]``: the step's white (visited) count exceeds every
+    earlier step's (step 0 is not new: it is where the episode starts)."""
+    white = (map_frames == 255).all(-1).reshape(len(map_frames), -1).sum(-1)
+    best_before = np.maximum.accumulate(np.concatenate([[white[0]], white[:-1]]))
+    new = white > best_before
+    new[0] = False
+    return new
+
+
+def windows(episodes, count: int, length: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """``count`` windows of ``length`` steps from the given episodes -> ``{key: [count, length, ...]}``."""
+    long_enough = [e for e in episodes if len(e["reward"]) >= length]
+    if not long_enough:
+        raise ValueError(f"no episode holds {length} steps; use a smaller --length")
+    picks = []
+    for _ in range(count):
+        episode = long_enough[rng.integers(len(long_enough))]
+        start = rng.integers(0, len(episode["reward"]) - length + 1)
+        picks.append({k: v[start:start + length] for k, v in episode.items()})
+    return {k: np.stack([p[k] for p in picks]) for k in picks[0]}
+
+
+@torch.no_grad()
+def open_loop_error(agent, batch: dict[str, np.ndarray], context: int) -> dict[str, dict[str, list[float]]]:
+    """Per image key: MSE per pixel at each imagined step (model, and repeat-last-frame baseline)."""
+    wm = agent.world_model
+    data = wm.preprocess(agent.to_tensors(batch))
+    predicted = wm.open_loop(data, context)
+    out = {}
+    for key, pred in predicted.items():
+        if key not in data or data[key].dim() != 5:       # image keys only: [B, T, H, W, C]
+            continue
+        truth = data[key]
+        model = ((pred[:, context:] - truth[:, context:]) ** 2).mean((0, 2, 3, 4))
+        repeat = ((truth[:, context - 1:context] - truth[:, context:]) ** 2).mean((0, 2, 3, 4))
+        out[key] = {"model": model.tolist(), "repeat_last": repeat.tolist()}
+    embed = wm.encoder(data)
+    post, prior = wm.rssm.observe(embed, data["action"], data["is_first"])
+    kl, _ = wm.rssm.kl_terms(post, prior)
+    out["kl"] = float(kl.mean())
+    return out
+
+
+@torch.no_grad()
+def entropy_signal(agent, episodes) -> dict[str, float] | None:
+    """Prior entropy and KL at steps on new versus covered ground (maze ``map`` key)."""
+    if "map" not in episodes[0]:
+        return None
+    wm = agent.world_model
+    ent_new, ent_seen, kl_new, kl_seen = [], [], [], []
+    for episode in episodes:
+        data = wm.preprocess(agent.to_tensors({k: v[None] for k, v in episode.items()}))
+        post, prior = wm.rssm.observe(wm.encoder(data), data["action"], data["is_first"])
+        entropy = wm.rssm.get_dist(prior).entropy()[0].numpy()
+        kl = wm.rssm.kl_terms(post, prior)[0][0].numpy()
+        new = new_ground(episode["map"])
+        new[0] = False
+        seen = ~new
+        seen[0] = False                                   # the initial state is neither
+        ent_new.append(entropy[new]), ent_seen.append(entropy[seen])
+        kl_new.append(kl[new]), kl_seen.append(kl[seen])
+    cat = lambda parts: np.concatenate(parts) if parts else np.zeros(0)
+    ent_new, ent_seen, kl_new, kl_seen = map(cat, (ent_new, ent_seen, kl_new, kl_seen))
+    sem = lambda x: float(x.std(ddof=1) / math.sqrt(len(x))) if len(x) > 1 else float("nan")
+    mean = lambda x: float(x.mean()) if len(x) else float("nan")
+    return {"steps_new": int(len(ent_new)), "steps_seen": int(len(ent_seen)),
+            "prior_entropy_new": mean(ent_new), "prior_entropy_new_sem": sem(ent_new),
+            "prior_entropy_seen": mean(ent_seen), "prior_entropy_seen_sem": sem(ent_seen),
+            "kl_new": mean(kl_new), "kl_new_sem": sem(kl_new), "kl_seen": mean(kl_seen), "kl_seen_sem": sem(kl_seen),
+            "_entropy_new": ent_new.tolist(), "_entropy_seen": ent_seen.tolist()}
+
+
+@torch.no_grad()
+def candidate_spread(agent, config, episodes, states: int, rng: np.random.Generator) -> dict[str, float]:
+    """The planner's candidate statistics from ``states`` posterior states of the episodes."""
+    wm = agent.world_model
+    rollout = candidates.CandidateRollout(config.plan_choices, config.plan_max_horizon, config.plan_reward_weight,
+                                          config.plan_entropy_weight, cuda_graph=False)
+    posts = []
+    for episode in episodes:
+        data = wm.preprocess(agent.to_tensors({k: v[None] for k, v in episode.items()}))
+        post, _ = wm.rssm.observe(wm.encoder(data), data["action"], data["is_first"])
+        posts.append(post)
+    summaries, margins = [], []
+    for _ in range(states):
+        post = posts[rng.integers(len(posts))]
+        t = int(rng.integers(post["deter"].shape[1]))
+        start = {k: v[:, t] for k, v in post.items()}
+        result = rollout(wm.rssm, wm.heads["reward"], agent.behavior.actor, start)
+        summary = result.summary_dict()
+        summaries.append(summary)
+        spread = summary["candidate_score_std"]
+        margins.append((summary["chosen_score"] - summary["candidate_score"]) / spread if spread > 0 else 0.0)
+    out = {name: float(np.mean([s[name] for s in summaries])) for name in candidates.SUMMARY_NAMES}
+    out["chosen_score_margin_in_std"] = float(np.mean(margins))
+    return out
+
+
+def curve_ends(metrics_path: pathlib.Path, points: int) -> dict[str, dict[str, float]]:
+    """``{key: {"start", "end", "start_step", "end_step"}}``: means of the first and last ``points`` logs."""
+    rows = [json.loads(line) for line in open(metrics_path) if line.strip()] if metrics_path.exists() else []
+    out = {}
+    for key in CURVE_KEYS:
+        series = [(r["step"], r[key]) for r in rows if key in r and r[key] is not None and np.isfinite(r[key])]
+        if not series:
+            continue
+        head, tail = series[:points], series[-points:]
+        out[key] = {"start": float(np.mean([v for _, v in head])), "end": float(np.mean([v for _, v in tail])),
+                    "start_step": head[0][0], "end_step": tail[-1][0]}
+    return out
+
+
+def diagnose(logdir: pathlib.Path, args) -> dict:
+    config, agent, episodes = load_run(logdir)
+    rng = np.random.default_rng(args.seed)
+    torch.manual_seed(args.seed)
+    newest = episodes[-args.episodes:]
+    result = {"logdir": str(logdir), "use_plan": bool(config.use_plan), "task": config.task, "seed": config.seed,
+              "episodes_on_disk": len(episodes)}
+    result["open_loop"] = open_loop_error(agent, windows(newest, args.sequences, args.length, rng), args.context)
+    result["entropy_signal"] = entropy_signal(agent, newest)
+    result["candidates"] = candidate_spread(agent, config, newest, args.states, rng)
+    result["curves"] = curve_ends(logdir / "metrics.jsonl", args.curve_points)
+    return result
+
+
+def run_name(logdir: pathlib.Path) -> str:
+    """``.../<task>/<method>/<seed>`` -> ``task/method/seed`` (the runner's layout)."""
+    return "/".join(pathlib.Path(logdir).resolve().parts[-3:])
+
+
+def flat_row(name: str, result: dict) -> dict[str, object]:
+    row: dict[str, object] = {"run": name}
+    for key, errors in result["open_loop"].items():
+        if isinstance(errors, dict):
+            row[f"open_loop_mse_{key}"] = float(np.mean(errors["model"]))
+            row[f"repeat_last_mse_{key}"] = float(np.mean(errors["repeat_last"]))
+        else:
+            row[f"open_loop_{key}"] = errors
+    for key, value in (result["entropy_signal"] or {}).items():
+        if not key.startswith("_"):
+            row[f"signal_{key}"] = value
+    row.update({f"cand_{k}": v for k, v in result["candidates"].items()})
+    for key, ends in result["curves"].items():
+        row[f"{key}_start"], row[f"{key}_end"] = ends["start"], ends["end"]
+    return row
+
+
+def plot(results: dict[str, dict], out: pathlib.Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = sorted({k for r in results.values() for k, v in r["open_loop"].items() if isinstance(v, dict)})
+    fig, axes = plt.subplots(1, len(keys), figsize=(5 * len(keys), 3.5), squeeze=False)
+    for ax, key in zip(axes[0], keys):
+        for name, r in results.items():
+            errors = r["open_loop"][key]
+            line, = ax.plot(range(1, len(errors["model"]) + 1), errors["model"], label=name, lw=1)
+            ax.plot(range(1, len(errors["repeat_last"]) + 1), errors["repeat_last"], color=line.get_color(),
+                    ls=":", lw=1)
+        ax.set(title=f"open-loop error, {key} (dotted: repeat last frame)", xlabel="imagined step",
+               ylabel="MSE per pixel")
+    axes[0][0].legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(out / "open_loop_error.png", dpi=120)
+    plt.close(fig)
+
+    signal = {n: r["entropy_signal"] for n, r in results.items() if r["entropy_signal"]}
+    if signal:
+        fig, ax = plt.subplots(figsize=(max(5, 0.9 * len(signal)), 3.5))
+        positions = np.arange(len(signal))
+        data_new = [s["_entropy_new"] or [np.nan] for s in signal.values()]
+        data_seen = [s["_entropy_seen"] or [np.nan] for s in signal.values()]
+        ax.boxplot(data_seen, positions=positions - 0.18, widths=0.3, showfliers=False)
+        parts = ax.boxplot(data_new, positions=positions + 0.18, widths=0.3, showfliers=False, patch_artist=True)
+        for patch in parts["boxes"]:
+            patch.set_facecolor("tab:orange")
+        ax.set_xticks(positions, list(signal), rotation=45, ha="right", fontsize=6)
+        ax.set(ylabel="prior entropy H(p(z|h)) [nats]",
+               title="prior entropy on covered ground (white) vs new ground (orange)")
+        fig.tight_layout()
+        fig.savefig(out / "entropy_new_vs_seen.png", dpi=120)
+        plt.close(fig)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("logdirs", nargs="+", type=pathlib.Path)
+    parser.add_argument("--out", type=pathlib.Path, required=True)
+    parser.add_argument("--episodes", type=int, default=5, help="newest episodes used (default 5)")
+    parser.add_argument("--sequences", type=int, default=16, help="open-loop windows (default 16)")
+    parser.add_argument("--length", type=int, default=64, help="open-loop window length (default 64)")
+    parser.add_argument("--context", type=int, default=5, help="observed steps per window (default 5)")
+    parser.add_argument("--states", type=int, default=32, help="planning calls for the candidate statistics")
+    parser.add_argument("--curve-points", type=int, default=3, help="logs averaged at each end of a curve")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    torch.set_flush_denormal(True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    results = {}
+    for logdir in args.logdirs:
+        try:
+            results[run_name(logdir)] = diagnose(logdir, args)
+        except tools.ConfigError as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 1
+        print(f"diagnosed {run_name(logdir)}", file=sys.stderr)
+    plot(results, args.out)
+    for r in results.values():               # the per-step samples are for the box plot only
+        for key in [k for k in (r["entropy_signal"] or {}) if k.startswith("_")]:
+            del r["entropy_signal"][key]
+    (args.out / "diagnosis.json").write_text(json.dumps(results, indent=1))
+    rows = [flat_row(name, r) for name, r in results.items()]
+    columns = list(dict.fromkeys(k for row in rows for k in row))
+    with open(args.out / "diagnosis.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, columns)
+        writer.writeheader()
+        writer.writerows(rows)
+    print(f"wrote {args.out}/diagnosis.json, diagnosis.csv, open_loop_error.png, entropy_new_vs_seen.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
