@@ -1,10 +1,14 @@
 """Planner timing: the planning-call latency matrix, its compute floor, and the meta-head's PPO update.
 
     python scripts/bench_planner.py [--quick] [--device cpu|cuda] [--threads 1] [--out bench_planner.json]
+    python scripts/bench_planner.py --configs dmc_vision --encoder.cnn_depth 32 --dyn_rec_depth 1   # reference sizes
+    python scripts/bench_planner.py --configs maze maze_small --quick
 
-Builds the DMC-Vision world model and actor (``--configs``, default ``dmc_vision``; 64x64x3
-images, 6 action dimensions) exactly as ``dreamer.Dreamer`` does, with random weights, and
-times one planning call (imagine N candidates x H steps from a posterior, score, argmax):
+Builds the world model and actor of ``--configs`` (default ``dmc_vision``) and any ``--key value``
+overrides after them, exactly as ``dreamer.Dreamer`` does, with random weights: images of the
+config's ``size`` for the image keys its encoder reads (``image``, and the maze's ``map``), and
+``--action-dim`` actions (default: 3 for the maze, else 6 as DMC's walker). It times one planning
+call (imagine N candidates x H steps from a posterior, score, argmax):
 
 * the matrix H in {16, 8, 4, 2} x N in {256, ..., 2} (median of ``--repeats`` calls, after
   warm-up; on CUDA the call is the captured CUDA graph, synchronised before the clock stops);
@@ -41,8 +45,17 @@ from planner.candidates import CandidateRollout  # noqa: E402
 HORIZONS = (16, 8, 4, 2)
 CHOICES = (256, 128, 64, 32, 16, 8, 4, 2)
 SEQ_LENGTHS = (16, 8, 4, 2)
-OBS_SHAPES = {"image": (64, 64, 3)}
+OBS_SHAPES = {"image": (64, 64, 3)}     # replaced in main() from the config
 ACTION_DIM = 6
+
+
+def obs_shapes(config) -> dict[str, tuple[int, int, int]]:
+    """The image keys the config's encoder reads (of ``image`` and the maze's ``map``), at its size."""
+    import re
+    keys = [k for k in ("image", "map") if re.match(config.encoder.cnn_keys, k)]
+    if not keys:
+        raise tools.ConfigError("bench_planner times image models: encoder.cnn_keys matches neither image nor map")
+    return {k: (int(config.size[0]), int(config.size[1]), 3) for k in keys}
 
 
 def sync(device: torch.device) -> None:
@@ -56,8 +69,7 @@ def build(config, device: torch.device):
     behavior = models.ImagBehavior(world_model.rssm.feat_dim, ACTION_DIM, config).to(device)
     world_model.eval(), behavior.eval()
     with torch.no_grad():
-        image = torch.rand(1, *OBS_SHAPES["image"], device=device)
-        embed = world_model.encoder({"image": image})
+        embed = world_model.encoder({k: torch.rand(1, *shape, device=device) for k, shape in OBS_SHAPES.items()})
         post, prior = world_model.rssm.obs_step(world_model.rssm.initial(1), torch.zeros(1, ACTION_DIM, device=device),
                                                embed, torch.ones(1, device=device))
     return world_model, behavior, post, embed
@@ -177,9 +189,16 @@ def main(argv=None) -> None:
     parser.add_argument("--repeats", type=int, default=0, help="timed calls per cell (default 7, quick 3)")
     parser.add_argument("--no-ppo", action="store_true", help="skip the PPO update timing")
     parser.add_argument("--profile", action="store_true", help="print the top operators of one H=16, N=256 call")
+    parser.add_argument("--action-dim", type=int, default=0, help="action dimensions (default: 3 maze, else 6)")
     parser.add_argument("--out", default="bench_planner.json")
-    args = parser.parse_args(argv)
-    config = tools.load_config(args.configs)
+    args, overrides = parser.parse_known_args(argv)   # the rest: --key value config overrides
+    global OBS_SHAPES, ACTION_DIM
+    try:
+        config = tools.load_config(args.configs, overrides)
+        OBS_SHAPES = obs_shapes(config)
+    except tools.ConfigError as error:
+        sys.exit(f"error: {error}")
+    ACTION_DIM = args.action_dim or (3 if config.task.startswith("maze") else 6)
     device = tools.resolve_device(args.device)   # CPU: flushes denormals, as training does
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -191,7 +210,7 @@ def main(argv=None) -> None:
 
     world_model, behavior, post, embed = build(config, device)
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else f"cpu ({torch.get_num_threads()} threads)"
-    print(f"# Planner benchmark: {' '.join(args.configs)} on {name}, torch {torch.__version__}")
+    print(f"# Planner benchmark: {' '.join(args.configs + overrides)} on {name}, torch {torch.__version__}")
     print(f"feat {world_model.rssm.feat_dim}, embed {world_model.encoder.out_dim}, action {ACTION_DIM}, "
           f"{repeats} timed calls per cell (median)\n", flush=True)
 
@@ -227,7 +246,7 @@ def main(argv=None) -> None:
         print("\n## Profile of one H=16, N=256 call (eager)\n")
         profile_call(world_model, behavior, post, device)
 
-    result = {"device": name, "configs": args.configs, "torch": torch.__version__, "repeats": repeats,
+    result = {"device": name, "configs": args.configs, "overrides": overrides, "torch": torch.__version__, "repeats": repeats,
               "matmul_rate_flops": rates,
               "latency": [{"H": H, "N": N, **cell} for (H, N), cell in cells.items()],
               "ppo_update": [{"L": L, **v} for L, v in ppo_times.items()]}

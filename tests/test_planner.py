@@ -519,6 +519,14 @@ def test_bench_script_runs_on_a_tiny_model(tmp_path, capsys):
     assert all(c["flops"] > 0 and c["ratio"] > 0 for c in result["latency"])
     assert result["ppo_update"][0]["L"] == 8
     assert "| H \\ N |" in capsys.readouterr().out
+    # --key value overrides after the blocks, and the maze's two image keys at its size.
+    bench.main(["--configs", "maze", "tiny", "--quick", "--no-ppo", "--device", "cpu", "--repeats", "1",
+                "--dyn_deter", "24", "--out", str(out)])
+    result = json.loads(out.read_text())
+    assert result["overrides"] == ["--dyn_deter", "24"] and bench.OBS_SHAPES.keys() == {"image", "map"}
+    assert bench.ACTION_DIM == 3 and "feat 40," in capsys.readouterr().out      # 4 x 4 stoch + 24 deter
+    with pytest.raises(SystemExit, match="closest valid names"):
+        bench.main(["--configs", "tiny", "--dyn_detr", "24", "--out", str(out)])
 
 
 # --------------------------------------------------------------------------- forced replans and the meta critic
