@@ -8,7 +8,7 @@
 # Keys of the paper's listing that nothing in this library reads are left out on purpose:
 #   Q (listed, never used by dreamerv3-torch either), parallel and envs (one env, no vectorising),
 #   offline_traindir/offline_evaldir, traindir/evaldir (the logdir layout is fixed), reset_every,
-#   debug, grayscale, actor.temp, video_pred_log.
+#   debug, grayscale, actor.temp, video_pred_log (video_every replaces it).
 
 defaults:
   # --- run
@@ -23,6 +23,13 @@ defaults:
   eval_episode_num: 10       # episodes per evaluation (actor mode, no exploration)
   log_every: 1e4             # [frames] write scalars every this many frames
   checkpoint_every: 1e4      # [frames] checkpoint every this many frames (and on exit)
+  video_every: 5e4           # [frames] TensorBoard videos and images every this many frames (visualize.py:
+                             # open-loop predictions, the planner's best/worst candidates, the latest episode
+                             # with its replans, its prior entropy and the maze's first-visit map); 0 = off.
+                             # 5e4, not dreamerv3-torch's every log (1e4): one set is ~2 MB of GIFs and ~1.5
+                             # CPU-s (maze maze_small), so 7 sets per 350k-step maze run (14 MB, not 70) and 20
+                             # per 1M-frame DMC run show the model's progress and keep event files small
+  video_batch: 4             # replayed sequences side by side in the open-loop videos
   device: auto               # auto = cuda when present, else cpu
   compile: True              # torch.compile the update functions on CUDA (CPU stays eager: compiling takes too long)
   precision: 16              # 16 = bfloat16 autocast on CUDA; ignored on CPU (always fp32)
@@ -296,6 +303,7 @@ tiny:
   eval_episode_num: 1
   log_every: 500
   checkpoint_every: 1000
+  video_every: 0             # no videos unless a test turns them on
   prefill: 100
   time_limit: 200
   compile: False

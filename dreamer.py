@@ -29,6 +29,7 @@ import models
 import planner as planner_lib
 import replay as replay_lib
 import tools
+import visualize
 
 CHECKPOINT = "checkpoint.pt"
 
@@ -48,6 +49,7 @@ class Schedule:
     expl_until: int
     prefill: int
     updates_per_step: float   # train_ratio / (batch_size * batch_length)
+    video_every: int = 0      # 0 = no videos (visualize.py)
 
     def explores(self, step: int) -> bool:
         """Whether policy step ``step`` acts with ``expl_behavior`` (else the task actor): before
@@ -62,7 +64,8 @@ class Schedule:
                    log_every=steps(config.log_every), checkpoint_every=steps(config.checkpoint_every),
                    time_limit=steps(config.time_limit), expl_until=int(config.expl_until) // repeat,
                    prefill=int(config.prefill),
-                   updates_per_step=config.train_ratio / (config.batch_size * config.batch_length))
+                   updates_per_step=config.train_ratio / (config.batch_size * config.batch_length),
+                   video_every=int(config.video_every) // repeat)
 
 
 # --------------------------------------------------------------------------- agent
@@ -225,7 +228,10 @@ def empty_step(obs, action_dim: int) -> dict[str, np.ndarray]:
 
 
 def stack_episode(steps: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    return {k: np.stack([s[k] for s in steps]) for k in steps[0]}
+    episode = {k: np.stack([s[k] for s in steps]) for k in steps[0] if k != visualize.REPLAN_KEY}
+    if any(visualize.REPLAN_KEY in s for s in steps):   # planning steps: 1 where the planner made a new plan
+        episode[visualize.REPLAN_KEY] = np.array([s.get(visualize.REPLAN_KEY, 0.0) for s in steps], np.float32)
+    return episode
 
 
 def run_episodes(env, agent: Dreamer, episodes: int, seed: int, time_limit: int,
@@ -344,7 +350,8 @@ def config_differences(previous: Mapping[str, Any] | None, config) -> list[str]:
     flatten = lambda d, pre="": {k2: v2 for k, v in d.items() for k2, v2 in (
         flatten(v, f"{pre}{k}.").items() if isinstance(v, Mapping) else [(f"{pre}{k}", v)])}
     old, new = flatten(previous), flatten(config.to_dict())
-    ignored = {"logdir", "steps", "time_budget", "device", "eval_every", "log_every", "checkpoint_every"}
+    ignored = {"logdir", "steps", "time_budget", "device", "eval_every", "log_every", "checkpoint_every",
+               "video_every", "video_batch"}
     return [f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in sorted(set(old) | set(new))
             if k not in ignored and old.get(k) != new.get(k)]
 
@@ -469,7 +476,8 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
     train_env, obs = reset_env(train_env)
     current = [empty_step(obs, agent.action_dim)]
     state, episode_return = None, 0.0
-    last_log = last_eval = last_checkpoint = counters["step"]
+    last_log = last_eval = last_checkpoint = last_video = counters["step"]
+    last_episode = None   # the latest finished training episode, kept for the videos (video_every > 0)
     budget = tools.parse_duration(config.time_budget) or float("inf")  # seconds; steps or budget, first wins
     started, spent_before = time.monotonic(), counters["elapsed"]
     nonfinite_in_a_row, run_error = 0, None
@@ -484,6 +492,8 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
                 if agent.planner is not None:
                     # A resumed run restarts its episode; so does the planner's plan.
                     action = agent.plan(agent.planner, post, prior, embed, len(current) - 1, schedule.time_limit)
+                    # act() just made a new plan iff it executed that plan's first action (plan_pos 1).
+                    current[-1][visualize.REPLAN_KEY] = np.float32(agent.planner.plan_pos == 1)
                 else:
                     action = agent.act(post, "explore" if schedule.explores(counters["step"]) else "sample")
             action_np = action[0].cpu().numpy().astype(np.float32)
@@ -521,7 +531,9 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
 
             # ---- episode end
             if done:
-                replay_lib.save_episode(episode_dir, stack_episode(current))
+                episode = stack_episode(current)
+                replay_lib.save_episode(episode_dir, episode)
+                last_episode = episode if schedule.video_every else None
                 counters["episodes"] += 1
                 scalars = {"episode_return": episode_return, "episode_length": float(len(current) - 1),
                            "episodes": float(counters["episodes"])}
@@ -574,6 +586,12 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
                                env_errors=float(counters["env_errors"]))
                 logger.write(frames, scalars)
                 last_log = counters["step"]
+            if (schedule.video_every and counters["step"] - last_video >= schedule.video_every
+                    and counters["step"] >= schedule.prefill and len(replay) >= config.batch_length):
+                video_rng = np.random.default_rng([config.seed, counters["step"]])   # sample_rng stays untouched
+                visualize.log_run(logger, frames, agent, config,
+                                  replay.sample(config.video_batch, config.batch_length, video_rng), last_episode)
+                last_video = counters["step"]
             if counters["step"] - last_eval >= schedule.eval_every:
                 eval_env = eval_env or envs.make_env(config.task, env_config(config, schedule), seed=config.seed + 10**6)
                 summaries = run_episodes(eval_env, agent, config.eval_episode_num,

@@ -20,6 +20,12 @@ import numpy as np
 import tools
 
 
+# Per-step bookkeeping an episode file may hold that is not an observation and is never replayed:
+# ``plan_replan`` (1 where the planner made a new plan at that observation; planning runs only,
+# for visualize.py's episode video).
+EPISODE_ONLY_KEYS = ("plan_replan",)
+
+
 class Replay:
     """FIFO ring of the most recent ``capacity`` steps. Arrays are allocated on the first add
     (``np.zeros`` is lazy, so memory grows only as steps arrive)."""
@@ -37,6 +43,9 @@ class Replay:
         return self._size
 
     def add(self, step: Mapping[str, np.ndarray]) -> None:
+        """One step; its :data:`EPISODE_ONLY_KEYS` stay out of the replay."""
+        if any(k in step for k in EPISODE_ONLY_KEYS):
+            step = {k: v for k, v in step.items() if k not in EPISODE_ONLY_KEYS}
         if not self._arrays:
             for key, value in step.items():
                 value = np.asarray(value)

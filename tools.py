@@ -245,6 +245,7 @@ def _one_of(*choices: str):
 RANGES: dict[str, tuple[Any, str]] = {
     # run and schedule [frames or steps]
     "steps": _ABOVE_0, "eval_every": _ABOVE_0, "log_every": _ABOVE_0, "checkpoint_every": _ABOVE_0,
+    "video_every": (lambda v: v >= 0, "a number >= 0 (0 = off)"), "video_batch": _COUNT,
     "eval_episode_num": _COUNT, "expl_until": (lambda v: v >= 0, "a number >= 0 (0 = always)"),
     "time_budget": (_is_duration, DURATION_FORMS),
     "logdir": (_logdir_ok, "a directory, or a path that does not exist yet (a run's own logdir resumes)"),
@@ -533,8 +534,30 @@ class MetricAccumulator:
         return dict(zip(names, values))
 
 
+def encode_gif(frames: np.ndarray, fps: float = 10.0) -> bytes:
+    """``uint8 [T, H, W, 3]`` -> an animated GIF (looping), encoded with Pillow.
+
+    TensorBoard shows a GIF in an image summary as a video; this is what ``SummaryWriter.add_video``
+    does, without its moviepy dependency (whose 2.x releases dropped the ``moviepy.editor`` module
+    that add_video imports, so add_video logs nothing there)."""
+    from PIL import Image
+
+    frames = np.asarray(frames)
+    if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[-1] != 3 or not len(frames):
+        raise ValueError(f"encode_gif needs uint8 frames [T, H, W, 3], got {frames.dtype} {frames.shape}")
+    # A palette per frame by fast octree, no dithering: ~6x faster than Pillow's default median cut
+    # with dithering, and flat regions stay flat, so the GIF compresses ~3x better.
+    images = [Image.fromarray(frame).quantize(256, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
+              for frame in frames]
+    buffer = io.BytesIO()
+    images[0].save(buffer, format="GIF", save_all=True, append_images=images[1:], loop=0,
+                   duration=max(20, int(round(1000.0 / fps))), optimize=False)
+    return buffer.getvalue()
+
+
 class Logger:
-    """Scalars to TensorBoard and, identical, to ``metrics.jsonl`` (one object per line with ``step``)."""
+    """Scalars to TensorBoard and, identical, to ``metrics.jsonl`` (one object per line with ``step``).
+    :meth:`video` and :meth:`image` go to TensorBoard only (the jsonl stays scalars-only)."""
 
     def __init__(self, logdir: pathlib.Path, purge_step: int | None = None):
         from torch.utils.tensorboard import SummaryWriter
@@ -552,6 +575,19 @@ class Logger:
             self._writer.add_scalar(name, value, step)
         self._jsonl.write(json.dumps({"step": int(step), **clean}) + "\n")
         self._jsonl.flush()
+
+    def video(self, tag: str, frames: np.ndarray, step: int, fps: float = 10.0) -> None:
+        """``uint8 [T, H, W, 3]`` as an animated GIF image summary (TensorBoard's Images tab plays it)."""
+        from tensorboard.compat.proto.summary_pb2 import Summary
+
+        frames = np.asarray(frames)
+        image = Summary.Image(height=frames.shape[1], width=frames.shape[2], colorspace=frames.shape[3],
+                              encoded_image_string=encode_gif(frames, fps))
+        self._writer._get_file_writer().add_summary(Summary(value=[Summary.Value(tag=tag, image=image)]), int(step))
+
+    def image(self, tag: str, image: np.ndarray, step: int) -> None:
+        """``uint8 [H, W, 3]`` as a PNG image summary."""
+        self._writer.add_image(tag, np.asarray(image), int(step), dataformats="HWC")
 
     def flush(self) -> None:
         self._writer.flush()
