@@ -120,7 +120,9 @@ defaults:
   eval_state_mean: False     # evaluation uses the latent's mean instead of a sample
 
   # --- exploration
-  expl_behavior: greedy      # greedy (the task actor), random, or plan2explore (exploration.py; needs use_plan False: the plan2explore block)
+  expl_behavior: greedy      # greedy (the task actor), random, or plan2explore (exploration.py). With use_plan
+                             # False (the plan2explore block) Plan2Explore's actor acts; with use_plan True (the
+                             # plan_p2e block) it proposes the planner's candidates
   expl_until: 0              # [frames] act with expl_behavior before this frame, with the task actor from it on;
                              # 0 = expl_behavior always. Evaluation always uses the task actor (its mode)
   # Plan2Explore (Sekar et al. 2020): an ensemble predicts disag_target disag_offset steps ahead from the
@@ -143,7 +145,12 @@ defaults:
   plan_choices: 256          # N: candidates per planning call, imagined in one batched forward per step
   plan_reward_weight: 1.0    # lambda_r in the plan score sum(lambda_r * r_hat + lambda_H * H)
   plan_entropy_weight: 1.0   # lambda_H
-  plan_entropy_source: prior # H of a candidate step: prior (H(p(z|h))) or head (the entropy head's KL prediction)
+  plan_entropy_source: prior # H of a candidate step: prior (H(p(z|h))), head (the entropy head's KL prediction)
+                             # or disagreement (the Plan2Explore ensemble's, disag_* keys, about where the step's
+                             # action leads from its state; the ensemble is trained on the replay as Plan2Explore's)
+  plan_novelty_weight: 0.0   # >= 0, beyond the paper: lambda_N of a third score term lambda_N * disagreement (the
+                             # ensemble's, as above) beside reward and H; > 0 trains the ensemble. Not with
+                             # plan_entropy_source disagreement (it would count the disagreement twice)
   plan_mpc: False            # replan at every step (MPC style): no meta-head, no PPO
   plan_cuda_graph: True      # on CUDA, capture the planning call as a CUDA graph (falls back to eager)
   meta_action_quant: 5       # meta-head categorical over p in linspace(0, 1, 5); replan iff u < p^2
@@ -294,6 +301,13 @@ meta_mix: {rew_multiplier: 0.5, ent_multiplier: 0.5}     # 50/50: on DMC and the
 score_reward: {plan_entropy_weight: 0.0}                 # plans scored by predicted reward only
 score_entropy: {plan_reward_weight: 0.0}                 # plans scored by prior entropy only
 score_entropy_head: {plan_entropy_source: head}          # plans scored by the entropy head's prediction
+score_disagreement: {plan_entropy_source: disagreement}  # plans scored by reward and the ensemble's disagreement
+                             # instead of the prior entropy (beyond the paper: its future-work remark on novelty)
+score_entropy_disagreement: {plan_novelty_weight: 1.0}   # reward + prior entropy + disagreement (the ensemble's)
+# plan_p2e: the planner on top of Plan2Explore ("long and short term novelty", the paper's future work). The
+# exploration actor (trained on the ensemble's disagreement) proposes the candidates while it acts (expl_until),
+# the task actor after; the planner scores them by reward, prior entropy and the same ensemble's disagreement.
+plan_p2e: {expl_behavior: plan2explore, use_plan: True, plan_novelty_weight: 1.0}
 
 # A model small enough that a 1,000-step run takes about a minute on 2 CPU cores: for tests and
 # smoke runs, not for results.

@@ -115,14 +115,25 @@ class Dreamer(nn.Module):
             kind = "discrete" if self.discrete else "continuous"
             raise tools.ConfigError(f"actor.dist '{config.actor.dist}' does not fit the task's {kind} actions; "
                                     f"use actor.dist {'onehot' if self.discrete else 'normal'}")
-        if config.expl_behavior == "plan2explore" and config.use_plan:
-            raise tools.ConfigError("expl_behavior plan2explore acts only with use_plan False (the planner replaces "
-                                    "the exploration policy); use --configs <suite> plan2explore, or --use_plan False")
+        # With use_plan, plan2explore's actor proposes the planner's candidates (the plan_p2e block).
+        if config.plan_entropy_source not in ("prior", "head", "disagreement"):
+            raise tools.ConfigError(f"plan_entropy_source must be prior, head or disagreement, got "
+                                    f"'{config.plan_entropy_source}'")
+        if config.plan_entropy_source == "disagreement" and config.plan_novelty_weight > 0:
+            raise tools.ConfigError("plan_novelty_weight > 0 with plan_entropy_source disagreement scores the "
+                                    "ensemble's disagreement twice; use plan_entropy_source prior (or head) with "
+                                    "plan_novelty_weight, or plan_novelty_weight 0 and plan_entropy_weight")
+        needs_disagreement = config.use_plan and (config.plan_entropy_source == "disagreement"
+                                                  or config.plan_novelty_weight > 0)
         self.device = device
         self.world_model = models.WorldModel(self.obs_shapes, self.action_dim, config)
         self.behavior = models.ImagBehavior(self.world_model.rssm.feat_dim, self.action_dim, config)
         # Plan2Explore is a module (ensemble, exploration actor-critic): in the state_dict as `explorer.*`.
         self.explorer = exploration.make(config, action_space, self.world_model, self.behavior)
+        # The planner's disagreement: Plan2Explore's ensemble when there is one, else an ensemble of
+        # its own trained the same way (`novelty.*` in the state_dict); None when nothing reads it.
+        self.novelty = (exploration.NoveltyEnsemble(self.world_model, self.action_dim, config)
+                        if needs_disagreement and not isinstance(self.explorer, exploration.Plan2Explore) else None)
         self.to(device)
         self._eval_state_mean = config.eval_state_mean
         self._amp = lambda: models.autocast(device, config.precision)
@@ -131,24 +142,40 @@ class Dreamer(nn.Module):
         self._expl_ac_loss = (maybe_compile(self.explorer.behavior.loss, config.compile,
                                             "the exploration actor-critic loss", device)
                               if isinstance(self.explorer, exploration.Plan2Explore) else None)
-        if config.plan_entropy_source not in ("prior", "head"):
-            raise tools.ConfigError(f"plan_entropy_source must be prior or head, got '{config.plan_entropy_source}'")
-        self._entropy_fn = self._head_entropy if config.plan_entropy_source == "head" else None
+        self._entropy_fn = {"prior": None, "head": self._head_entropy,
+                            "disagreement": self._disagreement}[config.plan_entropy_source]
+        self._novelty_fn = self._disagreement if needs_disagreement and config.plan_novelty_weight > 0 else None
         make_planner = lambda: planner_lib.Planner(config, self.world_model.rssm.feat_dim,
                                                    self.world_model.encoder.out_dim, self.action_dim, device)
         self.planner = make_planner() if config.use_plan else None
         self.eval_planner = make_planner() if config.use_plan and config.eval_plan else None
 
-    def _head_entropy(self, prior) -> torch.Tensor:
-        """The entropy head's predicted information gain of a prior state ``[N]`` -> ``[N]``."""
-        return self.world_model.heads["entropy"](prior["deter"]).mode().reshape(-1)
+    def disagreement_model(self) -> exploration.NoveltyEnsemble | None:
+        """The ensemble the planner's disagreement comes from (Plan2Explore's, or the agent's own)."""
+        return self.explorer if isinstance(self.explorer, exploration.Plan2Explore) else self.novelty
 
-    def plan(self, planner, post, prior, embed, step_in_episode: int, time_limit: int) -> torch.Tensor:
-        """The planner's action for this step (it keeps its plan or replans) -> ``[1, A]``."""
+    def _head_entropy(self, state, action, next_state) -> torch.Tensor:
+        """A step's score: the entropy head's predicted information gain of ``next_state`` ``[N]`` -> ``[N]``."""
+        return self.world_model.heads["entropy"](next_state["deter"]).mode().reshape(-1)
+
+    def _disagreement(self, state, action, next_state) -> torch.Tensor:
+        """A step's score: the ensemble's disagreement about its ``disag_target`` ``disag_offset``
+        steps after ``state`` (with ``action [N, A]``, the action taken there, when
+        ``disag_action_cond``), i.e. about where the step leads, as Plan2Explore rewards it
+        (``disag_log``; without ``expl_intr_scale``) -> ``[N]``."""
+        return self.disagreement_model().novelty(self.world_model.rssm.get_feat(state), action).reshape(-1)
+
+    def plan(self, planner, post, prior, embed, step_in_episode: int, time_limit: int,
+             explore: bool = False) -> torch.Tensor:
+        """The planner's action for this step (it keeps its plan or replans) -> ``[1, A]``. The
+        candidates come from the task actor, or from Plan2Explore's actor when ``explore`` (the
+        schedule's exploration phase) and expl_behavior is plan2explore."""
         wm = self.world_model
-        return planner.act(wm.rssm, wm.heads["reward"], self.behavior.actor, post=post, prior=prior, embed=embed,
+        actor = (self.explorer.behavior.actor if explore and isinstance(self.explorer, exploration.Plan2Explore)
+                 else self.behavior.actor)
+        return planner.act(wm.rssm, wm.heads["reward"], actor, post=post, prior=prior, embed=embed,
                            step_in_episode=step_in_episode, time_limit=time_limit, is_first=step_in_episode == 0,
-                           entropy_fn=self._entropy_fn)
+                           entropy_fn=self._entropy_fn, novelty_fn=self._novelty_fn)
 
     def to_tensors(self, arrays: Mapping[str, np.ndarray]) -> dict[str, torch.Tensor]:
         return {k: torch.as_tensor(np.asarray(v), device=self.device) for k, v in arrays.items()}
@@ -184,11 +211,14 @@ class Dreamer(nn.Module):
 
     def update(self, batch: Mapping[str, np.ndarray]) -> dict[str, torch.Tensor]:
         """One world-model step, then one actor-critic step from its posteriors (and, for
-        Plan2Explore, one ensemble and one exploration actor-critic step: ``expl_*`` metrics)."""
+        Plan2Explore, one ensemble and one exploration actor-critic step: ``expl_*`` metrics; for
+        the planner's own disagreement ensemble, one step of it: ``novelty_*`` metrics)."""
         data = self.world_model.preprocess(self.to_tensors(batch))
         post, metrics = self.world_model.train_step(data, self._wm_loss, self._amp)
         metrics.update(self.behavior.train_step(self.world_model, post, self._ac_loss, self._amp))
         metrics.update(self.explorer.update(self.world_model, post, data, self._expl_ac_loss, self._amp))
+        if self.novelty is not None:
+            metrics.update(self.novelty.update(self.world_model, post, data, amp=self._amp))
         # clip_and_step skipped every optimiser step whose gradient norm was not finite; the loop
         # counts such updates (nonfinite_updates) and stops after max_nonfinite_updates in a row.
         norms = [v for k, v in metrics.items() if k.endswith("grad_norm")]
@@ -208,6 +238,8 @@ class Dreamer(nn.Module):
         if isinstance(self.explorer, exploration.Plan2Explore):
             optimizers.update(expl_ensemble=self.explorer.optimizer, expl_actor=self.explorer.behavior.actor_opt,
                               expl_critic=self.explorer.behavior.critic_opt)
+        if self.novelty is not None:
+            optimizers["novelty_ensemble"] = self.novelty.optimizer
         return optimizers
 
     def optimizer_state(self) -> dict[str, Any]:
@@ -491,7 +523,8 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
                 post, prior, embed = agent.observe(obs, state, is_first=len(current) == 1)
                 if agent.planner is not None:
                     # A resumed run restarts its episode; so does the planner's plan.
-                    action = agent.plan(agent.planner, post, prior, embed, len(current) - 1, schedule.time_limit)
+                    action = agent.plan(agent.planner, post, prior, embed, len(current) - 1, schedule.time_limit,
+                                        explore=schedule.explores(counters["step"]))
                     # act() just made a new plan iff it executed that plan's first action (plan_pos 1).
                     current[-1][visualize.REPLAN_KEY] = np.float32(agent.planner.plan_pos == 1)
                 else:

@@ -46,6 +46,13 @@ methods:
   plan_L8:      {script: dreamer.py, set: {seq_length: 8}}
   plan_L16:     {script: dreamer.py, set: {seq_length: 16}}
   plan_L32:     {script: dreamer.py, set: {seq_length: 32}}
+  # Beyond the paper (its future work: curiosity for "long and short term novelty"): what a candidate's
+  # uncertainty term is. `plan` scores the prior entropy; these score the Plan2Explore ensemble's
+  # disagreement instead of it, or beside it; plan_p2e adds Plan2Explore's exploration actor as the
+  # candidates' proposer to the latter (configs.yaml: score_disagreement, score_entropy_disagreement, plan_p2e).
+  score_disagreement:         {script: dreamer.py, blocks: [score_disagreement]}
+  score_entropy_disagreement: {script: dreamer.py, blocks: [score_entropy_disagreement]}
+  plan_p2e:                   {script: dreamer.py, blocks: [plan_p2e]}
 
 # A suite: its config blocks, the paper's seeds, overrides for every run, and its CPU-sized form.
 suites:
@@ -144,3 +151,15 @@ experiments:
       - suite: crafter
         tasks: [crafter_reward]
         methods: [plan_L2, plan_L4, plan_L8, plan_L16, plan_L32]
+
+  ablate_score_source:
+    about: plan scores' uncertainty term - prior entropy, ensemble disagreement, both; and the planner on Plan2Explore (beyond the paper)
+    groups:
+      # plan = prior entropy (the paper); dreamer and plan2explore are the references (no planner;
+      # disagreement-driven exploration without one). The maze as ablate_mpc's, DMC as ablate_meta_reward's.
+      - suite: maze
+        tasks: {maze_p0: {maze.porosity: 0.0}}
+        methods: [dreamer, plan2explore, plan, score_disagreement, score_entropy_disagreement, plan_p2e]
+      - suite: dmc
+        tasks: [dmc_cartpole_swingup, dmc_walker_walk, dmc_hopper_hop, dmc_reacher_hard]
+        methods: [dreamer, plan2explore, plan, score_disagreement, score_entropy_disagreement, plan_p2e]

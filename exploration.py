@@ -6,7 +6,9 @@ from the world model's posteriors of a replayed batch (``update``; a no-op for `
 
 ``Plan2Explore`` (Sekar et al. 2020, as in dreamerv3-torch's exploration.py) trains an ensemble of
 ``disag_models`` MLPs to predict a ``disag_target`` of the posterior ``disag_offset`` steps ahead,
-and an actor-critic of its own in imagination on the ensemble's disagreement. Shapes: training
+and an actor-critic of its own in imagination on the ensemble's disagreement. ``NoveltyEnsemble``
+is that ensemble and its training alone: what the planner scores candidates with when it plans with
+the disagreement (``plan_entropy_source: disagreement``, ``plan_novelty_weight``). Shapes: training
 batches are batch-major ``[B, T, ...]``; imagined trajectories time-major ``[H, N, ...]``.
 """
 
@@ -164,12 +166,14 @@ class Ensemble(nn.Module):
 # --------------------------------------------------------------------------- Plan2Explore
 
 
-class Plan2Explore(nn.Module):
-    """Ensemble disagreement as intrinsic reward, with an actor-critic of its own.
+class NoveltyEnsemble(nn.Module):
+    """Plan2Explore's ensemble alone: trained on the replay, read as a disagreement (novelty).
 
-    ``update`` trains the ensemble on the replayed posteriors (inputs detached from the world
-    model), then the exploration actor-critic in imagination on :meth:`reward`. ``act`` samples
-    the exploration actor. The task actor-critic is trained by the agent as usual.
+    ``update`` takes one optimiser step of the ensemble on the replayed posteriors (inputs
+    detached from the world model); :meth:`novelty` is its disagreement at a state (and the
+    action taken there, with ``disag_action_cond``). The planner scores candidates with it
+    (``plan_entropy_source: disagreement``, ``plan_novelty_weight``) when no Plan2Explore
+    explorer already trains one; :class:`Plan2Explore` extends it with its own actor-critic.
     """
 
     def __init__(self, world_model: models.WorldModel, action_dim: int, config):
@@ -190,27 +194,14 @@ class Plan2Explore(nn.Module):
         self.optimizer = torch.optim.AdamW(self.ensemble.parameters(), lr=config.model_lr, eps=config.opt_eps,
                                            weight_decay=config.weight_decay)
         self._grad_clip = config.grad_clip
-        self.behavior = models.ImagBehavior(rssm.feat_dim, action_dim, config)
         self._log, self._offset = bool(config.disag_log), int(config.disag_offset)
-        self._intr_scale, self._extr_scale = float(config.expl_intr_scale), float(config.expl_extr_scale)
-        # A plain callable, not a registered module: the reward head stays the world model's (and
-        # out of this module's state_dict).
-        reward_head = world_model.heads["reward"]
-        self._extrinsic: Callable[[torch.Tensor], torch.Tensor] = lambda feat: reward_head(feat).mode()
-        self._intr_stats: tuple[torch.Tensor, torch.Tensor] | None = None
 
-    def act(self, feat: torch.Tensor) -> torch.Tensor:
-        return self.behavior.actor(feat).sample()
-
-    def reward(self, feats: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """``feats [H, N, F]``, ``actions [H, N, A]`` (the action taken at each state) -> ``[H, N, 1]``:
-        ``expl_intr_scale * disagreement + expl_extr_scale * predicted extrinsic reward``."""
+    def novelty(self, feats: torch.Tensor, actions: torch.Tensor | None) -> torch.Tensor:
+        """``feats [..., F]``, ``actions [..., A]`` (the action taken at each state; ignored
+        without ``disag_action_cond``) -> ``[..., 1]``: :func:`disagreement` of the ensemble's
+        predictions (its log with ``disag_log``)."""
         inputs = torch.cat([feats, actions], -1) if self.action_cond else feats
-        intrinsic = self._intr_scale * disagreement(self.ensemble(inputs), self._log)
-        self._intr_stats = (intrinsic.mean().detach(), intrinsic.std().detach())
-        if self._extr_scale:
-            return intrinsic + self._extr_scale * self._extrinsic(feats)
-        return intrinsic
+        return disagreement(self.ensemble(inputs), self._log)
 
     def targets(self, world_model: models.WorldModel, post: Mapping[str, torch.Tensor],
                 data: Mapping[str, torch.Tensor]) -> torch.Tensor:
@@ -237,6 +228,57 @@ class Plan2Explore(nn.Module):
         nll = 0.5 * (preds - targets.float().unsqueeze(0)).square().sum(-1)   # [M, B, n]
         return (nll * mask).sum() / (mask.sum().clamp_min(1.0) * preds.shape[0])
 
+    def train_ensemble(self, world_model: models.WorldModel, post: Mapping[str, torch.Tensor],
+                       data: Mapping[str, torch.Tensor], amp=contextlib.nullcontext) -> dict[str, torch.Tensor]:
+        """One ensemble step on the batch's detached posteriors ``[B, T]`` -> ``ensemble_loss``,
+        ``ensemble_grad_norm``."""
+        post = {k: v.detach() for k, v in post.items()}
+        feat = world_model.rssm.get_feat(post)
+        target = self.targets(world_model, post, data)
+        with amp():
+            loss = self.ensemble_loss(feat, target, data["action"] if self.action_cond else None, data["is_first"])
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        return {"ensemble_loss": loss.detach(),
+                "ensemble_grad_norm": models.clip_and_step(self.optimizer, self.ensemble.parameters(),
+                                                           self._grad_clip)}
+
+    def update(self, world_model: models.WorldModel, post: Mapping[str, torch.Tensor],
+               data: Mapping[str, torch.Tensor], loss_fn=None, amp=contextlib.nullcontext) -> dict[str, torch.Tensor]:
+        """One ensemble step -> metrics, ``novelty_`` prefixed (``loss_fn`` is unused)."""
+        return {f"novelty_{k}": v for k, v in self.train_ensemble(world_model, post, data, amp).items()}
+
+
+class Plan2Explore(NoveltyEnsemble):
+    """Ensemble disagreement as intrinsic reward, with an actor-critic of its own.
+
+    ``update`` trains the ensemble on the replayed posteriors (inputs detached from the world
+    model), then the exploration actor-critic in imagination on :meth:`reward`. ``act`` samples
+    the exploration actor. The task actor-critic is trained by the agent as usual.
+    """
+
+    def __init__(self, world_model: models.WorldModel, action_dim: int, config):
+        super().__init__(world_model, action_dim, config)   # the ensemble and its optimiser
+        self.behavior = models.ImagBehavior(world_model.rssm.feat_dim, action_dim, config)
+        self._intr_scale, self._extr_scale = float(config.expl_intr_scale), float(config.expl_extr_scale)
+        # A plain callable, not a registered module: the reward head stays the world model's (and
+        # out of this module's state_dict).
+        reward_head = world_model.heads["reward"]
+        self._extrinsic: Callable[[torch.Tensor], torch.Tensor] = lambda feat: reward_head(feat).mode()
+        self._intr_stats: tuple[torch.Tensor, torch.Tensor] | None = None
+
+    def act(self, feat: torch.Tensor) -> torch.Tensor:
+        return self.behavior.actor(feat).sample()
+
+    def reward(self, feats: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """``feats [H, N, F]``, ``actions [H, N, A]`` (the action taken at each state) -> ``[H, N, 1]``:
+        ``expl_intr_scale * disagreement + expl_extr_scale * predicted extrinsic reward``."""
+        intrinsic = self._intr_scale * self.novelty(feats, actions)
+        self._intr_stats = (intrinsic.mean().detach(), intrinsic.std().detach())
+        if self._extr_scale:
+            return intrinsic + self._extr_scale * self._extrinsic(feats)
+        return intrinsic
+
     def update(self, world_model: models.WorldModel, post: Mapping[str, torch.Tensor],
                data: Mapping[str, torch.Tensor], loss_fn=None, amp=contextlib.nullcontext) -> dict[str, torch.Tensor]:
         """One ensemble step, then one exploration actor-critic step -> metrics (``expl_`` prefixed).
@@ -245,15 +287,7 @@ class Plan2Explore(nn.Module):
         preprocessed batch; ``loss_fn`` the (possibly compiled) ``self.behavior.loss``.
         """
         post = {k: v.detach() for k, v in post.items()}
-        feat = world_model.rssm.get_feat(post)
-        target = self.targets(world_model, post, data)
-        with amp():
-            loss = self.ensemble_loss(feat, target, data["action"] if self.action_cond else None, data["is_first"])
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        metrics = {"ensemble_loss": loss.detach(),
-                   "ensemble_grad_norm": models.clip_and_step(self.optimizer, self.ensemble.parameters(),
-                                                              self._grad_clip)}
+        metrics = self.train_ensemble(world_model, post, data, amp)
         with models.frozen(self.ensemble):  # the actor's gradient reaches the features, not the ensemble
             metrics.update(self.behavior.train_step(world_model, post, loss_fn, amp, reward_fn=self.reward))
         mean, std = self._intr_stats

@@ -276,7 +276,8 @@ RANGES: dict[str, tuple[Any, str]] = {
     "disag_target": _one_of("stoch", "deter", "embed", "feat"), "disag_models": (lambda v: v >= 2, "an integer >= 2"),
     "disag_offset": _COUNT_0, "disag_layers": _COUNT_0, "disag_units": _COUNT,
     # planner
-    "plan_max_horizon": _COUNT, "plan_choices": _COUNT, "plan_entropy_source": _one_of("prior", "head"),
+    "plan_max_horizon": _COUNT, "plan_choices": _COUNT, "plan_entropy_source": _one_of("prior", "head", "disagreement"),
+    "plan_novelty_weight": (lambda v: v >= 0, "a number >= 0 (0 = no novelty term)"),
     "meta_action_quant": (lambda v: v >= 2, "an integer >= 2"), "seq_length": _COUNT, "num_cells": _COUNT,
     "lr": _ABOVE_0, "buffer_size": _COUNT, "buffer_minimum": _COUNT_0, "plan_train_every": _COUNT,
     "plan_update_size": _COUNT_0, "num_epochs": _COUNT, "sub_batch_size": _COUNT, "clip_epsilon": _ABOVE_0,

@@ -6,14 +6,17 @@ Every env step (paper, Method and Appendix "Planning Algorithm")::
       -> samples p in {0, .25, .5, .75, 1}; replan iff u < p^2, u ~ U(0, 1)
       -> a finished plan or an episode's first step forces a replan
     replan: imagine plan_choices candidates x plan_max_horizon steps from the posterior,
-            score sum_h (plan_reward_weight * r_hat + plan_entropy_weight * H(prior)), take the argmax
+            score sum_h (plan_reward_weight * r_hat + plan_entropy_weight * H(prior)
+                         [+ plan_novelty_weight * novelty]), take the argmax
     act:    the plan's next action
     record: (obs, p index, log-prob, replanned?, H(prior), next reward, done) -> meta buffer
     every plan_train_every steps, with buffer_minimum meta rewards ready: PPO on the meta-head
 
 Ground floor: imports no agent module. The caller passes the RSSM (``get_feat``, ``get_dist``,
-``img_step``), the reward head (``feat -> dist`` with ``.mode() [N, 1]``) and the actor
-(``feat -> dist`` with ``.sample()``/``.mode() [N, A]``).
+``img_step``), the reward head (``feat -> dist`` with ``.mode() [N, 1]``), the actor
+(``feat -> dist`` with ``.sample()``/``.mode() [N, A]``) and, optionally, the step scorers
+``entropy_fn``/``novelty_fn(state, action, next_state) -> [N]`` (e.g. an ensemble's disagreement:
+the agent builds that callable; the planner never sees the ensemble).
 
 Use from the agent's loop (one ``act`` and one ``record`` per env step, in that order)::
 
@@ -54,6 +57,7 @@ __all__ = ["Planner", "PLANNER_KEYS", "META_REWARD_MODES", "CandidateRollout", "
 PLANNER_KEYS: dict[str, type] = {
     # candidate imagination and scoring
     "plan_max_horizon": int, "plan_choices": int, "plan_reward_weight": float, "plan_entropy_weight": float,
+    "plan_novelty_weight": float,   # beyond the paper: a third score term (its future-work remark on novelty)
     "plan_mpc": bool, "plan_cuda_graph": bool,
     # meta-head (PPO) policy and its reward
     "meta_action_quant": int, "seq_length": int, "rew_multiplier": float, "ent_multiplier": float,
@@ -103,6 +107,8 @@ def resolve_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
                          f"be at least buffer_minimum ({out['buffer_minimum']})")
     if out["plan_update_size"] < 0 or out["buffer_minimum"] < 0:
         raise ValueError("plan_update_size and buffer_minimum must be >= 0")
+    if not out["plan_novelty_weight"] >= 0.0:
+        raise ValueError(f"planner config key 'plan_novelty_weight' must be >= 0, got {out['plan_novelty_weight']}")
     return out
 
 
@@ -159,7 +165,8 @@ class Planner:
         self.feat_dim, self.embed_dim, self.action_dim = int(feat_dim), int(embed_dim), int(action_dim)
         self.horizon, self.mpc, self.quant = c["plan_max_horizon"], c["plan_mpc"], c["meta_action_quant"]
         self.rollout = CandidateRollout(c["plan_choices"], c["plan_max_horizon"], c["plan_reward_weight"],
-                                        c["plan_entropy_weight"], cuda_graph=c["plan_cuda_graph"])
+                                        c["plan_entropy_weight"], c["plan_novelty_weight"],
+                                        cuda_graph=c["plan_cuda_graph"])
         self.obs_dim = meta.observation_dim(self.embed_dim, self.feat_dim, self.action_dim)
         if self.mpc:
             self.head, self.buffer = None, None
@@ -192,13 +199,16 @@ class Planner:
     @torch.no_grad()
     def act(self, rssm, reward_head: Callable, actor: Callable, *, post: Mapping[str, torch.Tensor],
             prior: Mapping[str, torch.Tensor] | None, embed: torch.Tensor, greedy_action: torch.Tensor | None = None,
-            step_in_episode: int, time_limit: int, is_first: bool, entropy_fn: Callable | None = None) -> torch.Tensor:
+            step_in_episode: int, time_limit: int, is_first: bool, entropy_fn: Callable | None = None,
+            novelty_fn: Callable | None = None) -> torch.Tensor:
         """Keep or replace the plan, then return its next action ``[1, A]`` (a fresh tensor).
 
         ``post``/``prior``: the posterior and prior states ``[1]`` of this step (``rssm.obs_step``;
         ``prior`` may be None only with ``plan_mpc``); ``embed [1, E]``; ``greedy_action [1, A]``
-        (default: ``actor(feat).mode()``); ``entropy_fn(prior_state) -> [N]``: what candidates are
-        scored by instead of H(p(z|h)) (the world model's entropy head); ``step_in_episode`` (0 on the first step) and
+        (default: ``actor(feat).mode()``); ``entropy_fn(state, action, next_state) -> [N]``: what an
+        imagined step is scored by instead of H(p(z|h)) of ``next_state`` (e.g. the world model's
+        entropy head, or an ensemble's disagreement); ``novelty_fn`` (same signature): the novelty
+        term, required when ``plan_novelty_weight`` > 0; ``step_in_episode`` (0 on the first step) and
         ``time_limit`` in policy steps; ``is_first``: the episode's first step. A replan happens
         on ``is_first``, when the plan is used up, every step with ``plan_mpc``, and otherwise when
         the meta-head's draw says so. Call :meth:`record` once before the next ``act``.
@@ -236,7 +246,7 @@ class Planner:
             if self.plan_active:
                 self._episode["lengths"].append(self.plan_pos)
             self._latency.start()
-            result = self.rollout(rssm, reward_head, actor, post, entropy_fn)
+            result = self.rollout(rssm, reward_head, actor, post, entropy_fn, novelty_fn)
             self._latency.stop()
             self.plan_actions.copy_(result.plan_actions)
             self.plan_final_feat.copy_(result.final_feat.reshape(1, -1))
@@ -336,7 +346,8 @@ class Planner:
     def log_metrics(self) -> dict[str, float]:
         """Scalars since the last call (then reset): median/mean planning-call latency and the
         number of calls, median PPO update seconds, mean meta losses, and the chosen plan's score,
-        mean entropy and mean reward next to the same averaged over all candidates."""
+        mean entropy and mean reward next to the same averaged over all candidates (and the
+        novelty's, when ``plan_novelty_weight`` > 0)."""
         out: dict[str, float] = {}
         seconds = self._latency.take()
         if seconds:
@@ -344,7 +355,8 @@ class Planner:
                        plan_calls=float(len(seconds)))
         if self._summary_count:
             values = (self._summary_sum / self._summary_count).tolist()
-            out.update({f"plan_{name}": v for name, v in zip(candidates.SUMMARY_NAMES, values)})
+            skip = () if self.rollout.novelty_weight else candidates.NOVELTY_SUMMARY_NAMES
+            out.update({f"plan_{name}": v for name, v in zip(candidates.SUMMARY_NAMES, values) if name not in skip})
             self._summary_sum.zero_()
             self._summary_count = 0
         if self._ppo_seconds:

@@ -8,12 +8,16 @@ latent), all N in one forward. It keeps, time-major ``[H, N, ...]``:
 * ``actions[h]`` - a_h, the action taken from s_h (``actions[0]`` is executed at the real state);
 * ``feats[h]`` - feat(s_{h+1}), the state that action reaches;
 * ``rewards[h]`` - the reward head's mode at s_{h+1} (DreamerV3's reward of reaching it);
-* ``entropies[h]`` - H(p(z_{h+1} | h_{h+1})) = ``rssm.get_dist(prior_{h+1}).entropy()``.
+* ``entropies[h]`` - H(p(z_{h+1} | h_{h+1})) = ``rssm.get_dist(prior_{h+1}).entropy()``, or what
+  the caller's ``entropy_fn(s_h, a_h, s_{h+1})`` says about that step;
+* ``novelties[h]`` - ``novelty_fn(s_h, a_h, s_{h+1})`` when ``novelty_weight`` is not 0 (else 0):
+  e.g. an ensemble's disagreement about where a_h leads from s_h.
 
 Score (paper, Eq. plan_selection): sum over the H imagined steps of ``lambda_r * r_hat +
-lambda_H * H``. The paper's sum also has a t' = t term, the current real state; it is the same
-for every candidate and cannot change the argmax, so it is left out. The entropies are taken
-step by step; the reward head runs once on all H * N states after the loop.
+lambda_H * H`` (+ ``lambda_N * novelty``, beyond the paper). The paper's sum also has a t' = t
+term, the current real state; it is the same for every candidate and cannot change the argmax, so
+it is left out. The entropies (and novelties) are taken step by step; the reward head runs once on
+all H * N states after the loop.
 
 Engineering: everything runs under ``torch.inference_mode()``; outputs go into buffers
 preallocated on the first call and reused by every later call (a result's tensors are views
@@ -21,7 +25,8 @@ valid until the next call: copy what you keep). On CUDA the whole call (rollout,
 argmax, plan extraction, summary) is captured once as a CUDA graph and replayed; if capture
 fails, a warning is issued and the call runs eagerly from then on. On CPU it runs eagerly.
 
-Ground floor: imports torch only; the RSSM, the reward head and the actor are arguments.
+Ground floor: imports torch only; the RSSM, the reward head, the actor and the step scorers
+(``entropy_fn``, ``novelty_fn``: ``(state, action, next_state) -> [N]``) are arguments.
 """
 
 from __future__ import annotations
@@ -36,13 +41,22 @@ State = Mapping[str, torch.Tensor]
 # Names of the summary vector's entries (RolloutResult.summary), in order.
 SUMMARY_NAMES = ("chosen_score", "chosen_entropy", "chosen_reward", "candidate_score", "candidate_entropy",
                  "candidate_reward", "candidate_score_std", "candidate_entropy_std", "candidate_reward_std",
-                 "candidate_mode_distance", "chosen_mode_rank")
+                 "candidate_mode_distance", "chosen_mode_rank", "chosen_novelty", "candidate_novelty",
+                 "candidate_novelty_std")
+# The entries that are only meaningful when the score has a novelty term (novelty_weight != 0).
+NOVELTY_SUMMARY_NAMES = ("chosen_novelty", "candidate_novelty", "candidate_novelty_std")
 
 
 def plan_scores(rewards: torch.Tensor, entropies: torch.Tensor, reward_weight: float = 1.0,
-                entropy_weight: float = 1.0) -> torch.Tensor:
-    """``sum_h (reward_weight * rewards[h] + entropy_weight * entropies[h])``: ``[H, N] -> [N]``."""
-    return (reward_weight * rewards + entropy_weight * entropies).sum(0)
+                entropy_weight: float = 1.0, novelties: torch.Tensor | None = None,
+                novelty_weight: float = 0.0) -> torch.Tensor:
+    """``sum_h (reward_weight * rewards[h] + entropy_weight * entropies[h] + novelty_weight *
+    novelties[h])``: ``[H, N] -> [N]``; without ``novelties`` (or with ``novelty_weight`` 0) the
+    paper's two-term score."""
+    score = reward_weight * rewards + entropy_weight * entropies
+    if novelties is not None and novelty_weight != 0.0:
+        score = score + novelty_weight * novelties
+    return score.sum(0)
 
 
 def select_plan(scores: torch.Tensor) -> torch.Tensor:
@@ -54,18 +68,20 @@ class RolloutResult:
     """Views of the rollout's buffers (valid until the next call).
 
     ``actions [H, N, A]``, ``feats [H, N, F]``, ``rewards [H, N]``, ``entropies [H, N]``,
-    ``scores [N]``, ``best []`` (long), ``plan_actions [H, A]`` and ``final_feat [F]`` of the best
-    candidate, ``summary [11]`` (:data:`SUMMARY_NAMES`: the chosen plan's score, its per-step mean
+    ``novelties [H, N]`` (zeros without a novelty term), ``scores [N]``, ``best []`` (long),
+    ``plan_actions [H, A]`` and ``final_feat [F]`` of the best candidate, ``summary [14]``
+    (:data:`SUMMARY_NAMES`: the chosen plan's score, its per-step mean
     entropy and reward; the same three averaged over all candidates and their std across the N
     candidates (per-candidate means for entropy and reward); the mean L2 distance of the
     candidates' first actions from the actor's mode at the start state; and ``chosen_mode_rank``,
     the fraction of candidates whose first action lies strictly closer to that mode than the
     chosen one's: 0 when the planner picks the actor's own most likely move, about 0.5 when its
-    choice is unrelated to it).
+    choice is unrelated to it); then the chosen plan's per-step mean novelty, the same over all
+    candidates and its std across them (0 without a novelty term)).
     """
 
-    __slots__ = ("actions", "feats", "rewards", "entropies", "scores", "best", "plan_actions", "final_feat",
-                 "summary")
+    __slots__ = ("actions", "feats", "rewards", "entropies", "novelties", "scores", "best", "plan_actions",
+                 "final_feat", "summary")
 
     def __init__(self, **buffers: torch.Tensor):
         for name in self.__slots__:
@@ -79,16 +95,18 @@ class CandidateRollout:
     """Imagine ``num_candidates`` x ``horizon`` from one state and pick the best plan.
 
     ``rollout(rssm, reward_head, actor, start) -> RolloutResult`` with ``start`` a state dict of
-    ``[1, ...]`` tensors (a posterior from ``rssm.obs_step``). ``cuda_graph``: capture on CUDA
-    (True), or always run eagerly (False).
+    ``[1, ...]`` tensors (a posterior from ``rssm.obs_step``). ``novelty_weight``: the weight of a
+    third score term (0: none; then no ``novelty_fn`` is needed or called). ``cuda_graph``: capture
+    on CUDA (True), or always run eagerly (False).
     """
 
     def __init__(self, num_candidates: int, horizon: int, reward_weight: float = 1.0, entropy_weight: float = 1.0,
-                 cuda_graph: bool = True):
+                 novelty_weight: float = 0.0, cuda_graph: bool = True):
         if num_candidates < 1 or horizon < 1:
             raise ValueError(f"plan_choices ({num_candidates}) and plan_max_horizon ({horizon}) must be at least 1")
         self.num_candidates, self.horizon = int(num_candidates), int(horizon)
         self.reward_weight, self.entropy_weight = float(reward_weight), float(entropy_weight)
+        self.novelty_weight = float(novelty_weight)
         self.cuda_graph = cuda_graph
         self._key = None            # what the buffers (and the graph) were built for
         self._buffers: dict[str, torch.Tensor] = {}
@@ -100,9 +118,18 @@ class CandidateRollout:
     # ------------------------------------------------------------------ public
 
     def __call__(self, rssm, reward_head: Callable, actor: Callable, start: State,
-                 entropy_fn: Callable | None = None) -> RolloutResult:
-        """``entropy_fn(prior_state) -> [N]`` scores uncertainty; default H(p(z|h)) of the prior."""
-        self._entropy_fn = entropy_fn or (lambda state: rssm.get_dist(state).entropy())
+                 entropy_fn: Callable | None = None, novelty_fn: Callable | None = None) -> RolloutResult:
+        """Score functions of one imagined step, ``fn(state, action, next_state) -> [N]`` with
+        ``state`` s_h and ``next_state`` s_{h+1} = ``rssm.img_step(s_h, a_h)`` (state dicts ``[N]``)
+        and ``action`` a_h ``[N, A]``: ``entropy_fn`` the uncertainty term (default: the prior
+        entropy H(p(z_{h+1} | h_{h+1})) of ``next_state``), ``novelty_fn`` the novelty term (needed
+        when ``novelty_weight`` is not 0). On CUDA the graph captured on the first call keeps the
+        functions of that call: pass the same ones every time."""
+        if self.novelty_weight != 0.0 and novelty_fn is None:
+            raise ValueError(f"novelty_weight is {self.novelty_weight}: the rollout needs a novelty_fn(state, action, "
+                             f"next_state) -> [N] (plan_novelty_weight needs the agent's disagreement ensemble)")
+        self._entropy_fn = entropy_fn or (lambda state, action, next_state: rssm.get_dist(next_state).entropy())
+        self._novelty_fn = novelty_fn
         with torch.inference_mode():
             key = self._make_key(rssm, reward_head, actor, start)
             if key != self._key:
@@ -150,7 +177,7 @@ class CandidateRollout:
         self._buffers = {
             "actions": empty(H, N, action.shape[-1], dtype=action.dtype),
             "feats": empty(H, N, next_feat.shape[-1], dtype=next_feat.dtype),
-            "rewards": empty(H, N), "entropies": empty(H, N), "scores": empty(N),
+            "rewards": empty(H, N), "entropies": empty(H, N), "novelties": empty(H, N), "scores": empty(N),
             "best": torch.zeros((), device=device, dtype=torch.long),
             "plan_actions": empty(H, action.shape[-1], dtype=action.dtype),
             "final_feat": empty(next_feat.shape[-1], dtype=next_feat.dtype),
@@ -163,22 +190,28 @@ class CandidateRollout:
 
         The prior entropy is taken step by step, while the step's logits are still in cache (on
         CPU that is ~2x cheaper than one pass over all H * N priors at the end); the reward head
-        runs once on all H * N features (one large matmul instead of H small ones).
+        runs once on all H * N features (one large matmul instead of H small ones). The novelty
+        (when on) is taken step by step too: it may need the state an action is taken from.
         """
         b = self._buffers
         H, N = self.horizon, self.num_candidates
         state = {k: v.expand(N, *v.shape[1:]) for k, v in start.items()}
         feat = rssm.get_feat(state)
         start_mode = actor(feat[:1]).mode()        # [1, A]: what the actor alone would do
+        novelty = self.novelty_weight != 0.0
         for h in range(H):
             action = actor(feat).sample()
-            state = rssm.img_step(state, action)
-            feat = rssm.get_feat(state)
+            next_state = rssm.img_step(state, action)
+            feat = rssm.get_feat(next_state)
             b["actions"][h].copy_(action)
             b["feats"][h].copy_(feat)
-            b["entropies"][h].copy_(self._entropy_fn(state).reshape(N))
+            b["entropies"][h].copy_(self._entropy_fn(state, action, next_state).reshape(N))
+            if novelty:
+                b["novelties"][h].copy_(self._novelty_fn(state, action, next_state).reshape(N))
+            state = next_state
         b["rewards"].copy_(reward_head(b["feats"].reshape(H * N, -1)).mode().reshape(H, N))
-        b["scores"].copy_(plan_scores(b["rewards"], b["entropies"], self.reward_weight, self.entropy_weight))
+        b["scores"].copy_(plan_scores(b["rewards"], b["entropies"], self.reward_weight, self.entropy_weight,
+                                      b["novelties"] if novelty else None, self.novelty_weight))
         best = select_plan(b["scores"])
         b["best"].copy_(best)
         pick = best.reshape(1)
@@ -192,7 +225,9 @@ class CandidateRollout:
                                b["rewards"].mean(0).std(correction=0)])
         mode_distance = (b["actions"][0].float() - start_mode.float()).norm(dim=-1)       # [N]
         closer = (mode_distance < mode_distance.index_select(0, pick)).float().mean()
-        b["summary"].copy_(torch.cat([chosen, means, spreads, torch.stack([mode_distance.mean(), closer])]))
+        novelties = torch.stack([b["novelties"].index_select(1, pick).mean(), b["novelties"].mean(),
+                                 b["novelties"].mean(0).std(correction=0)])
+        b["summary"].copy_(torch.cat([chosen, means, spreads, torch.stack([mode_distance.mean(), closer]), novelties]))
 
     def _capture(self, rssm, reward_head: Callable, actor: Callable, start: State) -> None:
         self._static_start = {k: v.clone() for k, v in start.items()}

@@ -218,8 +218,8 @@ def test_ensemble_loss_uses_the_offset_pairs(action_cond):
 
 
 def test_config_errors():
-    with pytest.raises(tools.ConfigError, match="use_plan"):
-        make_agent(p2e_config("--use_plan", "True"))
+    # With the planner on, Plan2Explore's actor proposes the candidates (plan_p2e, tests/test_novelty.py).
+    assert make_agent(p2e_config("--use_plan", "True")).planner is not None
     with pytest.raises(tools.ConfigError, match="disag_models"):
         make_agent(p2e_config("--disag_models", "1"))
     with pytest.raises(tools.ConfigError, match="disag_offset"):

@@ -442,6 +442,8 @@ def test_config_comes_from_configs_yaml_and_is_validated():
         planner.resolve_config(dict(cfg, plan_mpc="yes"))
     with pytest.raises(ValueError, match="buffer_size"):
         planner.resolve_config(dict(cfg, buffer_size=100, buffer_minimum=512))
+    with pytest.raises(ValueError, match="plan_novelty_weight"):
+        planner.resolve_config(dict(cfg, plan_novelty_weight=-0.5))
 
 
 # --------------------------------------------------------------------------- training and state

@@ -38,6 +38,7 @@ def runs(experiment, **kwargs):
     ("ablate_mpc", 2 * 3 * 5), ("ablate_mpc_small", 2 * 3 * 3),
     ("ablate_meta_reward", (4 * 4 + 4) * 5), ("sweep_choices", (4 * 3 + 3) * 5),
     ("sweep_seq_length", (4 * 4 + 5) * 5),
+    ("ablate_score_source", (1 + 4) * 6 * 5), ("ablate_score_source_small", (1 + 4) * 6 * 3),
 ])
 def test_grid_expands_to_the_papers_runs(experiment, count):
     expanded = runs(experiment)
@@ -111,7 +112,8 @@ def _behaviour(config):
 
 
 @pytest.mark.parametrize("experiment", ["ablate_mpc", "ablate_meta_reward", "sweep_choices", "sweep_seq_length",
-                                        "ablate_meta_reward_small"])
+                                        "ablate_meta_reward_small", "ablate_score_source",
+                                        "ablate_score_source_small"])
 def test_no_two_variants_of_an_ablation_train_the_same(experiment, blocks_read_once):
     groups = {}
     for run in runs(experiment, seeds=1):
@@ -125,6 +127,24 @@ def test_meta_reward_variants_are_the_distinct_ones():
     methods = lambda task: {r.method for r in runs("ablate_meta_reward") if r.task == task}
     assert methods("dmc_walker_walk") == {"dreamer", "meta_entropy", "meta_reward", "plan"}
     assert methods("crafter_reward") == {"dreamer", "plan", "meta_reward", "meta_mix"}
+
+
+def test_score_source_ablation_scores_prior_disagreement_and_both_beside_its_references(blocks_read_once):
+    for experiment in ("ablate_score_source", "ablate_score_source_small"):
+        for task in ("maze_p0", "dmc_walker_walk"):
+            expanded = {r.method: r for r in runs(experiment, seeds=1) if r.task == task}
+            assert set(expanded) == {"dreamer", "plan2explore", "plan", "score_disagreement",
+                                     "score_entropy_disagreement", "plan_p2e"}
+            resolved = {m: tools.load_config(r.configs, [*r.overrides, "--seed", "0"]) for m, r in expanded.items()}
+            source = {m: (c.use_plan, c.expl_behavior, c.plan_entropy_source, c.plan_novelty_weight)
+                      for m, c in resolved.items()}
+            assert source == {"dreamer": (False, "greedy", "prior", 0.0),
+                              "plan2explore": (False, "plan2explore", "prior", 0.0),
+                              "plan": (True, "greedy", "prior", 0.0),
+                              "score_disagreement": (True, "greedy", "disagreement", 0.0),
+                              "score_entropy_disagreement": (True, "greedy", "prior", 1.0),
+                              "plan_p2e": (True, "plan2explore", "prior", 1.0)}, (experiment, task)
+    assert runs("ablate_score_source_small", seeds=1)[0].configs[:2] == ("maze", "maze_small")
 
 
 def test_mpc_runs_get_ninety_percent_of_the_steps():
