@@ -126,8 +126,8 @@ def instrumented(clock: SectionClock):
     for optional in ("video", "image"):
         if hasattr(tools.Logger, optional):
             targets.append((tools.Logger, optional, "logging"))
-    if hasattr(dreamer, "log_videos"):
-        targets.append((dreamer, "log_videos", "logging"))
+    if hasattr(dreamer, "visualize"):
+        targets.append((dreamer.visualize, "log_run", "logging"))     # videos and images (video_every)
     saved = [(owner, attribute, getattr(owner, attribute)) for owner, attribute, _ in targets]
     make_env = envs.make_env
     try:
