@@ -275,6 +275,7 @@ maze_small:
   maze: {num_rows: 4, num_cols: 4}
   eval_every: 5e3
   eval_episode_num: 3
+  log_every: 1e3             # 25 points per curve (world model, meta-head, planner), not 2 as at 1e4
   dyn_hidden: 128
   dyn_deter: 128
   dyn_stoch: 16
