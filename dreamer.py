@@ -418,6 +418,38 @@ def load_checkpoint(path: pathlib.Path, agent: Dreamer, counters: dict[str, Any]
     return used
 
 
+def _merge_defaults(base: dict, override: Mapping[str, Any]) -> dict:
+    out = dict(base)
+    for key, value in override.items():
+        nested = isinstance(value, Mapping) and isinstance(out.get(key), dict)
+        out[key] = _merge_defaults(out[key], value) if nested else value
+    return out
+
+
+def load_run(logdir: pathlib.Path, device: str = "cpu"):
+    """A run directory, for analysis -> ``(config, agent with the checkpoint's weights in eval
+    mode, episodes oldest first)``. Keys the run's config.yaml predates take today's defaults;
+    nothing is trained or written."""
+    logdir = pathlib.Path(logdir)
+    for needed in ("config.yaml", CHECKPOINT):
+        if not (logdir / needed).exists():
+            raise tools.ConfigError(f"{logdir} has no {needed}: is it a run directory (runs/.../<seed>)?")
+    import envs   # as train() does: the env modules load on demand
+
+    config = tools.Config(_merge_defaults(tools.load_config([], []).to_dict(), tools.read_blocks(logdir / "config.yaml")))
+    env = envs.make_env(config.task, env_config(config, Schedule.from_config(config)), seed=config.seed)
+    agent = Dreamer(env.observation_space, env.action_space, config, torch.device(device))
+    env.close()
+    _, checkpoint = read_checkpoint(logdir / CHECKPOINT, agent.device)
+    agent.load_state_dict(checkpoint["agent"])
+    agent.load_planner_state(checkpoint.get("planner"))
+    agent.eval()
+    episodes = replay_lib.load_episodes(logdir / "train_eps")
+    if not episodes:
+        raise tools.ConfigError(f"{logdir}/train_eps holds no episodes")
+    return config, agent, episodes
+
+
 def trim_metrics(path: pathlib.Path, last_step: int) -> None:
     """After a crash, drop metric lines logged past the checkpoint the run resumes from."""
     if not path.exists():

@@ -120,3 +120,19 @@ def load_episodes(directory: pathlib.Path, max_steps: int | None = None) -> list
             break
         episodes.append(episode)
     return episodes[::-1]
+
+
+def sample_windows(episodes: list[Mapping[str, np.ndarray]], count: int, length: int,
+                   rng: np.random.Generator) -> dict[str, np.ndarray] | None:
+    """``count`` windows of ``length`` steps, each from a random episode long enough and a random
+    start -> ``{key: [count, length, ...]}`` (episode-only keys left out), or None when no episode
+    is that long. For analysis and videos; training samples from :class:`Replay`."""
+    long_enough = [e for e in episodes if len(e["reward"]) >= length]
+    if not long_enough:
+        return None
+    picks = []
+    for _ in range(count):
+        episode = long_enough[rng.integers(len(long_enough))]
+        start = rng.integers(0, len(episode["reward"]) - length + 1)
+        picks.append({k: v[start:start + length] for k, v in episode.items() if k not in EPISODE_ONLY_KEYS})
+    return {k: np.stack([p[k] for p in picks]) for k in picks[0]}

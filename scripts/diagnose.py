@@ -45,7 +45,6 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 import dreamer  # noqa: E402
-import envs  # noqa: E402
 import replay as replay_lib  # noqa: E402
 import tools  # noqa: E402
 from planner import candidates  # noqa: E402
@@ -57,26 +56,6 @@ CURVE_KEYS = ("kl", "prior_entropy", "posterior_entropy", "image_loss", "map_los
               "plan_chosen_mode_rank", "plan_candidate_mode_distance", "plan_latency_median")
 
 
-def load_run(logdir: pathlib.Path, device: str = "cpu"):
-    """A finished (or checkpointed) run -> ``(config, agent with its final weights, episodes)``."""
-    logdir = pathlib.Path(logdir)
-    for needed in ("config.yaml", dreamer.CHECKPOINT):
-        if not (logdir / needed).exists():
-            raise tools.ConfigError(f"{logdir} has no {needed}: is it a run directory (runs/.../<seed>)?")
-    config = tools.Config(tools.read_blocks(logdir / "config.yaml"))
-    schedule = dreamer.Schedule.from_config(config)
-    env = envs.make_env(config.task, dreamer.env_config(config, schedule), seed=config.seed)
-    agent = dreamer.Dreamer(env.observation_space, env.action_space, config, torch.device(device))
-    env.close()
-    _, checkpoint = dreamer.read_checkpoint(logdir / dreamer.CHECKPOINT, agent.device)
-    agent.load_state_dict(checkpoint["agent"])
-    agent.eval()
-    episodes = replay_lib.load_episodes(logdir / "train_eps")
-    if not episodes:
-        raise tools.ConfigError(f"{logdir}/train_eps holds no episodes")
-    return config, agent, episodes
-
-
 def new_ground(map_frames: np.ndarray) -> np.ndarray:
     """``map [T, H, W, 3] uint8`` -> ``bool [T]``: the step's white (visited) count exceeds every
     earlier step's (step 0 is not new: it is where the episode starts)."""
@@ -85,19 +64,6 @@ def new_ground(map_frames: np.ndarray) -> np.ndarray:
     new = white > best_before
     new[0] = False
     return new
-
-
-def windows(episodes, count: int, length: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
-    """``count`` windows of ``length`` steps from the given episodes -> ``{key: [count, length, ...]}``."""
-    long_enough = [e for e in episodes if len(e["reward"]) >= length]
-    if not long_enough:
-        raise ValueError(f"no episode holds {length} steps; use a smaller --length")
-    picks = []
-    for _ in range(count):
-        episode = long_enough[rng.integers(len(long_enough))]
-        start = rng.integers(0, len(episode["reward"]) - length + 1)
-        picks.append({k: v[start:start + length] for k, v in episode.items()})
-    return {k: np.stack([p[k] for p in picks]) for k in picks[0]}
 
 
 @torch.no_grad()
@@ -129,7 +95,8 @@ def entropy_signal(agent, episodes) -> dict[str, float] | None:
     wm = agent.world_model
     ent_new, ent_seen, kl_new, kl_seen = [], [], [], []
     for episode in episodes:
-        data = wm.preprocess(agent.to_tensors({k: v[None] for k, v in episode.items()}))
+        data = wm.preprocess(agent.to_tensors({k: v[None] for k, v in episode.items()
+                                               if k not in replay_lib.EPISODE_ONLY_KEYS}))
         post, prior = wm.rssm.observe(wm.encoder(data), data["action"], data["is_first"])
         entropy = wm.rssm.get_dist(prior).entropy()[0].numpy()
         kl = wm.rssm.kl_terms(post, prior)[0][0].numpy()
@@ -158,7 +125,8 @@ def candidate_spread(agent, config, episodes, states: int, rng: np.random.Genera
                                           config.plan_entropy_weight, cuda_graph=False)
     posts = []
     for episode in episodes:
-        data = wm.preprocess(agent.to_tensors({k: v[None] for k, v in episode.items()}))
+        data = wm.preprocess(agent.to_tensors({k: v[None] for k, v in episode.items()
+                                               if k not in replay_lib.EPISODE_ONLY_KEYS}))
         post, _ = wm.rssm.observe(wm.encoder(data), data["action"], data["is_first"])
         posts.append(post)
     summaries, margins = [], []
@@ -191,13 +159,16 @@ def curve_ends(metrics_path: pathlib.Path, points: int) -> dict[str, dict[str, f
 
 
 def diagnose(logdir: pathlib.Path, args) -> dict:
-    config, agent, episodes = load_run(logdir)
+    config, agent, episodes = dreamer.load_run(logdir)
     rng = np.random.default_rng(args.seed)
     torch.manual_seed(args.seed)
     newest = episodes[-args.episodes:]
     result = {"logdir": str(logdir), "use_plan": bool(config.use_plan), "task": config.task, "seed": config.seed,
               "episodes_on_disk": len(episodes)}
-    result["open_loop"] = open_loop_error(agent, windows(newest, args.sequences, args.length, rng), args.context)
+    batch = replay_lib.sample_windows(newest, args.sequences, args.length, rng)
+    if batch is None:
+        raise tools.ConfigError(f"no episode of {logdir} holds {args.length} steps; use a smaller --length")
+    result["open_loop"] = open_loop_error(agent, batch, args.context)
     result["entropy_signal"] = entropy_signal(agent, newest)
     result["candidates"] = candidate_spread(agent, config, newest, args.states, rng)
     result["curves"] = curve_ends(logdir / "metrics.jsonl", args.curve_points)
