@@ -15,15 +15,10 @@ import tools
 from planner import candidates
 from tests import synthetic  # noqa: F401  (registers PushRight-v0)
 from tests.test_plan2explore import make_agent, member_forward, push_right_batch
+from tests.test_planner import one_thread  # noqa: F401  (autouse: one thread for tiny tensors)
 from tests.test_training import PUSH_RIGHT, read_metrics
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def config(*extra, blocks=("tiny",)):
