@@ -8,8 +8,9 @@ For each run directory (config.yaml, checkpoint.pt, train_eps/), with the final 
   the newest episodes; ``--context`` steps observed, the rest imagined from the recorded actions
   (:meth:`models.WorldModel.open_loop`). Per image key, the mean squared error per pixel (images
   in [0, 1]) at each imagined step, beside the error of repeating the last observed frame (a model
-  that learned nothing about motion scores about that). Also the posterior-prior KL on the same
-  windows.
+  that learned nothing about motion scores about that), and the reconstruction error of the
+  observed steps (can the model represent the frame at all?). Also the posterior-prior KL on the
+  same windows.
 * **Entropy signal**: the newest ``--episodes`` episodes filtered step by step; the prior entropy
   H(p(z_t | h_t)) (what the planner scores) and the KL at steps that enter new ground versus steps
   on ground the episode has already covered. New ground is read from the maze's ``map``
@@ -79,7 +80,8 @@ def open_loop_error(agent, batch: dict[str, np.ndarray], context: int) -> dict[s
         truth = data[key]
         model = ((pred[:, context:] - truth[:, context:]) ** 2).mean((0, 2, 3, 4))
         repeat = ((truth[:, context - 1:context] - truth[:, context:]) ** 2).mean((0, 2, 3, 4))
-        out[key] = {"model": model.tolist(), "repeat_last": repeat.tolist()}
+        reconstruction = ((pred[:, :context] - truth[:, :context]) ** 2).mean()     # observed steps
+        out[key] = {"model": model.tolist(), "repeat_last": repeat.tolist(), "reconstruction": float(reconstruction)}
     embed = wm.encoder(data)
     post, prior = wm.rssm.observe(embed, data["action"], data["is_first"])
     kl, _ = wm.rssm.kl_terms(post, prior)
@@ -186,6 +188,7 @@ def flat_row(name: str, result: dict) -> dict[str, object]:
         if isinstance(errors, dict):
             row[f"open_loop_mse_{key}"] = float(np.mean(errors["model"]))
             row[f"repeat_last_mse_{key}"] = float(np.mean(errors["repeat_last"]))
+            row[f"reconstruction_mse_{key}"] = errors["reconstruction"]
         else:
             row[f"open_loop_{key}"] = errors
     for key, value in (result["entropy_signal"] or {}).items():

@@ -39,6 +39,7 @@ def test_diagnosis_of_a_tiny_maze_run(tmp_path):
     row = rows[0]
     for key in ("image", "map"):
         assert 0.0 <= float(row[f"open_loop_mse_{key}"]) < 1.0 and float(row[f"repeat_last_mse_{key}"]) >= 0.0
+        assert 0.0 <= float(row[f"reconstruction_mse_{key}"]) < 1.0
     assert int(row["signal_steps_new"]) > 0 and int(row["signal_steps_new"]) + int(row["signal_steps_seen"]) == 2 * 60   # 61 entries an episode, step 0 neither
     assert math.isfinite(float(row["signal_prior_entropy_new"]))
     assert float(row["cand_chosen_score"]) >= float(row["cand_candidate_score"]) - 1e-5
