@@ -126,6 +126,11 @@ def test_twenty_sigkills_lose_no_episode_never_rewind_the_checkpoint_and_the_run
         log = tmp_path / f"attempt{attempt:02d}.log"
         with open(log, "w") as out:
             proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=out, stderr=subprocess.STDOUT)
+        # The kill's delay counts from the run's first output (its imports are done): on a loaded
+        # machine importing torch alone can outlast every delay, and a kill there tests nothing.
+        waited = time.monotonic()
+        while proc.poll() is None and not log.stat().st_size and time.monotonic() - waited < 120:
+            time.sleep(0.02)
         started = time.monotonic()
         version = file_version(checkpoint_path)
 
