@@ -4,7 +4,8 @@
 # 1. copies each run's metrics.jsonl, config.yaml and done.json to runs/<experiment>/<task>/<method>/<seed>/
 #    (small; logdirs, checkpoints and replay stay out of git) and writes run_times.csv from done.json;
 # 2. draws the figures and CSVs from the copies (figures/), so that anyone can redraw them;
-# 3. diagnoses the porosity-0.4 runs from their checkpoints and replay (diagnosis/; needs the logdirs).
+# 3. diagnoses the porosity-0.4 runs from their checkpoints and replay (diagnosis/; needs the logdirs),
+#    renders plan/0's videos and frames (videos/) and writes the headline table (headline.md).
 set -euo pipefail
 ROOT=${1:-/work/runs}
 HERE=$(cd "$(dirname "$0")" && pwd)
@@ -40,3 +41,6 @@ for m in $METRICS; do FLAGS+=(--metric "$m"); done
 "$PY" "$REPO/scripts/plot.py" "$HERE/runs" --out "$HERE/figures" "${FLAGS[@]}"
 
 "$PY" "$REPO/scripts/diagnose.py" "$ROOT"/maze_porosity_small/maze_p0.4/{dreamer,plan}/* --out "$HERE/diagnosis"
+
+"$PY" "$REPO/scripts/render_videos.py" "$ROOT"/maze_porosity_small/maze_p0.4/plan/0 --out "$HERE/videos"
+"$PY" "$HERE/headline.py" "$HERE/runs" > "$HERE/headline.md"
