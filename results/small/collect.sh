@@ -44,3 +44,12 @@ for m in $METRICS; do FLAGS+=(--metric "$m"); done
 
 "$PY" "$REPO/scripts/render_videos.py" "$ROOT"/maze_porosity_small/maze_p0.4/plan/0 --out "$HERE/videos"
 "$PY" "$HERE/headline.py" "$HERE/runs" > "$HERE/headline.md"
+"$PY" - "$HERE/videos" <<'PYEOF'
+import pathlib, sys
+from PIL import Image
+for gif in sorted(pathlib.Path(sys.argv[1]).glob("*.gif")):   # one still per GIF, 3x, for a report
+    image = Image.open(gif)
+    image.seek(min(image.n_frames - 1, 20))
+    still = image.convert("RGB")
+    still.resize((still.width * 3, still.height * 3), Image.NEAREST).save(gif.with_name(gif.stem + "_frame.png"))
+PYEOF
