@@ -102,8 +102,7 @@ def entropy_signal(agent, episodes) -> dict[str, float] | None:
         post, prior = wm.rssm.observe(wm.encoder(data), data["action"], data["is_first"])
         entropy = wm.rssm.get_dist(prior).entropy()[0].numpy()
         kl = wm.rssm.kl_terms(post, prior)[0][0].numpy()
-        new = new_ground(episode["map"])
-        new[0] = False
+        new = new_ground(episode["map"])                  # step 0 is never new
         seen = ~new
         seen[0] = False                                   # the initial state is neither
         ent_new.append(entropy[new]), ent_seen.append(entropy[seen])
