@@ -153,6 +153,11 @@ defaults:
                              # plan_entropy_source disagreement (it would count the disagreement twice)
   plan_mpc: False            # replan at every step (MPC style): no meta-head, no PPO
   plan_cuda_graph: True      # on CUDA, capture the planning call as a CUDA graph (falls back to eager)
+  plan_precision: 32         # 32 = fp32 planning call; 16 = bfloat16 autocast (matmuls in bf16, scores fp32).
+                             # 16 trades a score error of <= 7% of the candidates' score std (the chosen plan was
+                             # fp32's in every one of 20 calls, trained maze_small and random dmc_vision weights)
+                             # for ~2x speed where matmuls dominate (dmc_vision sizes on an AMX CPU); at maze_small
+                             # sizes it gains nothing. bench_planner.py measures both (README "Benchmarks")
   meta_action_quant: 5       # meta-head categorical over p in linspace(0, 1, 5); replan iff u < p^2
   seq_length: 8              # L: meta reward = L/2 * sum_{t..t+L} (rew_multiplier * r + ent_multiplier * H)
   rew_multiplier: 1.0        # weight of the env reward in the meta reward

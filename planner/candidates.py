@@ -19,11 +19,14 @@ term, the current real state; it is the same for every candidate and cannot chan
 it is left out. The entropies (and novelties) are taken step by step; the reward head runs once on
 all H * N states after the loop.
 
-Engineering: everything runs under ``torch.inference_mode()``; outputs go into buffers
+Engineering: everything runs under ``torch.inference_mode()`` (``no_grad`` at precision 16); outputs go into buffers
 preallocated on the first call and reused by every later call (a result's tensors are views
 valid until the next call: copy what you keep). On CUDA the whole call (rollout, scores,
 argmax, plan extraction, summary) is captured once as a CUDA graph and replayed; if capture
 fails, a warning is issued and the call runs eagerly from then on. On CPU it runs eagerly.
+``precision=16`` runs the call under bfloat16 autocast (the matmuls in bf16; the distributions,
+scores and buffers stay fp32): about 2x faster on a CPU with AMX, at a small score error that can
+flip the argmax between near-tied candidates (:func:`rescore_fp32` measures it).
 
 Ground floor: imports torch only; the RSSM, the reward head, the actor and the step scorers
 (``entropy_fn``, ``novelty_fn``: ``(state, action, next_state) -> [N]``) are arguments.
@@ -31,6 +34,7 @@ Ground floor: imports torch only; the RSSM, the reward head, the actor and the s
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 from typing import Callable, Mapping
 
@@ -97,13 +101,16 @@ class CandidateRollout:
     ``rollout(rssm, reward_head, actor, start) -> RolloutResult`` with ``start`` a state dict of
     ``[1, ...]`` tensors (a posterior from ``rssm.obs_step``). ``novelty_weight``: the weight of a
     third score term (0: none; then no ``novelty_fn`` is needed or called). ``cuda_graph``: capture
-    on CUDA (True), or always run eagerly (False).
+    on CUDA (True), or always run eagerly (False). ``precision``: 32, or 16 for bfloat16 autocast.
     """
 
     def __init__(self, num_candidates: int, horizon: int, reward_weight: float = 1.0, entropy_weight: float = 1.0,
-                 novelty_weight: float = 0.0, cuda_graph: bool = True):
+                 novelty_weight: float = 0.0, cuda_graph: bool = True, precision: int = 32):
         if num_candidates < 1 or horizon < 1:
             raise ValueError(f"plan_choices ({num_candidates}) and plan_max_horizon ({horizon}) must be at least 1")
+        if precision not in (16, 32):
+            raise ValueError(f"plan_precision must be 32 (fp32) or 16 (bfloat16 autocast), got {precision!r}")
+        self.precision = int(precision)
         self.num_candidates, self.horizon = int(num_candidates), int(horizon)
         self.reward_weight, self.entropy_weight = float(reward_weight), float(entropy_weight)
         self.novelty_weight = float(novelty_weight)
@@ -130,25 +137,42 @@ class CandidateRollout:
                              f"next_state) -> [N] (plan_novelty_weight needs the agent's disagreement ensemble)")
         self._entropy_fn = entropy_fn or (lambda state, action, next_state: rssm.get_dist(next_state).entropy())
         self._novelty_fn = novelty_fn
-        with torch.inference_mode():
+        with self._no_grad():
             key = self._make_key(rssm, reward_head, actor, start)
             if key != self._key:
                 self._allocate(rssm, actor, start)
                 self._graph, self._key = None, key
                 device = next(iter(start.values())).device
                 if device.type == "cuda" and self.cuda_graph and not self.graph_failed:
-                    self._capture(rssm, reward_head, actor, start)
+                    with self._autocast(device):
+                        self._capture(rssm, reward_head, actor, start)
             if self._graph is not None:
                 for name, value in start.items():
                     self._static_start[name].copy_(value)
                 self._graph.replay()
                 self.graphed = True
             else:
-                self._run(rssm, reward_head, actor, start)
+                with self._autocast(next(iter(start.values())).device):
+                    self._run(rssm, reward_head, actor, start)
                 self.graphed = False
         return self._result()
 
     # ------------------------------------------------------------------ internals
+
+    def _no_grad(self):
+        """``inference_mode`` at fp32; ``no_grad`` at precision 16, because autocast caches its
+        casts of the weights (once per call instead of once per step: 16x fewer copies of every
+        weight matrix) only outside inference mode."""
+        return torch.no_grad() if self.precision == 16 else torch.inference_mode()
+
+    def _autocast(self, device: torch.device):
+        """bfloat16 autocast at precision 16 (each weight is cast once per call: autocast caches
+        the casts of leaf parameters until the outermost autocast exits); otherwise nothing."""
+        if self.precision == 16:
+            # No cache on CUDA: casts cached across a graph capture would outlive it (PyTorch's
+            # CUDA-graph notes ask for cache_enabled=False); there the casts are cheap anyway.
+            return torch.autocast(device.type, dtype=torch.bfloat16, cache_enabled=device.type != "cuda")
+        return contextlib.nullcontext()
 
     @staticmethod
     def _make_key(rssm, reward_head, actor, start: State):
@@ -256,3 +280,38 @@ class CandidateRollout:
     @property
     def allocated(self) -> bool:
         return bool(self._buffers)
+
+
+def rescore_fp32(rssm, reward_head: Callable, start: State, result: RolloutResult, reward_weight: float = 1.0,
+                 entropy_weight: float = 1.0) -> dict[str, torch.Tensor]:
+    """Score a finished rollout's candidates again in fp32, along the same trajectories.
+
+    The rollout's sampled actions ``result.actions`` and latents (the ``stoch`` part of
+    ``result.feats``) are replayed through the fp32 recurrence: ``h_{h+1} = f(h_h, z_h, a_h)``,
+    the prior entropy of ``h_{h+1}`` and the reward at ``(z_{h+1}, h_{h+1})``. The difference from
+    the rollout's own scores is therefore the precision's error only, not the sampling's. For the
+    default entropy term (the prior's), without a novelty term.
+
+    -> ``scores [N]`` (fp32), ``score_error [N]`` (rollout minus fp32), ``agree []`` (1. when both
+    pick the same candidate), ``regret []`` (fp32 score of the best candidate minus that of the
+    rollout's choice, >= 0).
+    """
+    with torch.inference_mode():
+        H, N = result.actions.shape[:2]
+        state = {k: v.expand(N, *v.shape[1:]).float() for k, v in start.items()}
+        feats = result.feats.float()
+        entropies = torch.empty(H, N, device=feats.device)
+        for h in range(H):
+            deter = rssm._recurrent(state, result.actions[h].float())
+            state = rssm.prior_stats(deter)
+            entropies[h] = rssm.get_dist(state).entropy().reshape(N)
+            stoch = feats[h, :, :rssm.stoch_flat]
+            state["stoch"] = stoch.reshape(N, rssm.stoch, rssm.discrete) if rssm.discrete else stoch
+            state["deter"] = deter
+            feats[h] = rssm.get_feat(state)
+        rewards = reward_head(feats.reshape(H * N, -1)).mode().reshape(H, N)
+        scores = plan_scores(rewards, entropies, reward_weight, entropy_weight)
+        best = select_plan(scores)
+        chosen = result.best
+        return {"scores": scores, "score_error": result.scores - scores, "agree": (best == chosen).float(),
+                "regret": scores[best] - scores[chosen]}

@@ -39,6 +39,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
 import models  # noqa: E402
 import planner  # noqa: E402
+import replay as replay_lib  # noqa: E402
 import tools  # noqa: E402
 from planner.candidates import CandidateRollout  # noqa: E402
 
@@ -120,11 +121,12 @@ def time_call(rollout: CandidateRollout, world_model, behavior, post, device, re
     return seconds
 
 
-def latency_matrix(world_model, behavior, post, device, horizons, choices, repeats, warmup):
+def latency_matrix(world_model, behavior, post, device, horizons, choices, repeats, warmup, precision=32,
+                   cuda_graph=True):
     cells = {}
     for H in horizons:
         for N in choices:
-            rollout = CandidateRollout(N, H)
+            rollout = CandidateRollout(N, H, precision=precision, cuda_graph=cuda_graph)
             seconds = time_call(rollout, world_model, behavior, post, device, repeats, warmup)
             cells[(H, N)] = {"median_s": statistics.median(seconds), "mean_s": statistics.fmean(seconds),
                              "min_s": min(seconds),
@@ -156,6 +158,58 @@ def ppo_update_times(config, world_model, device, seq_lengths, repeats):
                   "batch_size": metrics["meta_batch_size"]}
         print(f"  L={L:2d}: {out[L]['median_s']:.3f} s per update", file=sys.stderr)
     return out
+
+
+def precision_check(world_model, behavior, starts: list, device, repeats: int, horizon=16, choices=256) -> dict:
+    """bfloat16 (plan_precision 16) against fp32 at one H x N: both calls' median latency
+    (interleaved, ``repeats`` each) and, over one bf16 call from each start state, how its
+    scores and choice compare with fp32 scores of the same trajectories
+    (:func:`planner.candidates.rescore_fp32`): the fraction of calls that pick the fp32 best,
+    the regret and the largest score error, both in units of the call's candidate-score std."""
+    from planner.candidates import rescore_fp32
+
+    rssm, reward_head, actor = world_model.rssm, world_model.heads["reward"], behavior.actor
+    rollouts = {p: CandidateRollout(choices, horizon, precision=p) for p in (32, 16)}
+    seconds = {32: [], 16: []}
+    for p, rollout in rollouts.items():
+        for _ in range(2):
+            rollout(rssm, reward_head, actor, starts[0])
+    for i in range(repeats):
+        for p, rollout in rollouts.items():
+            sync(device)
+            begin = time.perf_counter()
+            rollout(rssm, reward_head, actor, starts[i % len(starts)])
+            sync(device)
+            seconds[p].append(time.perf_counter() - begin)
+    agree, regret, error = [], [], []
+    for start in starts:
+        check = rescore_fp32(rssm, reward_head, start, rollouts[16](rssm, reward_head, actor, start))
+        spread = float(check["scores"].std(correction=0)) or 1.0
+        agree.append(float(check["agree"]))
+        regret.append(float(check["regret"]) / spread)
+        error.append(float(check["score_error"].abs().max()) / spread)
+    return {"H": horizon, "N": choices, "fp32_median_s": statistics.median(seconds[32]),
+            "bf16_median_s": statistics.median(seconds[16]), "calls": len(starts),
+            "agreement": statistics.fmean(agree), "regret_over_std_mean": statistics.fmean(regret),
+            "regret_over_std_max": max(regret), "score_error_over_std_max": max(error)}
+
+
+def trained_starts(logdir: str, count: int, device):
+    """A finished run's world model and actor, and ``count`` posteriors [1] filtered along its
+    newest training episode at evenly spaced steps (real states instead of random ones)."""
+    import dreamer
+
+    config, agent, episodes = dreamer.load_run(pathlib.Path(logdir), str(device))
+    wm = agent.world_model
+    episode = episodes[-1]
+    with torch.no_grad():
+        data = wm.preprocess(agent.to_tensors({k: v[None] for k, v in episode.items() if k not in
+                                                replay_lib.EPISODE_ONLY_KEYS}))
+        post, _ = wm.rssm.observe(wm.encoder(data), data["action"], data["is_first"])
+    length = post["deter"].shape[1]
+    steps = np.linspace(0, length - 1, count).round().astype(int)
+    starts = [{k: v[:, t].contiguous() for k, v in post.items()} for t in steps]
+    return config, wm, agent.behavior, starts, agent.action_dim
 
 
 def markdown_matrix(cells, horizons, choices, key="median_s", scale=1e3, fmt="{:.2f}") -> str:
@@ -190,6 +244,11 @@ def main(argv=None) -> None:
     parser.add_argument("--no-ppo", action="store_true", help="skip the PPO update timing")
     parser.add_argument("--profile", action="store_true", help="print the top operators of one H=16, N=256 call")
     parser.add_argument("--action-dim", type=int, default=0, help="action dimensions (default: 3 maze, else 6)")
+    parser.add_argument("--precision-calls", type=int, default=20,
+                        help="calls (start states) of the bf16-against-fp32 check; 0 skips it")
+    parser.add_argument("--logdir", default="",
+                        help="a finished run: time and check its trained world model and actor, from posteriors "
+                             "along its newest episode, instead of random weights (its config replaces --configs)")
     parser.add_argument("--out", default="bench_planner.json")
     args, overrides = parser.parse_known_args(argv)   # the rest: --key value config overrides
     global OBS_SHAPES, ACTION_DIM
@@ -208,7 +267,15 @@ def main(argv=None) -> None:
         horizons, choices, seq_lengths = (16, 4), (256, 32, 2), (8,)
     repeats = args.repeats or (3 if args.quick else 7)
 
-    world_model, behavior, post, embed = build(config, device)
+    if args.logdir:
+        config, world_model, behavior, starts, ACTION_DIM = trained_starts(args.logdir, max(1, args.precision_calls),
+                                                                           device)
+        OBS_SHAPES = {k: tuple(v) for k, v in world_model.encoder.cnn_shapes.items()}
+        post = starts[0]
+    else:
+        world_model, behavior, post, embed = build(config, device)
+        starts = [post]
+
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else f"cpu ({torch.get_num_threads()} threads)"
     print(f"# Planner benchmark: {' '.join(args.configs + overrides)} on {name}, torch {torch.__version__}")
     print(f"feat {world_model.rssm.feat_dim}, embed {world_model.encoder.out_dim}, action {ACTION_DIM}, "
@@ -216,7 +283,8 @@ def main(argv=None) -> None:
 
     rates = matmul_rate(device, repeats)
     print("computing the latency matrix ...", file=sys.stderr)
-    cells = latency_matrix(world_model, behavior, post, device, horizons, choices, repeats, warmup=2)
+    cells = latency_matrix(world_model, behavior, post, device, horizons, choices, repeats, warmup=2,
+                           precision=int(config.plan_precision), cuda_graph=bool(config.plan_cuda_graph))
     for cell in cells.values():
         cell["floor_s"] = cell["flops"] / rates["peak"]
         cell["ratio"] = cell["median_s"] / cell["floor_s"]
@@ -230,6 +298,23 @@ def main(argv=None) -> None:
           f"peak matmul {rates['peak'] / 1e9:.1f} GFLOP/s (GRU-shape GEMM {rates['gru_256x1024x1536'] / 1e9:.1f}) "
           f"-> floor {top['floor_s'] * 1e3:.1f} ms; measured/floor {top['ratio']:.2f}"
           f"{'; CUDA graph' if top['graphed'] else ''}", flush=True)
+
+    precision = {}
+    if args.precision_calls:
+        print("comparing bfloat16 with fp32 ...", file=sys.stderr)
+        if len(starts) < args.precision_calls:    # random weights: one start state, fresh samples per call
+            starts = starts * args.precision_calls
+        precision = precision_check(world_model, behavior, starts, device, max(repeats, 5))
+        p = precision
+        print(f"\n## plan_precision 16 (bfloat16 autocast) against 32 at H={p['H']}, N={p['N']}"
+              f"{' (trained: ' + args.logdir + ')' if args.logdir else ' (random weights)'}\n")
+        print("| fp32 ms | bf16 ms | speed-up | same choice as fp32 | regret / score std (mean, max) | "
+              "max score error / score std |")
+        print("|---|---|---|---|---|---|")
+        print(f"| {p['fp32_median_s'] * 1e3:.1f} | {p['bf16_median_s'] * 1e3:.1f} | "
+              f"{p['fp32_median_s'] / p['bf16_median_s']:.2f}x | {p['agreement']:.2f} of {p['calls']} calls | "
+              f"{p['regret_over_std_mean']:.3f}, {p['regret_over_std_max']:.3f} | {p['score_error_over_std_max']:.3f} |",
+              flush=True)
 
     ppo_times = {}
     if not args.no_ppo:
@@ -248,7 +333,9 @@ def main(argv=None) -> None:
 
     result = {"device": name, "configs": args.configs, "overrides": overrides, "torch": torch.__version__, "repeats": repeats,
               "matmul_rate_flops": rates,
+              "plan_precision": int(config.plan_precision), "logdir": args.logdir or None,
               "latency": [{"H": H, "N": N, **cell} for (H, N), cell in cells.items()],
+              "precision_check": precision,
               "ppo_update": [{"L": L, **v} for L, v in ppo_times.items()]}
     pathlib.Path(args.out).write_text(json.dumps(result, indent=1))
     print(f"\nwrote {args.out}")

@@ -216,6 +216,44 @@ def test_candidate_entropies_equal_the_prior_entropy_recomputed_independently(di
                      "stoch": stoch.reshape(N, rssm.stoch, discrete) if discrete else stoch}
 
 
+def test_fp32_rescoring_reproduces_an_fp32_rollout_exactly():
+    """rescore_fp32 replays a rollout's own actions and latents: on an fp32 rollout it must find
+    the same scores, so any difference it reports for bf16 is the precision's."""
+    rssm, reward, actor = tiny_model()
+    with torch.no_grad():
+        start = rssm.initial(1)
+    result = candidates.CandidateRollout(32, 5, reward_weight=0.7, entropy_weight=1.3)(rssm, reward, actor, start)
+    check = candidates.rescore_fp32(rssm, reward, start, result, reward_weight=0.7, entropy_weight=1.3)
+    assert torch.allclose(check["scores"], result.scores, atol=1e-5)
+    assert float(check["agree"]) == 1.0 and float(check["regret"]) == 0.0
+
+
+def test_bfloat16_rollout_agrees_with_fp32_on_the_same_trajectories():
+    """plan_precision 16: the bf16 call's scores differ from fp32 ones (it really ran in bf16) by
+    a small fraction of the spread between candidates, and it picks the fp32 best in nearly every
+    call. Tolerances: score error <= 10% of the candidates' score std, agreement >= 18 of 20."""
+    torch.manual_seed(3)
+    rssm = networks.RSSM(stoch=8, deter=64, hidden=64, discrete=8, action_dim=A, embed_dim=E, rec_depth=1)
+    reward = networks.TwoHotHead(rssm.feat_dim, 2, 64, "SiLU", True, 1.0)
+    actor = networks.ActorHead(rssm.feat_dim, A, 2, 64, "SiLU", True, "normal", 0.1, 1.0, 0.01, 1.0)
+    rollout = candidates.CandidateRollout(64, 8, precision=16)
+    agree, errors = [], []
+    for seed in range(20):
+        with torch.no_grad():
+            start, _ = rssm.obs_step(rssm.initial(1), torch.zeros(1, A), torch.randn(1, E), torch.ones(1))
+        result = rollout(rssm, reward, actor, start)
+        assert result.scores.dtype == torch.float32 and result.feats.dtype == torch.float32
+        check = candidates.rescore_fp32(rssm, reward, start, result)
+        spread = float(check["scores"].std())
+        errors.append(float(check["score_error"].abs().max()) / spread)
+        agree.append(float(check["agree"]))
+    assert max(errors) > 0.0          # not fp32 in disguise
+    assert max(errors) <= 0.10, errors
+    assert sum(agree) >= 18, agree
+    with pytest.raises(ValueError, match="plan_precision"):
+        candidates.CandidateRollout(8, 4, precision=8)
+
+
 def test_rollout_reuses_its_buffers_and_draws_nothing_to_allocate():
     rssm, reward, actor = tiny_model()
     with torch.no_grad():
@@ -444,6 +482,9 @@ def test_config_comes_from_configs_yaml_and_is_validated():
         planner.resolve_config(dict(cfg, buffer_size=100, buffer_minimum=512))
     with pytest.raises(ValueError, match="plan_novelty_weight"):
         planner.resolve_config(dict(cfg, plan_novelty_weight=-0.5))
+    with pytest.raises(ValueError, match="plan_precision.*32"):
+        planner.resolve_config(dict(cfg, plan_precision=8))
+    assert planner.Planner(dict(cfg, plan_precision=16), 10, 5, A).rollout.precision == 16
 
 
 # --------------------------------------------------------------------------- training and state
@@ -520,6 +561,8 @@ def test_bench_script_runs_on_a_tiny_model(tmp_path, capsys):
     assert {(c["H"], c["N"]) for c in result["latency"]} == {(16, 256), (16, 32), (16, 2), (4, 256), (4, 32), (4, 2)}
     assert all(c["flops"] > 0 and c["ratio"] > 0 for c in result["latency"])
     assert result["ppo_update"][0]["L"] == 8
+    check = result["precision_check"]           # bf16 against fp32 on the same trajectories
+    assert check["calls"] == 20 and 0.0 <= check["agreement"] <= 1.0 and check["bf16_median_s"] > 0
     assert "| H \\ N |" in capsys.readouterr().out
     # --key value overrides after the blocks, and the maze's two image keys at its size.
     bench.main(["--configs", "maze", "tiny", "--quick", "--no-ppo", "--device", "cpu", "--repeats", "1",
