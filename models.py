@@ -85,10 +85,14 @@ def clip_and_step(optimizer: torch.optim.Optimizer, params: Iterable[torch.Tenso
     return norm
 
 
-def autocast(device: torch.device, precision: int):
-    """bfloat16 autocast on CUDA when ``precision`` is 16; a no-op elsewhere (CPU stays fp32)."""
-    if device.type == "cuda" and precision == 16:
-        return torch.autocast("cuda", dtype=torch.bfloat16)
+def autocast(device: torch.device, precision: int, cpu_precision: int = 32):
+    """bfloat16 autocast on CUDA when ``precision`` is 16, on the CPU when ``cpu_precision`` is
+    16; otherwise a no-op (fp32). Distributions and losses cast their inputs to fp32 themselves."""
+    for name, value in (("precision", precision), ("cpu_precision", cpu_precision)):
+        if value not in (16, 32):
+            raise ValueError(f"{name} must be 16 (bfloat16 autocast) or 32 (fp32), got {value!r}")
+    if (device.type == "cuda" and precision == 16) or (device.type == "cpu" and cpu_precision == 16):
+        return torch.autocast(device.type, dtype=torch.bfloat16)
     return contextlib.nullcontext()
 
 
@@ -131,10 +135,20 @@ class WorldModel(nn.Module):
         self._grad_clip = config.grad_clip
 
     def preprocess(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """uint8 images -> floats in [0, 1]; ``cont = 1 - is_terminal`` when the batch has it."""
+        """uint8 images -> floats in [0, 1]; ``cont = 1 - is_terminal`` when the batch has it.
+
+        uint8 keys that neither the encoder nor the decoder reads (DMC's ``image`` under a
+        proprioceptive config) are left out: converting them cost a pass over every pixel per update.
+        """
+        read = {*self.encoder.cnn_shapes, *self.encoder.mlp_shapes, *self.heads["decoder"].cnn_shapes,
+                *self.heads["decoder"].mlp_shapes}
         data = {}
         for key, value in batch.items():
-            data[key] = value.float() / 255.0 if value.dtype == torch.uint8 else value.float()
+            if value.dtype == torch.uint8:
+                if key in read:
+                    data[key] = value.float() / 255.0
+            else:
+                data[key] = value.float()
         if "is_terminal" in data:
             data["cont"] = 1.0 - data["is_terminal"]
         return data

@@ -72,6 +72,48 @@ def test_checkpoint_round_trip_gives_identical_next_loss(tmp_path):
         assert torch.equal(expected[key], actual[key]), key
 
 
+def test_cpu_bfloat16_updates_track_the_fp32_losses():
+    """cpu_precision 16 (bfloat16 autocast on CPU) on an image and vector model, six updates from
+    the same weights and batch: the first update's world-model losses within 0.5% of fp32's, all
+    six within 6% (critic too), the actor loss within 0.04; and not equal, so bf16 did run."""
+    import gymnasium
+
+    obs_space = gymnasium.spaces.Dict({
+        "image": gymnasium.spaces.Box(0, 255, (16, 16, 3), np.uint8),
+        "position": gymnasium.spaces.Box(-1, 1, (2,), np.float32)})
+    action_space = gymnasium.spaces.Box(-1, 1, (2,), np.float32)
+    rng = np.random.default_rng(0)
+    batch = {"image": rng.integers(0, 256, (4, 16, 16, 16, 3), dtype=np.uint8),
+             "position": rng.uniform(-1, 1, (4, 16, 2)).astype(np.float32),
+             "action": rng.uniform(-1, 1, (4, 16, 2)).astype(np.float32),
+             "reward": rng.standard_normal((4, 16)).astype(np.float32),
+             "is_first": np.eye(16, dtype=np.float32)[None, 0].repeat(4, 0),
+             "is_last": np.zeros((4, 16), np.float32), "is_terminal": np.zeros((4, 16), np.float32)}
+    losses = {}
+    for precision in (32, 16):
+        config = tools.load_config(["tiny"], ["--size", "[16, 16]", "--encoder.mlp_keys", "position",
+                                              "--decoder.mlp_keys", "position", "--units", "64",
+                                              "--encoder.cnn_depth", "8", "--decoder.cnn_depth", "8",
+                                              "--cpu_precision", str(precision), "--device", "cpu"])
+        torch.manual_seed(0)
+        agent = dreamer.Dreamer(obs_space, action_space, config, torch.device("cpu"))
+        runs = [agent.update(batch) for _ in range(6)]
+        losses[precision] = {k: [float(m[k].detach()) for m in runs] for k in
+                             ("image_loss", "position_loss", "reward_loss", "kl", "actor_loss", "critic_loss")}
+    assert losses[16] != losses[32]
+    world = ("image_loss", "position_loss", "reward_loss", "kl")
+    # The first update starts from the same weights and draws the same random numbers: what
+    # differs is bf16's rounding alone. Later ones also inherit diverged weights and latent samples.
+    for key in world:
+        np.testing.assert_allclose(losses[16][key][0], losses[32][key][0], rtol=0.005, err_msg=key)
+        np.testing.assert_allclose(losses[16][key], losses[32][key], rtol=0.06, err_msg=key)
+    np.testing.assert_allclose(losses[16]["critic_loss"], losses[32]["critic_loss"], rtol=0.06)
+    np.testing.assert_allclose(losses[16]["actor_loss"], losses[32]["actor_loss"], atol=0.04)
+    with pytest.raises(ValueError, match="cpu_precision must be 16"):
+        dreamer.Dreamer(obs_space, action_space, tools.load_config(["tiny"], ["--cpu_precision", "8"]),
+                        torch.device("cpu"))
+
+
 def test_checkpoint_that_does_not_fit_is_a_clear_error(tmp_path):
     dreamer.train(push_right_config(tmp_path, "--steps", "110", "--prefill", "100"))
     with pytest.raises(tools.ConfigError, match="cannot resume"):
