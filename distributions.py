@@ -241,7 +241,10 @@ class MSE:
 
     def log_prob(self, x: torch.Tensor) -> torch.Tensor:
         target = symlog(x.float()) if self._symlog else x.float()
-        return -((self.pred - target) ** 2).sum(self._dims)
+        # mse_loss: the same squared errors as (pred - target) ** 2 in one fused pass forward and
+        # one backward (the pow took two more over every pixel: half of an image loss's time)
+        pred, target = torch.broadcast_tensors(self.pred, target)
+        return -F.mse_loss(pred, target, reduction="none").sum(self._dims)
 
     def entropy(self) -> torch.Tensor:
         return torch.zeros(self.pred.shape[: self.pred.dim() - len(self._dims)], device=self.pred.device)

@@ -213,3 +213,15 @@ def test_imag_gradient_mix_weighs_the_dynamics_gradient():
     assert torch.allclose(actor_grad("mix1"), dynamics, atol=1e-6)
     assert torch.allclose(actor_grad("mix0"), reinforce, atol=1e-6)
     assert torch.allclose(actor_grad("half"), 0.5 * (dynamics + reinforce), atol=1e-6)
+
+
+def test_mse_log_prob_and_its_gradient_by_hand():
+    """-sum of squared errors over the event axes, gradient -2 (pred - target); the target broadcasts."""
+    pred = torch.tensor([[[0.5, -1.0], [2.0, 0.0]]], requires_grad=True)      # [1, 2, 2], event_dims 2
+    target = torch.tensor([[1.0, 1.0], [1.0, 1.0]])
+    log_prob = D.MSE(pred, event_dims=2).log_prob(target)
+    assert log_prob.shape == (1,) and log_prob.item() == -(0.25 + 4.0 + 1.0 + 1.0)
+    log_prob.sum().backward()
+    assert pred.grad.tolist() == [[[1.0, 4.0], [-2.0, 2.0]]]
+    symlog = D.MSE(torch.zeros(3, 1), event_dims=1, symlog=True).log_prob(torch.tensor([[math.e - 1.0]] * 3))
+    assert torch.allclose(symlog, torch.full((3,), -1.0))                   # symlog(e - 1) = 1

@@ -93,6 +93,24 @@ def test_encoder_decoder_shapes_and_key_regex():
         networks.MultiEncoder(shapes, tools.Config({**enc_cfg.to_dict(), "mlp_keys": "$^", "cnn_keys": "$^"}))
 
 
+def test_preprocess_scales_the_images_it_reads_and_leaves_out_the_others():
+    import models
+
+    cfg = tools.load_config(["tiny"], ["--encoder.mlp_keys", "position", "--encoder.cnn_keys", "$^",
+                                       "--decoder.mlp_keys", "position", "--decoder.cnn_keys", "$^"])
+    shapes = {"image": (8, 8, 3), "map": (8, 8, 3), "position": (3,)}
+    pixels = torch.randint(0, 256, (2, 4, 8, 8, 3), dtype=torch.uint8)
+    batch = {"image": pixels, "map": pixels, "position": torch.randn(2, 4, 3).double(),
+             "is_terminal": torch.tensor([[0, 0, 0, 1]] * 2, dtype=torch.uint8).float()}
+    data = models.WorldModel(shapes, 2, cfg).preprocess(batch)
+    assert set(data) == {"position", "is_terminal", "cont"}         # no network reads image or map
+    assert data["position"].dtype == torch.float32 and data["cont"].tolist() == [[1, 1, 1, 0]] * 2
+    cfg = tools.load_config(["tiny"], ["--encoder.cnn_keys", "image", "--decoder.cnn_keys", "image"])
+    data = models.WorldModel(shapes, 2, cfg).preprocess(batch)
+    assert set(data) == {"image", "position", "is_terminal", "cont"}
+    assert torch.equal(data["image"], pixels.float() / 255.0)
+
+
 def test_critic_starts_at_zero_with_outscale_zero():
     head = networks.TwoHotHead(6, 2, 8, "SiLU", True, outscale=0.0)
     assert torch.allclose(head(torch.randn(4, 6)).mean(), torch.zeros(4, 1), atol=1e-6)
