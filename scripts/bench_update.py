@@ -1,15 +1,19 @@
 """Time one full training update (world model + actor-critic) for any config on this device.
 
-    python scripts/bench_update.py --configs dmc_vision [--iters 10] [--warmup 2] [--key value ...]
+    python scripts/bench_update.py --configs dmc_vision [--iters 10] [--warmup 2] [--out u.json] [--key value ...]
+    python scripts/bench_update.py --configs dmc_vision --cpu_precision 16     # bfloat16 autocast on CPU
 
 Builds the agent for the config's task (the env is constructed for its spaces only; no frame is
 rendered) and trains on random uint8 batches of ``batch_size x batch_length``. Prints the median
-seconds per update and updates/s.
+seconds per update and updates/s, the update's FLOPs and the floor they imply at this device's
+fp32 matmul rate; ``--out`` writes the same as JSON, with the warm-up updates' seconds (on CUDA
+with ``--compile True`` the first one includes compiling).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import pathlib
 import statistics
 import sys
@@ -46,6 +50,7 @@ def main(argv=None) -> None:
     parser.add_argument("--configs", nargs="*", default=[])
     parser.add_argument("--iters", type=int, default=10)
     parser.add_argument("--warmup", type=int, default=2)
+    parser.add_argument("--out", default="", help="also write the figures as JSON here")
     args, rest = parser.parse_known_args(argv)
     config = tools.load_config(args.configs, rest)
     device = tools.resolve_device(config.device)
@@ -55,15 +60,14 @@ def main(argv=None) -> None:
     agent = dreamer.Dreamer(env.observation_space, env.action_space, config, device)
     rng = np.random.default_rng(config.seed)
     batch = random_batch(env.observation_space, env.action_space, config.batch_size, config.batch_length, rng)
-    seconds = []
+    seconds, warmup_seconds = [], []
     for i in range(args.warmup + args.iters):
         if device.type == "cuda":
             torch.cuda.synchronize()
         start = time.perf_counter()
         metrics = agent.update(batch)
         float(metrics["model_loss"])  # wait for the device
-        if i >= args.warmup:
-            seconds.append(time.perf_counter() - start)
+        (seconds if i >= args.warmup else warmup_seconds).append(time.perf_counter() - start)
     median = statistics.median(seconds)
     params = sum(p.numel() for p in agent.parameters())
     flops = count_flops(agent, batch)
@@ -74,6 +78,17 @@ def main(argv=None) -> None:
           f"min {min(seconds):.3f} s, max {max(seconds):.3f} s")
     print(f"{flops / 1e12:.2f} TFLOP per update; matmul rate here {rate / 1e9:.0f} GFLOP/s -> floor "
           f"{flops / rate:.2f} s/update; measured/floor {median / (flops / rate):.2f}")
+    if args.out:
+        name = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
+        result = {"configs": args.configs, "overrides": rest, "device": name, "threads": torch.get_num_threads(),
+                  "torch": torch.__version__, "compile": bool(config.compile and device.type == "cuda"),
+                  "precision": config.precision if device.type == "cuda" else config.cpu_precision,
+                  "batch": [config.batch_size, config.batch_length], "parameters": params,
+                  "median_s": median, "min_s": min(seconds), "max_s": max(seconds), "seconds": seconds,
+                  "warmup_seconds": warmup_seconds, "flops": flops, "matmul_rate_flops": rate,
+                  "floor_s": flops / rate, "measured_over_floor": median / (flops / rate)}
+        pathlib.Path(args.out).write_text(json.dumps(result, indent=1))
+        print(f"wrote {args.out}")
 
 
 def count_flops(agent, batch) -> float:
