@@ -421,12 +421,12 @@ class RSSM(nn.Module):
     def _reset(self, prev_state: Mapping[str, torch.Tensor], prev_action: torch.Tensor, is_first: torch.Tensor,
                init: State):
         """Where ``is_first [B]`` is set, replace the state by ``init`` and zero the action."""
-        keep = (1.0 - is_first.float()).unsqueeze(-1)
+        first = is_first.bool()
         state = {}
         for key, value in prev_state.items():
-            mask = keep.reshape(keep.shape[0], *([1] * (value.dim() - 1)))
-            state[key] = value * mask + init[key] * (1.0 - mask)
-        return state, prev_action * keep
+            # one select per key (not value * keep + init * (1 - keep): four ops, the same values)
+            state[key] = torch.where(first.reshape(-1, *([1] * (value.dim() - 1))), init[key], value)
+        return state, prev_action * (~first).unsqueeze(-1).to(prev_action.dtype)
 
     def _posterior(self, deter: torch.Tensor, embed_proj: torch.Tensor, sample: bool = True) -> State:
         state = self._stats(self.obs_stat(self.obs_norm(self.obs_deter(deter) + embed_proj)))
