@@ -495,7 +495,8 @@ def set_rng_state(state: Mapping[str, Any]) -> None:
 
 
 def resolve_device(name: str) -> torch.device:
-    """``auto`` -> CUDA when present, else CPU. On CPU, flush denormals (60x faster small GRUs)."""
+    """``auto`` -> CUDA when present, else CPU. On CPU, flush denormals (60x faster small GRUs) and
+    keep freed memory in the process (:func:`keep_freed_memory`)."""
     if name == "auto":
         name = "cuda" if torch.cuda.is_available() else "cpu"
     device = torch.device(name)
@@ -503,7 +504,30 @@ def resolve_device(name: str) -> torch.device:
         raise ConfigError(f"device '{name}' requested but CUDA is not available; use --device cpu or auto")
     if device.type == "cpu":
         torch.set_flush_denormal(True)
+        keep_freed_memory()
     return device
+
+
+def keep_freed_memory() -> bool:
+    """glibc malloc: serve every allocation from the heap and never give freed memory back.
+
+    By default glibc maps each allocation above its mmap threshold (128 KB, rising to at most 32 MB:
+    most activations of an update are larger) with its own mmap and unmaps it on free, so every
+    update faults its working set in again. Six dmc_vision updates at the reference's sizes on the
+    2-core box: 3.5 million page faults and 23% of the CPU time in the kernel; with mmap and
+    trimming off, 1.35 million (mostly the first touch of the peak) and a median update 25% shorter
+    (7.9-8.4 -> 5.8-6.5 s, two threads). The role jemalloc or tcmalloc play in PyTorch's CPU tuning
+    guides, without a preloaded library. The process keeps its peak memory until it exits.
+    Returns False where there is no glibc ``mallopt``."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        mallopt = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").mallopt
+    except (OSError, AttributeError):
+        return False
+    m_trim_threshold, m_mmap_max = -1, -4          # <malloc.h>; a threshold of -1 disables trimming
+    return bool(mallopt(m_mmap_max, 0)) and bool(mallopt(m_trim_threshold, -1))
 
 
 # --------------------------------------------------------------------------- metrics

@@ -1,6 +1,7 @@
 """Config merge order, command-line overrides and the errors a user sees."""
 
 import os
+import pathlib
 import subprocess
 import sys
 
@@ -131,3 +132,22 @@ def test_a_logdir_that_is_a_file_is_refused_and_bad_values_exit_2_without_a_trac
         assert err.count("\n") == 1 and args[0][2:] in err and "Traceback" not in err
     assert not (tmp_path / "run").exists()                 # nothing was started
     tools.load_config(["tiny"], ["--logdir", str(tmp_path)])   # an existing directory is fine (it resumes)
+
+
+def test_keep_freed_memory_reuses_freed_tensors_instead_of_faulting_them_in_again():
+    """Ten cycles of allocating and freeing a 64 MB and a 16 MB tensor: with glibc's defaults each
+    cycle maps them afresh and faults every page in (~20k faults a cycle); after
+    tools.keep_freed_memory almost all cycles reuse pages the process already has."""
+    script = (
+        "import resource, sys, torch, tools\n"
+        "if sys.argv[1] == 'on': assert tools.keep_freed_memory()\n"
+        "x = torch.ones(16 * 2**20); del x\n"
+        "before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt\n"
+        "for _ in range(10):\n"
+        "    x = torch.ones(16 * 2**20); y = torch.ones(4 * 2**20); del x, y\n"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)\n")
+    faults = {mode: int(subprocess.run([sys.executable, "-c", script, mode], capture_output=True, text=True, check=True,
+                                       cwd=pathlib.Path(__file__).resolve().parents[1]).stdout)
+              for mode in ("off", "on")}
+    pages_per_cycle = 80 * 2**20 // 4096
+    assert faults["off"] > 5 * pages_per_cycle and faults["on"] < faults["off"] / 4, faults
