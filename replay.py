@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import datetime
 import io
+import mmap
 import pathlib
 import sys
 import uuid
@@ -26,9 +27,20 @@ import tools
 EPISODE_ONLY_KEYS = ("plan_replan",)
 
 
+def lazy_zeros(shape: tuple, dtype) -> np.ndarray:
+    """A zero array on an anonymous memory map: the kernel hands out zero pages as they are first
+    written, so a 1M-step image ring costs memory only as steps arrive. (``np.zeros`` is lazy only
+    while malloc maps large blocks itself, which :func:`tools.keep_freed_memory` turns off.)"""
+    dtype = np.dtype(dtype)
+    size = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    if size == 0:
+        return np.zeros(shape, dtype)
+    return np.frombuffer(mmap.mmap(-1, size), dtype=dtype).reshape(shape)
+
+
 class Replay:
-    """FIFO ring of the most recent ``capacity`` steps. Arrays are allocated on the first add
-    (``np.zeros`` is lazy, so memory grows only as steps arrive)."""
+    """FIFO ring of the most recent ``capacity`` steps. Arrays are allocated on the first add, as
+    :func:`lazy_zeros`: memory grows only as steps arrive."""
 
     def __init__(self, capacity: int):
         if capacity <= 0:
@@ -49,7 +61,7 @@ class Replay:
         if not self._arrays:
             for key, value in step.items():
                 value = np.asarray(value)
-                self._arrays[key] = np.zeros((self.capacity, *value.shape), value.dtype)
+                self._arrays[key] = lazy_zeros((self.capacity, *value.shape), value.dtype)
         elif step.keys() != self._arrays.keys():
             raise ValueError(f"step keys {sorted(step)} differ from replay keys {sorted(self._arrays)}")
         for key, value in step.items():

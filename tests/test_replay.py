@@ -61,3 +61,32 @@ def test_a_damaged_episode_is_quarantined_and_loading_goes_on(tmp_path, capsys):
     assert err.count("\n") == 1 and paths[0].name in err and "damaged" in err
     assert [len(e["reward"]) for e in replay_lib.load_episodes(tmp_path)] == [4]       # quiet the second time
     assert capsys.readouterr().err == ""
+
+
+def test_a_large_ring_costs_memory_only_as_steps_arrive_even_with_freed_memory_kept():
+    """200k steps of 64x64x3 images is a 2.4 GB ring. After tools.keep_freed_memory malloc maps
+    nothing itself, and np.zeros of the ring in a training process memset it (17.7 s for the 0.6 GB
+    maze_small ring); the ring lives on its own anonymous map, so adding 100 steps stays small."""
+    import pathlib
+    import subprocess
+    import sys
+
+    script = (
+        "import resource, numpy as np, tools, replay\n"
+        "assert tools.keep_freed_memory()\n"
+        "before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
+        "ring = replay.Replay(200_000)\n"
+        "for t in range(100):\n"
+        "    ring.add({'image': np.full((64, 64, 3), t % 256, np.uint8), 'reward': np.float32(t)})\n"
+        "assert ring._arrays['image'][99, 0, 0, 0] == 99 and ring._arrays['image'][100].max() == 0\n"
+        "print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) // 1024)\n")
+    grown_mb = int(subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True,
+                                  cwd=pathlib.Path(__file__).resolve().parents[1]).stdout)
+    assert grown_mb < 100, grown_mb
+
+
+def test_lazy_zeros_is_a_writable_zero_array_of_the_shape_and_dtype():
+    array = replay_lib.lazy_zeros((3, 4, 2), np.float32)
+    assert array.shape == (3, 4, 2) and array.dtype == np.float32 and not array.any()
+    array[1, 2] = 5.0
+    assert array.sum() == 10.0 and replay_lib.lazy_zeros((0, 4), np.uint8).shape == (0, 4)
