@@ -36,8 +36,9 @@ defaults:
   cpu_precision: 32          # 32 = fp32 updates on CPU; 16 = bfloat16 autocast there too (matmuls and convs in
                              # bf16, on AMX; losses fp32): 1.5-2.3x faster at dmc_vision sizes, ~1.15x at cpu_bench,
                              # nothing measurable at maze_small, slower on maze tiny (the casts outweigh its tiny
-                             # matmuls). One update's losses agree with fp32's to ~0.3%; no whole run has been
-                             # compared, so fp32 stays the default (results/bench/performance.md)
+                             # matmuls). One update's losses agree with fp32's to ~0.3%, and one seeded 8k-step
+                             # maze_small run tracked fp32's losses; one seed is not enough to make it the default
+                             # (results/bench/performance.md)
 
   # --- environment
   task: dmc_walker_walk      # suite_task: dmc_<domain>_<task>, crafter_reward, maze
