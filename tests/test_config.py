@@ -135,19 +135,20 @@ def test_a_logdir_that_is_a_file_is_refused_and_bad_values_exit_2_without_a_trac
 
 
 def test_keep_freed_memory_reuses_freed_tensors_instead_of_faulting_them_in_again():
-    """Ten cycles of allocating and freeing a 64 MB and a 16 MB tensor: with glibc's defaults each
-    cycle maps them afresh and faults every page in (~20k faults a cycle); after
-    tools.keep_freed_memory almost all cycles reuse pages the process already has."""
+    """Thirty cycles of allocating and freeing a 64 MB and a 16 MB tensor: with glibc's defaults each
+    cycle maps them afresh and faults every page in (~20k faults a cycle, ~600k in all); after
+    tools.keep_freed_memory all but a few cycles reuse pages the process already has (20k-49k in
+    all over repeated runs here)."""
     script = (
         "import resource, sys, torch, tools\n"
         "if sys.argv[1] == 'on': assert tools.keep_freed_memory()\n"
         "x = torch.ones(16 * 2**20); del x\n"
         "before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt\n"
-        "for _ in range(10):\n"
+        "for _ in range(30):\n"
         "    x = torch.ones(16 * 2**20); y = torch.ones(4 * 2**20); del x, y\n"
         "print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)\n")
     faults = {mode: int(subprocess.run([sys.executable, "-c", script, mode], capture_output=True, text=True, check=True,
                                        cwd=pathlib.Path(__file__).resolve().parents[1]).stdout)
               for mode in ("off", "on")}
     pages_per_cycle = 80 * 2**20 // 4096
-    assert faults["off"] > 5 * pages_per_cycle and faults["on"] < faults["off"] / 4, faults
+    assert faults["off"] > 20 * pages_per_cycle and faults["on"] < 6 * pages_per_cycle, faults
