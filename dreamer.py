@@ -136,7 +136,6 @@ class Dreamer(nn.Module):
                         if needs_disagreement and not isinstance(self.explorer, exploration.Plan2Explore) else None)
         self.to(device)
         self._eval_state_mean = config.eval_state_mean
-        models.autocast(device, config.precision, config.cpu_precision)    # checks both values now
         self._amp = lambda: models.autocast(device, config.precision, config.cpu_precision)
         self._wm_loss = maybe_compile(self.world_model.loss, config.compile, "the world-model loss", device)
         self._ac_loss = maybe_compile(self.behavior.loss, config.compile, "the actor-critic loss", device)

@@ -87,10 +87,8 @@ def clip_and_step(optimizer: torch.optim.Optimizer, params: Iterable[torch.Tenso
 
 def autocast(device: torch.device, precision: int, cpu_precision: int = 32):
     """bfloat16 autocast on CUDA when ``precision`` is 16, on the CPU when ``cpu_precision`` is
-    16; otherwise a no-op (fp32). Distributions and losses cast their inputs to fp32 themselves."""
-    for name, value in (("precision", precision), ("cpu_precision", cpu_precision)):
-        if value not in (16, 32):
-            raise ValueError(f"{name} must be 16 (bfloat16 autocast) or 32 (fp32), got {value!r}")
+    16; otherwise a no-op (fp32). Distributions and losses cast their inputs to fp32 themselves.
+    The config's range check (``tools.RANGES``) allows only 16 and 32."""
     if (device.type == "cuda" and precision == 16) or (device.type == "cpu" and cpu_precision == 16):
         return torch.autocast(device.type, dtype=torch.bfloat16)
     return contextlib.nullcontext()
@@ -133,6 +131,9 @@ class WorldModel(nn.Module):
         self.optimizer = torch.optim.AdamW(self.parameters(), lr=config.model_lr, eps=config.opt_eps,
                                            weight_decay=config.weight_decay)
         self._grad_clip = config.grad_clip
+        # the observation keys some network reads; preprocess converts no other uint8 key
+        self._read_keys = frozenset({*self.encoder.cnn_shapes, *self.encoder.mlp_shapes,
+                                     *self.heads["decoder"].cnn_shapes, *self.heads["decoder"].mlp_shapes})
 
     def preprocess(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """uint8 images -> floats in [0, 1]; ``cont = 1 - is_terminal`` when the batch has it.
@@ -140,12 +141,10 @@ class WorldModel(nn.Module):
         uint8 keys that neither the encoder nor the decoder reads (DMC's ``image`` under a
         proprioceptive config) are left out: converting them cost a pass over every pixel per update.
         """
-        read = {*self.encoder.cnn_shapes, *self.encoder.mlp_shapes, *self.heads["decoder"].cnn_shapes,
-                *self.heads["decoder"].mlp_shapes}
         data = {}
         for key, value in batch.items():
             if value.dtype == torch.uint8:
-                if key in read:
+                if key in self._read_keys:
                     data[key] = value.float() / 255.0
             else:
                 data[key] = value.float()

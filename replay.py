@@ -134,6 +134,12 @@ def load_episodes(directory: pathlib.Path, max_steps: int | None = None) -> list
     return episodes[::-1]
 
 
+def episode_batch(episode: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """A whole episode as one sequence, ``{key: [1, T, ...]}`` (episode-only keys left out): to
+    filter it through the world model in analysis scripts."""
+    return {k: v[None] for k, v in episode.items() if k not in EPISODE_ONLY_KEYS}
+
+
 def sample_windows(episodes: list[Mapping[str, np.ndarray]], count: int, length: int,
                    rng: np.random.Generator) -> dict[str, np.ndarray] | None:
     """``count`` windows of ``length`` steps, each from a random episode long enough and a random

@@ -238,6 +238,9 @@ def _one_of(*choices: str):
     return (lambda v: v in choices, f"one of {', '.join(choices)}")
 
 
+_PRECISION = (lambda v: v in (16, 32), "16 (bfloat16 autocast) or 32 (fp32)")
+
+
 # The allowed range of every key that has one (types are checked at merge, against `defaults`).
 # Checked after defaults, blocks and the command line are merged; a failure is one line naming
 # the key, the value and what is allowed. Components check only what spans keys (e.g. Plan2Explore's
@@ -247,7 +250,7 @@ RANGES: dict[str, tuple[Any, str]] = {
     "steps": _ABOVE_0, "eval_every": _ABOVE_0, "log_every": _ABOVE_0, "checkpoint_every": _ABOVE_0,
     "video_every": (lambda v: v >= 0, "a number >= 0 (0 = off)"), "video_batch": _COUNT,
     "eval_episode_num": _COUNT, "expl_until": (lambda v: v >= 0, "a number >= 0 (0 = always)"),
-    "time_budget": (_is_duration, DURATION_FORMS),
+    "time_budget": (_is_duration, DURATION_FORMS), "precision": _PRECISION, "cpu_precision": _PRECISION,
     "logdir": (_logdir_ok, "a directory, or a path that does not exist yet (a run's own logdir resumes)"),
     # environment
     "action_repeat": _COUNT, "time_limit": _ABOVE_0, "prefill": _COUNT_0,
@@ -277,7 +280,7 @@ RANGES: dict[str, tuple[Any, str]] = {
     "disag_offset": _COUNT_0, "disag_layers": _COUNT_0, "disag_units": _COUNT,
     # planner
     "plan_max_horizon": _COUNT, "plan_choices": _COUNT, "plan_entropy_source": _one_of("prior", "head", "disagreement"),
-    "plan_novelty_weight": (lambda v: v >= 0, "a number >= 0 (0 = no novelty term)"),
+    "plan_novelty_weight": (lambda v: v >= 0, "a number >= 0 (0 = no novelty term)"), "plan_precision": _PRECISION,
     "meta_action_quant": (lambda v: v >= 2, "an integer >= 2"), "seq_length": _COUNT, "num_cells": _COUNT,
     "lr": _ABOVE_0, "buffer_size": _COUNT, "buffer_minimum": _COUNT_0, "plan_train_every": _COUNT,
     "plan_update_size": _COUNT_0, "num_epochs": _COUNT, "sub_batch_size": _COUNT, "clip_epsilon": _ABOVE_0,

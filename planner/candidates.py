@@ -302,12 +302,10 @@ def rescore_fp32(rssm, reward_head: Callable, start: State, result: RolloutResul
         feats = result.feats.float()
         entropies = torch.empty(H, N, device=feats.device)
         for h in range(H):
-            deter = rssm._recurrent(state, result.actions[h].float())
-            state = rssm.prior_stats(deter)
+            state = rssm.img_step(state, result.actions[h].float(), sample=False)   # draws nothing
             entropies[h] = rssm.get_dist(state).entropy().reshape(N)
-            stoch = feats[h, :, :rssm.stoch_flat]
+            stoch = feats[h, :, :rssm.stoch_flat]                 # the latent the rollout sampled
             state["stoch"] = stoch.reshape(N, rssm.stoch, rssm.discrete) if rssm.discrete else stoch
-            state["deter"] = deter
             feats[h] = rssm.get_feat(state)
         rewards = reward_head(feats.reshape(H * N, -1)).mode().reshape(H, N)
         scores = plan_scores(rewards, entropies, reward_weight, entropy_weight)

@@ -203,8 +203,7 @@ def trained_starts(logdir: str, count: int, device):
     wm = agent.world_model
     episode = episodes[-1]
     with torch.no_grad():
-        data = wm.preprocess(agent.to_tensors({k: v[None] for k, v in episode.items() if k not in
-                                                replay_lib.EPISODE_ONLY_KEYS}))
+        data = wm.preprocess(agent.to_tensors(replay_lib.episode_batch(episode)))
         post, _ = wm.rssm.observe(wm.encoder(data), data["action"], data["is_first"])
     length = post["deter"].shape[1]
     steps = np.linspace(0, length - 1, count).round().astype(int)

@@ -97,8 +97,7 @@ def entropy_signal(agent, episodes) -> dict[str, float] | None:
     wm = agent.world_model
     ent_new, ent_seen, kl_new, kl_seen = [], [], [], []
     for episode in episodes:
-        data = wm.preprocess(agent.to_tensors({k: v[None] for k, v in episode.items()
-                                               if k not in replay_lib.EPISODE_ONLY_KEYS}))
+        data = wm.preprocess(agent.to_tensors(replay_lib.episode_batch(episode)))
         post, prior = wm.rssm.observe(wm.encoder(data), data["action"], data["is_first"])
         entropy = wm.rssm.get_dist(prior).entropy()[0].numpy()
         kl = wm.rssm.kl_terms(post, prior)[0][0].numpy()
@@ -126,8 +125,7 @@ def candidate_spread(agent, config, episodes, states: int, rng: np.random.Genera
                                           config.plan_entropy_weight, cuda_graph=False)
     posts = []
     for episode in episodes:
-        data = wm.preprocess(agent.to_tensors({k: v[None] for k, v in episode.items()
-                                               if k not in replay_lib.EPISODE_ONLY_KEYS}))
+        data = wm.preprocess(agent.to_tensors(replay_lib.episode_batch(episode)))
         post, _ = wm.rssm.observe(wm.encoder(data), data["action"], data["is_first"])
         posts.append(post)
     summaries, margins = [], []

@@ -64,21 +64,26 @@ def test_a_damaged_episode_is_quarantined_and_loading_goes_on(tmp_path, capsys):
 
 
 def test_a_large_ring_costs_memory_only_as_steps_arrive_even_with_freed_memory_kept():
-    """200k steps of 64x64x3 images is a 2.4 GB ring. After tools.keep_freed_memory malloc maps
-    nothing itself, and np.zeros of the ring in a training process memset it (17.7 s for the 0.6 GB
-    maze_small ring); the ring lives on its own anonymous map, so adding 100 steps stays small."""
+    """200k steps of 64x64x3 images is a 2.4 GB ring: adding 100 steps after tools.keep_freed_memory
+    must stay far below that, and the ring must live on its own anonymous map. The second check is
+    the one that catches a return to np.zeros: in a fresh process calloc gets fresh, known-zero heap
+    pages and stays lazy too; only in a long training process (a used heap) was it memset, 17.7 s
+    for the 0.6 GB maze_small ring, which this test cannot stage reliably."""
     import pathlib
     import subprocess
     import sys
 
     script = (
-        "import resource, numpy as np, tools, replay\n"
+        "import mmap, resource, numpy as np, tools, replay\n"
         "assert tools.keep_freed_memory()\n"
         "before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
         "ring = replay.Replay(200_000)\n"
         "for t in range(100):\n"
         "    ring.add({'image': np.full((64, 64, 3), t % 256, np.uint8), 'reward': np.float32(t)})\n"
         "assert ring._arrays['image'][99, 0, 0, 0] == 99 and ring._arrays['image'][100].max() == 0\n"
+        "for array in ring._arrays.values():\n"
+        "    while array.base is not None and not isinstance(array.base, memoryview): array = array.base\n"
+        "    assert isinstance(array.base, memoryview) and isinstance(array.base.obj, mmap.mmap), 'heap-backed'\n"
         "print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) // 1024)\n")
     grown_mb = int(subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True,
                                   cwd=pathlib.Path(__file__).resolve().parents[1]).stdout)
@@ -90,3 +95,11 @@ def test_lazy_zeros_is_a_writable_zero_array_of_the_shape_and_dtype():
     assert array.shape == (3, 4, 2) and array.dtype == np.float32 and not array.any()
     array[1, 2] = 5.0
     assert array.sum() == 10.0 and replay_lib.lazy_zeros((0, 4), np.uint8).shape == (0, 4)
+
+
+def test_episode_batch_is_one_sequence_without_the_episode_only_keys():
+    episode = {"reward": np.arange(5, dtype=np.float32), "plan_replan": np.ones(5, bool),
+               "image": np.zeros((5, 2, 2, 3), np.uint8)}
+    batch = replay_lib.episode_batch(episode)
+    assert set(batch) == {"reward", "image"} and batch["image"].shape == (1, 5, 2, 2, 3)
+    assert batch["reward"].tolist() == [[0, 1, 2, 3, 4]]

@@ -109,7 +109,7 @@ def test_cpu_bfloat16_updates_track_the_fp32_losses():
         np.testing.assert_allclose(losses[16][key], losses[32][key], rtol=0.06, err_msg=key)
     np.testing.assert_allclose(losses[16]["critic_loss"], losses[32]["critic_loss"], rtol=0.06)
     np.testing.assert_allclose(losses[16]["actor_loss"], losses[32]["actor_loss"], atol=0.04)
-    with pytest.raises(ValueError, match="cpu_precision must be 16"):
+    with pytest.raises(ValueError, match=r"cpu_precision.*16 \(bfloat16 autocast\) or 32"):
         dreamer.Dreamer(obs_space, action_space, tools.load_config(["tiny"], ["--cpu_precision", "8"]),
                         torch.device("cpu"))
 
