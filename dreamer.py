@@ -26,6 +26,7 @@ from torch import nn
 
 import exploration
 import models
+import networks
 import planner as planner_lib
 import replay as replay_lib
 import tools
@@ -102,6 +103,25 @@ def maybe_compile(fn, enabled: bool, name: str, device: torch.device):
     return call
 
 
+def check_observation_keys(obs_shapes: Mapping[str, tuple], config) -> None:
+    """Fail with one line when the encoder's regexes select none of the task's observations."""
+    cnn, mlp = networks.select_keys(obs_shapes, config.encoder.cnn_keys, config.encoder.mlp_keys)
+    if cnn or mlp:
+        return
+    shown = ", ".join(f"{k} {list(v)}" for k, v in obs_shapes.items())
+    images = [k for k, v in obs_shapes.items() if len(v) == 3]
+    vectors = [k for k, v in obs_shapes.items() if len(v) <= 1]
+    fixes = []
+    if vectors:
+        fixes.append(f"--encoder.mlp_keys '{'|'.join(vectors)}' --decoder.mlp_keys '{'|'.join(vectors)}'")
+    if images:
+        fixes.append(f"--encoder.cnn_keys '{'|'.join(images)}' --decoder.cnn_keys '{'|'.join(images)}'")
+    raise tools.ConfigError(
+        f"task {config.task} observes {shown}, and no encoder regex selects any of them (encoder.cnn_keys "
+        f"'{config.encoder.cnn_keys}' takes [H, W, C] images, encoder.mlp_keys '{config.encoder.mlp_keys}' vectors); "
+        f"set {' or '.join(fixes) or 'the regexes'}")
+
+
 class Dreamer(nn.Module):
     """World model, actor-critic, exploration and planner: ``observe`` filters a real step, ``act`` or
     ``plan`` chooses the action, ``update`` learns from a replayed batch."""
@@ -125,6 +145,7 @@ class Dreamer(nn.Module):
                                     "plan_novelty_weight, or plan_novelty_weight 0 and plan_entropy_weight")
         needs_disagreement = config.use_plan and (config.plan_entropy_source == "disagreement"
                                                   or config.plan_novelty_weight > 0)
+        check_observation_keys(self.obs_shapes, config)
         self.device = device
         self.world_model = models.WorldModel(self.obs_shapes, self.action_dim, config)
         self.behavior = models.ImagBehavior(self.world_model.rssm.feat_dim, self.action_dim, config)
@@ -648,7 +669,8 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
                                updates_per_second=update_timer.rate(counters["updates"]),
                                updates=float(counters["updates"]), replay_steps=float(len(replay)),
                                nonfinite_updates=float(counters["nonfinite_updates"]),
-                               env_errors=float(counters["env_errors"]))
+                               env_errors=float(counters["env_errors"]),
+                               elapsed_seconds=counters["elapsed"])   # training wall time, all starts
                 logger.write(frames, scalars)
                 last_log = counters["step"]
             if (schedule.video_every and counters["step"] - last_video >= schedule.video_every

@@ -15,7 +15,7 @@ The contract every suite module follows (``dmc.py``, ``crafter.py``, ``maze.py``
   example Crafter's achievement tally across episodes).
 
 ``make_env(task, env_config, seed)`` turns ``suite_task`` (``dmc_walker_walk``, ``crafter_reward``,
-``maze``) into such an env, wrapped with the shared wrappers (time limit, one-hot discrete
+``maze``, ``gym_Pendulum-v1``, ``gym_<module>:<id>``) into such an env, wrapped with the shared wrappers (time limit, one-hot discrete
 actions).
 """
 
@@ -53,7 +53,6 @@ def make_env(task: str, env_config: Mapping[str, Any], seed: int):
 
     ``env_config`` holds the keys of the resolved config that environments read: ``size``,
     ``action_repeat``, ``time_limit`` (policy steps, already divided by ``action_repeat``),
-    ``gym_<id>`` makes any registered gymnasium id whose observations are a ``Dict``.
     ``camera``, ``render_fast``, ``mlp_keys``/``proprio`` and the suite's own block (``crafter``, ``maze``).
     """
     suite, name = split_task(task)
@@ -75,13 +74,12 @@ def make_env(task: str, env_config: Mapping[str, Any], seed: int):
         env = crafter.Crafter(name, size=tuple(env_config["size"]), seed=seed, length=env_config.get("time_limit"),
                               **env_config.get("crafter", {}))
     elif suite == "gym":
-        # Any registered gymnasium id, e.g. gym_MazeExplorer-v0 or gym_tests.synthetic:PushRight-v0.
-        import gymnasium
+        # Any registered gymnasium id, e.g. gym_Pendulum-v1 or gym_tests.synthetic:PushRight-v0.
+        from envs import gym_suite
 
-        try:
-            env = gymnasium.make(name, disable_env_checker=True).unwrapped
-        except gymnasium.error.Error as error:
-            raise UnknownTaskError(f"task '{task}': gymnasium cannot make '{name}': {error}") from error
+        env = gym_suite.make(name, env_config["size"], task)
+        if env_config["action_repeat"] > 1:
+            env = wrappers.ActionRepeat(env, int(env_config["action_repeat"]))
     elif suite == "maze":
         from envs import maze
 

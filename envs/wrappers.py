@@ -1,4 +1,4 @@
-"""Wrappers every suite shares: time limit, action normalisation, one-hot discrete actions."""
+"""Wrappers every suite shares: time limit, action repeat, action normalisation, one-hot discrete actions."""
 
 from __future__ import annotations
 
@@ -27,6 +27,27 @@ class TimeLimit(gym.Wrapper):
         if self._step >= self._duration and not terminated:
             truncated = True
         return obs, reward, terminated, truncated, info
+
+
+class ActionRepeat(gym.Wrapper):
+    """Repeat each action ``repeat`` times, summing the rewards; stops early where the episode ends.
+
+    For the ``gym_`` suite (DMC repeats inside its own env; Crafter and the maze use 1)."""
+
+    def __init__(self, env: gym.Env, repeat: int):
+        super().__init__(env)
+        if repeat < 1:
+            raise ValueError(f"action_repeat must be >= 1, got {repeat}")
+        self._repeat = int(repeat)
+
+    def step(self, action):
+        total = 0.0
+        for _ in range(self._repeat):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            total += float(reward)
+            if terminated or truncated:
+                break
+        return obs, total, terminated, truncated, info
 
 
 class NormalizeActions(gym.Wrapper):
