@@ -134,7 +134,7 @@ class Dreamer(nn.Module):
         if self.discrete != (config.actor.dist == "onehot"):
             kind = "discrete" if self.discrete else "continuous"
             raise tools.ConfigError(f"actor.dist '{config.actor.dist}' does not fit the task's {kind} actions; "
-                                    f"use actor.dist {'onehot' if self.discrete else 'normal'}")
+                                    f"use {'--actor.dist onehot --actor.std none' if self.discrete else '--actor.dist normal --actor.std learned'}")
         # With use_plan, plan2explore's actor proposes the planner's candidates (the plan_p2e block).
         if config.plan_entropy_source not in ("prior", "head", "disagreement"):
             raise tools.ConfigError(f"plan_entropy_source must be prior, head or disagreement, got "
@@ -288,10 +288,12 @@ def stack_episode(steps: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
 
 
 def run_episodes(env, agent: Dreamer, episodes: int, seed: int, time_limit: int,
-                 should_stop=lambda: False) -> list[dict[str, float]] | None:
+                 should_stop=lambda: False, frames: list | None = None) -> list[dict[str, float]] | None:
     """Evaluation: the actor's mode (or, with ``eval_plan``, the planner with the training meta-head's
-    weights on a planner of its own), no exploration, no training -> one summary per episode, or
-    None when ``should_stop()`` turned true (checked every step: the evaluation is abandoned)."""
+    weights on a planner of its own), no exploration, no training -> one summary per episode (return,
+    length, the suite's own ``episode_log`` and the planner's episode metrics, each ``eval_``-prefixed),
+    or None when ``should_stop()`` turned true (checked every step: the evaluation is abandoned).
+    ``frames``: a list that receives the first episode's observations, for a video."""
     summaries = []
     planner = agent.eval_planner
     if planner is not None and planner.head is not None:  # plan_mpc has no meta-head
@@ -300,8 +302,10 @@ def run_episodes(env, agent: Dreamer, episodes: int, seed: int, time_limit: int,
     try:
         for i in range(episodes):
             obs, _ = env.reset(seed=seed + i)
-            state, done, total, length = None, False, 0.0, 0
+            state, done, total, length, info = None, False, 0.0, 0, {}
             while not done:
+                if frames is not None and i == 0:
+                    frames.append(obs)
                 if should_stop():
                     return None
                 post, prior, embed = agent.observe(obs, state, is_first=length == 0)
@@ -309,13 +313,16 @@ def run_episodes(env, agent: Dreamer, episodes: int, seed: int, time_limit: int,
                     action = agent.plan(planner, post, prior, embed, length, time_limit)
                 else:
                     action = agent.act(post, "greedy")
-                obs, reward, terminated, truncated, _ = env.step(action[0].cpu().numpy())
+                obs, reward, terminated, truncated, info = env.step(action[0].cpu().numpy())
                 done = terminated or truncated
                 if planner is not None:
                     planner.record(reward, done)
                 state = (post, action)
                 total, length = total + reward, length + 1
+            if frames is not None and i == 0:
+                frames.append(obs)
             summary = {"eval_return": total, "eval_length": float(length)}
+            summary.update({f"eval_{k}": float(v) for k, v in info.get("episode_log", {}).items()})
             if planner is not None:
                 summary.update({f"eval_{k}": v for k, v in planner.episode_metrics().items()})
             summaries.append(summary)
@@ -447,26 +454,36 @@ def _merge_defaults(base: dict, override: Mapping[str, Any]) -> dict:
     return out
 
 
-def load_run(logdir: pathlib.Path, device: str = "cpu"):
+def load_run(logdir: pathlib.Path, device: str = "cpu", overrides: Mapping[str, Any] | None = None,
+             need_episodes: bool = True):
     """A run directory, for analysis -> ``(config, agent with the checkpoint's weights in eval
     mode, episodes oldest first)``. Keys the run's config.yaml predates take today's defaults;
-    nothing is trained or written."""
+    ``overrides`` (top-level keys, e.g. ``{"eval_plan": True}``) replace the run's own; nothing is
+    trained or written. ``need_episodes=False``: the episodes may be missing (an empty list)."""
     logdir = pathlib.Path(logdir)
     for needed in ("config.yaml", CHECKPOINT):
         if not (logdir / needed).exists():
             raise tools.ConfigError(f"{logdir} has no {needed}: is it a run directory (runs/.../<seed>)?")
     import envs   # as train() does: the env modules load on demand
 
-    config = tools.Config(_merge_defaults(tools.load_config([], []).to_dict(), tools.read_blocks(logdir / "config.yaml")))
+    config = tools.Config({**_merge_defaults(tools.load_config([], []).to_dict(),
+                                             tools.read_blocks(logdir / "config.yaml")), **(overrides or {})})
     env = envs.make_env(config.task, env_config(config, Schedule.from_config(config)), seed=config.seed)
     agent = Dreamer(env.observation_space, env.action_space, config, torch.device(device))
     env.close()
-    _, checkpoint = read_checkpoint(logdir / CHECKPOINT, agent.device)
-    agent.load_state_dict(checkpoint["agent"])
+    found = read_checkpoint(logdir / CHECKPOINT, agent.device)
+    if found is None:
+        raise tools.ConfigError(f"{logdir} has no readable checkpoint")
+    try:
+        agent.load_state_dict(found[1]["agent"])
+    except (KeyError, RuntimeError) as error:   # not this library's checkpoint, or another model's
+        raise tools.ConfigError(f"{found[0]} does not fit the run's config.yaml ({type(error).__name__}: "
+                                f"{str(error).splitlines()[0]})") from None
+    checkpoint = found[1]
     agent.load_planner_state(checkpoint.get("planner"))
     agent.eval()
-    episodes = replay_lib.load_episodes(logdir / "train_eps")
-    if not episodes:
+    episodes = replay_lib.load_episodes(logdir / "train_eps") if need_episodes else []
+    if need_episodes and not episodes:
         raise tools.ConfigError(f"{logdir}/train_eps holds no episodes")
     return config, agent, episodes
 
@@ -537,6 +554,8 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
     accumulator = tools.MetricAccumulator()
     progress = tools.progress_bar(schedule.total_steps, counters["step"])
     step_timer, update_timer = tools.Timer(), tools.Timer()
+    eta = tools.RunEta(schedule.total_steps, schedule.prefill, schedule.updates_per_step, config.pretrain)
+    eta_printed = False
     step_timer.rate(counters["step"]), update_timer.rate(counters["updates"])
     random_policy = exploration.Random(train_env.action_space)
     eval_env = None
@@ -568,6 +587,7 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
     nonfinite_in_a_row, run_error = 0, None
     try:
         while counters["step"] < schedule.total_steps and counters["elapsed"] < budget and not stop.requested:
+            tick, update_seconds = time.perf_counter(), 0.0
             # ---- act
             if counters["step"] < schedule.prefill:
                 action = random_policy.act(torch.zeros(1, 1))
@@ -640,6 +660,7 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
                     counters["train_credit"] += schedule.updates_per_step
                     updates = int(counters["train_credit"])
                     counters["train_credit"] -= updates
+                updates_started, updates_before = time.perf_counter(), counters["updates"]
                 for done_updates in range(updates):
                     if stop.requested:   # between updates; what is left waits for the resumed run
                         if not pretraining:
@@ -659,6 +680,8 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
                         accumulator.add(metrics)
                     counters["updates"] += 1
                     counters["pretrain_done"] += int(pretraining)
+                update_seconds = time.perf_counter() - updates_started
+                eta.add_updates(counters["updates"] - updates_before, update_seconds)
 
             # ---- log, evaluate, checkpoint
             if counters["step"] - last_log >= schedule.log_every:
@@ -685,13 +708,20 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
                                          seed=config.seed + 10**6 + counters["step"], time_limit=schedule.time_limit,
                                          should_stop=lambda: stop.requested)
                 if summaries:   # None: a stop request abandoned the evaluation
-                    logger.write(frames, {k: float(np.mean([s[k] for s in summaries])) for k in summaries[0]})
+                    keys = dict.fromkeys(k for summary in summaries for k in summary)
+                    logger.write(frames, {k: float(np.mean([s[k] for s in summaries if k in s])) for k in keys})
                 last_eval = counters["step"]
             if counters["step"] - last_checkpoint >= schedule.checkpoint_every:
                 save_checkpoint()
                 last_checkpoint = counters["step"]
+            if post is not None:   # a policy step: its cost without its updates
+                eta.add_step(time.perf_counter() - tick - update_seconds)
+            if not eta_printed and eta.known(min_updates=20, min_steps=10):
+                progress.write(eta.summary(device.type), file=sys.stderr)
+                eta_printed = True
             progress.update(1)
-            progress.set_postfix_str(f"updates {counters['updates']}, ep {counters['episodes']}", refresh=False)
+            progress.set_postfix_str(f"updates {counters['updates']}, ep {counters['episodes']}, "
+                                     f"{eta.postfix(counters['step'], counters['pretrain_done'])}", refresh=False)
     except OSError as error:
         if not tools.is_disk_full(error):
             raise

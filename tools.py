@@ -640,8 +640,91 @@ class Timer:
         return rate
 
 
+def format_duration(seconds: float) -> str:
+    """``93784 -> '1d 2h 3m'``, ``3725 -> '1h 2m'``, ``75 -> '1m 15s'``."""
+    seconds = int(round(seconds))
+    days, rest = divmod(seconds, 86400)
+    hours, rest = divmod(rest, 3600)
+    minutes, secs = divmod(rest, 60)
+    if days:
+        return f"{days}d {hours}h {minutes}m"
+    if hours:
+        return f"{hours}h {minutes}m"
+    return f"{minutes}m {secs}s" if minutes else f"{secs}s"
+
+
+class RunEta:
+    """The time a run still needs, from what its parts cost on this machine.
+
+    A training run is ``steps`` env steps (acting, planning, stepping the env) and
+    ``updates_per_step`` updates per step after prefill (``train_ratio``), plus the ``pretrain``
+    updates. Each part's cost is its mean measured so far in this process: policy steps only
+    (prefill's random steps are much cheaper) and updates. Until both have been measured the ETA is
+    unknown (None), never an extrapolation of random-policy speed.
+    """
+
+    def __init__(self, total_steps: int, prefill: int, updates_per_step: float, pretrain: int):
+        self.total_steps, self.prefill = int(total_steps), int(prefill)
+        self.updates_per_step, self.pretrain = float(updates_per_step), int(pretrain)
+        self.step_seconds = self.update_seconds = 0.0   # summed measured costs
+        self.steps_measured = self.updates_measured = 0
+
+    def add_step(self, seconds: float) -> None:
+        """One policy step's acting and env time (not its updates)."""
+        self.step_seconds += seconds
+        self.steps_measured += 1
+
+    def add_updates(self, count: int, seconds: float) -> None:
+        self.update_seconds += seconds
+        self.updates_measured += count
+
+    def known(self, min_updates: int = 1, min_steps: int = 1) -> bool:
+        return self.updates_measured >= min_updates and self.steps_measured >= min_steps
+
+    def per_step(self) -> float:
+        return self.step_seconds / max(self.steps_measured, 1)
+
+    def per_update(self) -> float:
+        return self.update_seconds / max(self.updates_measured, 1)
+
+    def updates_left(self, step: int, pretrain_done: int) -> float:
+        return (max(self.total_steps - max(step, self.prefill), 0) * self.updates_per_step
+                + max(self.pretrain - pretrain_done, 0))
+
+    def remaining(self, step: int, pretrain_done: int) -> float | None:
+        """Seconds still needed after policy step ``step``, or None before the costs are measured."""
+        if not self.known():
+            return None
+        steps_left = max(self.total_steps - step, 0)
+        return steps_left * self.per_step() + self.updates_left(step, pretrain_done) * self.per_update()
+
+    def whole_run(self) -> float:
+        """Seconds for the whole run from step 0 at the measured costs (prefill at the policy-step cost:
+        an upper bound on its part, which is small)."""
+        return self.total_steps * self.per_step() + self.updates_left(0, 0) * self.per_update()
+
+    def summary(self, device_type: str) -> str:
+        """The one line printed after the first updates."""
+        total = self.whole_run()
+        line = (f"estimated wall time of the whole run on this machine: {format_duration(total)} "
+                f"({self.updates_left(0, 0):,.0f} updates at {self.per_update():.2f} s, {self.total_steps:,} env "
+                f"steps at {1000 * self.per_step():.0f} ms; measured over {self.updates_measured} updates and "
+                f"{self.steps_measured} steps)")
+        if device_type == "cpu" and total > 6 * 3600:
+            line += ("; on a CPU, a GPU (device auto) or a CPU-sized block (maze_small, cpu_bench) is the way to a "
+                     "shorter run, or set time_budget")
+        return line
+
+    def postfix(self, step: int, pretrain_done: int) -> str:
+        left = self.remaining(step, pretrain_done)
+        return "ETA unknown until the first updates" if left is None else f"ETA {format_duration(left)}"
+
+
 def progress_bar(total: int, initial: int):
-    """Steps, steps/s and ETA on the terminal (one line; updated at most once a second)."""
+    """Steps and steps/s on the terminal (one line; updated at most once a second). The ETA is in
+    the postfix (:class:`RunEta`): tqdm's own extrapolates the current rate, which during prefill is
+    the random policy's."""
     from tqdm import tqdm
 
-    return tqdm(total=total, initial=initial, unit="step", dynamic_ncols=True, mininterval=1.0, smoothing=0.05)
+    return tqdm(total=total, initial=initial, unit="step", dynamic_ncols=True, mininterval=1.0, smoothing=0.05,
+                bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}, {rate_fmt}{postfix}]")

@@ -52,7 +52,7 @@ def _resize(image: np.ndarray, size: Sequence[int]) -> np.ndarray:
     height, width = size
     channels = image.shape[-1]
     resized = Image.fromarray(image[..., 0] if channels == 1 else image).resize((width, height), Image.BILINEAR)
-    return np.asarray(resized, dtype=np.uint8).reshape(height, width, channels)
+    return np.array(resized, dtype=np.uint8).reshape(height, width, channels)   # a writable copy
 
 
 class DictObservation(gymnasium.ObservationWrapper):

@@ -1,6 +1,7 @@
-"""A tiny synthetic environment for the learning test (registered as ``PushRight-v0``).
+"""Tiny synthetic environments for the tests (registered gymnasium ids: PushRight-v0 and its faulty
+variants, TinyCamera-v0, an image-observation env with Discrete actions).
 
-The agent sits at x in [-1, 1], starts at 0 and moves by ``0.1 * action``; the reward of a step
+PushRight: the agent sits at x in [-1, 1], starts at 0 and moves by ``0.1 * action``; the reward of a step
 is the position it reaches. A random policy random-walks around 0 (mean return 0); pushing right
 for the whole 50-step episode earns about 45.
 """
@@ -57,5 +58,31 @@ class BrokenReset(PushRight):
         raise RuntimeError("simulated GL error on reset")
 
 
+class TinyCamera(gym.Env):
+    """Observes a uint8 10x12x3 frame (grey, its left half green, its red channel 40 x the step count)
+    as a single Box; the reward is the action (Discrete(2)); 5 steps an episode, truncated."""
+
+    def __init__(self):
+        self.observation_space = spaces.Box(0, 255, (10, 12, 3), np.uint8)
+        self.action_space = spaces.Discrete(2)
+        self._t = 0
+
+    def _frame(self):
+        frame = np.full((10, 12, 3), 40, np.uint8)
+        frame[:, :6, 1] = 200          # left half green: survives resizing as a left-right split
+        frame[..., 0] = 40 * self._t   # the frames of an episode differ
+        return frame
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self._t = 0
+        return self._frame(), {}
+
+    def step(self, action):
+        self._t += 1
+        return self._frame(), float(action), False, self._t >= 5, {}
+
+
+gym.register("TinyCamera-v0", entry_point=TinyCamera)
 gym.register("FlakyPushRight-v0", entry_point=FlakyPushRight)
 gym.register("BrokenReset-v0", entry_point=BrokenReset)

@@ -1,0 +1,125 @@
+"""Play a trained agent: N episodes with the greedy policy (or the planner), their returns and lengths.
+
+  python scripts/evaluate.py --logdir runs/walker [--episodes 10] [--plan] [--seed S]
+                             [--video first_episode.gif] [--out eval.json] [--device cpu]
+
+Loads the run's config.yaml and checkpoint (``dreamer.load_run``), plays ``--episodes`` episodes on
+a fresh env of the run's task with the actor's mode (``--plan``: the entropy-seeking planner with the
+run's trained meta-head, as ``eval_plan`` does during training), and prints the mean, std, min and max
+of the return and the length, and the mean of each of the suite's own episode metrics (the maze's
+coverage and boxes, Crafter's achievements). ``--out`` writes all of it, per episode too, as JSON;
+``--video`` writes the first episode's image observations (with the maze's map beside them) as a GIF.
+Episode i uses env seed ``S + i`` (default S: the run's seed + 10**6, the seeds of its training-time
+evaluations). Nothing in the logdir is changed.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+import numpy as np
+import torch
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import dreamer  # noqa: E402
+import tools  # noqa: E402
+
+
+def video_frames(observations: list[dict[str, np.ndarray]]) -> np.ndarray:
+    """``uint8 [T, H, W, 3]``: each step's ``image`` (``map`` to its right when the task has one)."""
+    if not observations or "image" not in observations[0]:
+        keys = sorted(observations[0]) if observations else []
+        raise tools.ConfigError(f"--video needs an 'image' observation; this task observes {keys}")
+    frames = []
+    for obs in observations:
+        parts = [obs[k] for k in ("image", "map") if k in obs and np.asarray(obs[k]).ndim == 3]
+        parts = [np.repeat(p, 3, -1) if p.shape[-1] == 1 else p[..., :3] for p in parts]
+        frames.append(np.concatenate(parts, axis=1))
+    return np.stack(frames).astype(np.uint8)
+
+
+def statistics(summaries: list[dict[str, float]]) -> dict[str, dict[str, float]]:
+    """``{metric: {mean, std, min, max}}`` over episodes (metrics without the ``eval_`` prefix)."""
+    keys = dict.fromkeys(k for s in summaries for k in s)
+    out = {}
+    for key in keys:
+        values = np.array([s[key] for s in summaries if key in s], dtype=np.float64)
+        out[key.removeprefix("eval_")] = {"mean": float(values.mean()), "std": float(values.std()),
+                                          "min": float(values.min()), "max": float(values.max())}
+    return out
+
+
+def evaluate(logdir: pathlib.Path, episodes: int, plan: bool, seed: int | None, video: pathlib.Path | None,
+             device: str) -> dict:
+    import envs
+
+    config, agent, _ = dreamer.load_run(logdir, device=device, overrides={"eval_plan": plan}, need_episodes=False)
+    if plan and agent.eval_planner is None:
+        raise tools.ConfigError(f"--plan: the run in {logdir} trained without the planner (use_plan False), so "
+                                f"it has no meta-head; evaluate it without --plan")
+    schedule = dreamer.Schedule.from_config(config)
+    seed = config.seed + 10**6 if seed is None else seed
+    env = envs.make_env(config.task, dreamer.env_config(config, schedule), seed=seed)
+    observations = [] if video else None
+    try:
+        summaries = dreamer.run_episodes(env, agent, episodes, seed=seed, time_limit=schedule.time_limit,
+                                         frames=observations)
+    finally:
+        env.close()
+    result = {"logdir": str(logdir), "task": config.task, "policy": "planner" if plan else "greedy actor",
+              "episodes": episodes, "seed": seed, "summary": statistics(summaries),
+              "per_episode": [{k.removeprefix("eval_"): v for k, v in s.items()} for s in summaries]}
+    if video:
+        frames = video_frames(observations)
+        video.parent.mkdir(parents=True, exist_ok=True)
+        tools.atomic_write_bytes(video, tools.encode_gif(frames, fps=15.0))
+        result["video"] = str(video)
+    return result
+
+
+def report(result: dict) -> str:
+    lines = [f"{result['logdir']}: {result['task']}, {result['episodes']} episodes, {result['policy']}, "
+             f"env seeds {result['seed']}..{result['seed'] + result['episodes'] - 1}"]
+    for key, s in result["summary"].items():
+        lines.append(f"  {key:<24} mean {s['mean']:10.3f}  std {s['std']:9.3f}  min {s['min']:10.3f}  "
+                     f"max {s['max']:10.3f}")
+    if "video" in result:
+        lines.append(f"  video of the first episode: {result['video']}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--logdir", type=pathlib.Path, required=True, help="a run directory (config.yaml, checkpoint)")
+    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--plan", action="store_true", help="act with the planner and the run's meta-head")
+    parser.add_argument("--seed", type=int, default=None, help="env seed of the first episode")
+    parser.add_argument("--video", type=pathlib.Path, default=None, help="GIF of the first episode")
+    parser.add_argument("--out", type=pathlib.Path, default=None, help="write the results as JSON")
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        parser.error("--episodes must be at least 1")
+    import envs
+    from envs import gl
+
+    torch.set_flush_denormal(True)
+    try:
+        result = evaluate(args.logdir, args.episodes, args.plan, args.seed, args.video, args.device)
+    except (tools.ConfigError, envs.UnknownTaskError, gl.HeadlessGLError, ImportError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    print(report(result))
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        tools.atomic_write_bytes(args.out, json.dumps(result, indent=1).encode())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

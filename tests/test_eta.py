@@ -1,0 +1,43 @@
+"""The run's ETA comes from measured costs (policy steps and updates), never from prefill's speed."""
+
+import pytest
+
+import tools
+
+
+def test_eta_is_unknown_until_a_policy_step_and_an_update_are_measured():
+    eta = tools.RunEta(total_steps=1000, prefill=100, updates_per_step=0.5, pretrain=10)
+    assert eta.remaining(50, 0) is None
+    assert eta.postfix(50, 0) == "ETA unknown until the first updates"
+    eta.add_updates(10, 20.0)              # pretrain: 10 updates at 2 s
+    assert eta.remaining(100, 10) is None  # no policy step measured yet
+    eta.add_step(0.01)
+    eta.add_step(0.03)                     # 20 ms per step
+    # after step 100 with pretrain done: 900 steps x 0.02 s + 900 x 0.5 updates x 2 s
+    assert eta.remaining(100, 10) == pytest.approx(18.0 + 900.0)
+    assert eta.postfix(100, 10) == "ETA 15m 18s"
+    # during prefill the updates still owed start at prefill, and the unfinished pretrain counts
+    assert eta.remaining(40, 0) == pytest.approx(960 * 0.02 + (900 * 0.5 + 10) * 2.0)
+    assert eta.whole_run() == pytest.approx(1000 * 0.02 + (900 * 0.5 + 10) * 2.0)
+
+
+def test_summary_names_the_parts_and_points_a_long_cpu_run_elsewhere():
+    eta = tools.RunEta(total_steps=500_000, prefill=2500, updates_per_step=0.5, pretrain=100)
+    eta.add_updates(20, 200.0)             # 10 s an update
+    eta.add_step(0.05)
+    line = eta.summary("cpu")
+    # 248,850 updates x 10 s + 500,000 x 50 ms = 2,513,500 s
+    assert "29d 2h 11m" in line and "248,850 updates at 10.00 s" in line and "500,000 env steps at 50 ms" in line
+    assert "a GPU (device auto) or a CPU-sized block" in line
+    assert "GPU (device auto)" not in eta.summary("cuda")
+    short = tools.RunEta(total_steps=100, prefill=10, updates_per_step=0.1, pretrain=0)
+    short.add_updates(1, 1.0)
+    short.add_step(0.1)
+    assert "GPU" not in short.summary("cpu") and short.summary("cpu").startswith(
+        "estimated wall time of the whole run on this machine: 19s")
+
+
+@pytest.mark.parametrize("seconds, text", [(0, "0s"), (59.6, "1m 0s"), (75, "1m 15s"), (3725, "1h 2m"),
+                                           (93784, "1d 2h 3m")])
+def test_format_duration(seconds, text):
+    assert tools.format_duration(seconds) == text
