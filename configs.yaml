@@ -159,11 +159,14 @@ defaults:
                              # plan_entropy_source disagreement (it would count the disagreement twice)
   plan_mpc: False            # replan at every step (MPC style): no meta-head, no PPO
   plan_cuda_graph: True      # on CUDA, capture the planning call as a CUDA graph (falls back to eager)
-  plan_precision: 32         # 32 = fp32 planning call; 16 = bfloat16 autocast (matmuls in bf16, scores fp32).
+  plan_precision: auto       # auto, 32 (fp32 planning call) or 16 (bfloat16 autocast: matmuls in bf16, scores fp32).
                              # 16 trades a score error of <= 7% of the candidates' score std (the chosen plan was
                              # fp32's in every one of 20 calls, trained maze_small and random dmc_vision weights)
                              # for ~2x speed where matmuls dominate (dmc_vision sizes on an AMX CPU); at maze_small
-                             # sizes it gains nothing. bench_planner.py measures both (README "Benchmarks")
+                             # sizes it gains nothing, and on a CPU without native bf16 (AVX2 only) it was 5.7x
+                             # slower. auto: bf16 on a CUDA GPU that supports it; on a CPU with amx_bf16 or
+                             # avx512_bf16, bf16 only if a timed call at start is 10% faster; fp32 otherwise. The
+                             # choice is printed at start and logged as `plan_precision` (planner/precision.py)
   meta_action_quant: 5       # meta-head categorical over p in linspace(0, 1, 5); replan iff u < p^2
   seq_length: 8              # L: meta reward = L/2 * sum_{t..t+L} (rew_multiplier * r + ent_multiplier * H)
   rew_multiplier: 1.0        # weight of the env reward in the meta reward
@@ -333,6 +336,7 @@ tiny:
   prefill: 100
   time_limit: 200
   compile: False
+  plan_precision: 32         # tests compare planning calls across machines: no timing-dependent choice
   render_fast: True          # tests and smoke runs: 5x faster frames
   dyn_hidden: 32
   dyn_deter: 32

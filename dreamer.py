@@ -28,6 +28,7 @@ import exploration
 import models
 import networks
 import planner as planner_lib
+from planner import precision as planner_precision
 import replay as replay_lib
 import tools
 import visualize
@@ -170,6 +171,24 @@ class Dreamer(nn.Module):
                                                    self.world_model.encoder.out_dim, self.action_dim, device)
         self.planner = make_planner() if config.use_plan else None
         self.eval_planner = make_planner() if config.use_plan and config.eval_plan else None
+        # plan_precision auto: (16 or 32, why), measured on this machine and model; None otherwise
+        self.plan_precision = self._choose_plan_precision() if self.planner and config.plan_precision == "auto" else None
+
+    @torch.no_grad()
+    def _choose_plan_precision(self) -> tuple[int, str]:
+        """Time the planning call from a posterior of a blank observation in bf16 and fp32 (where the
+        hardware has native bf16) and set every planner to the choice (planner/precision.py)."""
+        wm = self.world_model
+        start, _ = wm.rssm.obs_step(wm.rssm.initial(1), torch.zeros(1, self.action_dim, device=self.device),
+                                    torch.zeros(1, wm.encoder.out_dim, device=self.device),
+                                    torch.ones(1, device=self.device))
+        rollout = self.planner.rollout
+        call = lambda: rollout(wm.rssm, wm.heads["reward"], self.behavior.actor, start, self._entropy_fn,
+                               self._novelty_fn)
+        choice = planner_precision.choose(rollout, call, self.device)
+        if self.eval_planner is not None:
+            self.eval_planner.rollout.precision = choice[0]
+        return choice
 
     def disagreement_model(self) -> exploration.NoveltyEnsemble | None:
         """The ensemble the planner's disagreement comes from (Plan2Explore's, or the agent's own)."""
@@ -546,6 +565,12 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
               f"{len(replay)} replay steps)", file=sys.stderr)
     # TensorBoard drops events at and after purge_step: those a crash logged past the checkpoint.
     logger = tools.Logger(logdir, purge_step=counters["step"] * config.action_repeat + 1 if counters["step"] else None)
+    if agent.plan_precision is not None:   # plan_precision auto: say what it chose, once, and log it
+        print(f"plan_precision auto -> {agent.plan_precision[1]}", file=sys.stderr)
+        logger.write(counters["step"] * config.action_repeat, {"plan_precision": float(agent.plan_precision[0])})
+    if device.type == "cpu" and config.cpu_precision == 16 and not planner_precision.native_bf16(device)[0]:
+        print(f"warning: cpu_precision 16 on a CPU without native bf16: {planner_precision.native_bf16(device)[1]}; "
+              f"its updates are emulated and likely slower than fp32 (cpu_precision 32)", file=sys.stderr)
 
     save_checkpoint = lambda: write_checkpoint(checkpoint_path, agent, counters, sample_rng, train_env)
 

@@ -105,8 +105,14 @@ def _closest(name: str, valid: Iterable[str]) -> str:
     return ", ".join(close) if close else "(none close; see configs.yaml)"
 
 
+# Keys whose value is a word or a number (their ranges, in RANGES, say which).
+WORD_OR_INT_KEYS = ("plan_precision",)
+
+
 def _check_type(key: str, value: Any, default: Any) -> Any:
     """Coerce ``value`` to the type of ``default`` or raise a ConfigError naming both."""
+    if key in WORD_OR_INT_KEYS and isinstance(value, (str, int, float)) and not isinstance(value, bool):
+        return int(value) if isinstance(value, float) and value.is_integer() else value
     if default is None:
         expected = NULLABLE_TYPES.get(key.rsplit(".", 1)[-1])
         if value is None or expected is None:
@@ -280,7 +286,8 @@ RANGES: dict[str, tuple[Any, str]] = {
     "disag_offset": _COUNT_0, "disag_layers": _COUNT_0, "disag_units": _COUNT,
     # planner
     "plan_max_horizon": _COUNT, "plan_choices": _COUNT, "plan_entropy_source": _one_of("prior", "head", "disagreement"),
-    "plan_novelty_weight": (lambda v: v >= 0, "a number >= 0 (0 = no novelty term)"), "plan_precision": _PRECISION,
+    "plan_novelty_weight": (lambda v: v >= 0, "a number >= 0 (0 = no novelty term)"), "plan_precision": (lambda v: v in ("auto", 16, 32),
+                                              "auto (bf16 where native and faster), 16 (bfloat16 autocast) or 32 (fp32)"),
     "meta_action_quant": (lambda v: v >= 2, "an integer >= 2"), "seq_length": _COUNT, "num_cells": _COUNT,
     "lr": _ABOVE_0, "buffer_size": _COUNT, "buffer_minimum": _COUNT_0, "plan_train_every": _COUNT,
     "plan_update_size": _COUNT_0, "num_epochs": _COUNT, "sub_batch_size": _COUNT, "clip_epsilon": _ABOVE_0,

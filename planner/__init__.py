@@ -58,7 +58,7 @@ PLANNER_KEYS: dict[str, type] = {
     # candidate imagination and scoring
     "plan_max_horizon": int, "plan_choices": int, "plan_reward_weight": float, "plan_entropy_weight": float,
     "plan_novelty_weight": float,   # beyond the paper: a third score term (its future-work remark on novelty)
-    "plan_mpc": bool, "plan_cuda_graph": bool, "plan_precision": int,
+    "plan_mpc": bool, "plan_cuda_graph": bool, "plan_precision": str,   # 32, 16 or auto (planner/precision.py)
     # meta-head (PPO) policy and its reward
     "meta_action_quant": int, "seq_length": int, "rew_multiplier": float, "ent_multiplier": float,
     "num_cells": int, "lr": float, "meta_return_norm": bool,
@@ -81,7 +81,9 @@ def resolve_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
     for key, kind in PLANNER_KEYS.items():
         value = cfg[key]
         try:
-            if kind is bool:
+            if key == "plan_precision":   # a number, or the word auto
+                value = value if value == "auto" else int(float(value))
+            elif kind is bool:
                 if not isinstance(value, bool):
                     raise TypeError
             elif kind is int:
@@ -107,8 +109,8 @@ def resolve_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
                          f"be at least buffer_minimum ({out['buffer_minimum']})")
     if out["plan_update_size"] < 0 or out["buffer_minimum"] < 0:
         raise ValueError("plan_update_size and buffer_minimum must be >= 0")
-    if out["plan_precision"] not in (16, 32):
-        raise ValueError(f"planner config key 'plan_precision' must be 32 (fp32) or 16 (bfloat16), "
+    if out["plan_precision"] not in (16, 32, "auto"):
+        raise ValueError(f"planner config key 'plan_precision' must be 32 (fp32), 16 (bfloat16) or auto, "
                          f"got {out['plan_precision']}")
     if not out["plan_novelty_weight"] >= 0.0:
         raise ValueError(f"planner config key 'plan_novelty_weight' must be >= 0, got {out['plan_novelty_weight']}")
@@ -169,7 +171,9 @@ class Planner:
         self.horizon, self.mpc, self.quant = c["plan_max_horizon"], c["plan_mpc"], c["meta_action_quant"]
         self.rollout = CandidateRollout(c["plan_choices"], c["plan_max_horizon"], c["plan_reward_weight"],
                                         c["plan_entropy_weight"], c["plan_novelty_weight"],
-                                        cuda_graph=c["plan_cuda_graph"], precision=c["plan_precision"])
+                                        cuda_graph=c["plan_cuda_graph"],
+                                        # auto: fp32 until planner.precision.choose() has measured
+                                        precision=32 if c["plan_precision"] == "auto" else c["plan_precision"])
         self.obs_dim = meta.observation_dim(self.embed_dim, self.feat_dim, self.action_dim)
         if self.mpc:
             self.head, self.buffer = None, None

@@ -39,6 +39,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
 import models  # noqa: E402
 import planner  # noqa: E402
+from planner import precision as planner_precision  # noqa: E402
 import replay as replay_lib  # noqa: E402
 import tools  # noqa: E402
 from planner.candidates import CandidateRollout  # noqa: E402
@@ -281,9 +282,14 @@ def main(argv=None) -> None:
           f"{repeats} timed calls per cell (median)\n", flush=True)
 
     rates = matmul_rate(device, repeats)
+    plan_precision = config.plan_precision
+    if plan_precision == "auto":   # the matrix at the native choice; the bf16 section below times both
+        plan_precision = 16 if planner_precision.native_bf16(device)[0] else 32
+        print(f"plan_precision auto: the matrix in {'bf16' if plan_precision == 16 else 'fp32'} "
+              f"({planner_precision.native_bf16(device)[1]})", file=sys.stderr)
     print("computing the latency matrix ...", file=sys.stderr)
     cells = latency_matrix(world_model, behavior, post, device, horizons, choices, repeats, warmup=2,
-                           precision=int(config.plan_precision), cuda_graph=bool(config.plan_cuda_graph))
+                           precision=plan_precision, cuda_graph=bool(config.plan_cuda_graph))
     for cell in cells.values():
         cell["floor_s"] = cell["flops"] / rates["peak"]
         cell["ratio"] = cell["median_s"] / cell["floor_s"]
@@ -332,7 +338,7 @@ def main(argv=None) -> None:
 
     result = {"device": name, "configs": args.configs, "overrides": overrides, "torch": torch.__version__, "repeats": repeats,
               "matmul_rate_flops": rates,
-              "plan_precision": int(config.plan_precision), "logdir": args.logdir or None,
+              "plan_precision": plan_precision, "logdir": args.logdir or None,
               "latency": [{"H": H, "N": N, **cell} for (H, N), cell in cells.items()],
               "precision_check": precision,
               "ppo_update": [{"L": L, **v} for L, v in ppo_times.items()]}

@@ -45,7 +45,7 @@ def test_values_are_typed():
     (["--compile", "3"], "expected bool"),
     (["--actor.lr", "fast"], "expected float"),
     (["--steps"], "no value"),
-    (["--plan_precision", "8"], "plan_precision' got 8; allowed: 16 (bfloat16 autocast) or 32 (fp32)"),
+    (["--plan_precision", "8"], "plan_precision' got 8; allowed: auto (bf16 where native and faster), 16 (bfloat16 autocast) or 32 (fp32)"),
 ])
 def test_errors_name_the_key(argv, fragment):
     with pytest.raises(tools.ConfigError, match=re.escape(fragment)):

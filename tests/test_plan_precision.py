@@ -1,0 +1,112 @@
+"""plan_precision auto: the CPU-flag reading, the choice by timing, and the run printing and logging it."""
+
+import json
+
+import pytest
+import torch
+
+import dreamer
+import tools
+from planner import precision
+
+# Excerpts of /proc/cpuinfo of the two kinds of machine this project runs on.
+XEON_AMX = """processor\t: 0
+vendor_id\t: GenuineIntel
+model name\t: Intel(R) Xeon(R) Platinum 8481C CPU @ 2.70GHz
+flags\t\t: fpu vme sse sse2 avx avx2 avx512f avx512bw avx512_bf16 amx_bf16 amx_tile amx_int8
+bugs\t\t: spectre_v1
+
+processor\t: 1
+flags\t\t: fpu
+"""
+EPYC_AVX2 = """processor\t: 0
+vendor_id\t: AuthenticAMD
+model name\t: AMD EPYC 7B12
+flags\t\t: fpu vme sse sse2 avx avx2 fma bmi2 sha_ni
+"""
+AVX512_BF16_ONLY = "flags\t\t: avx2 avx512f avx512_bf16\n"
+
+
+def test_cpu_flags_read_the_first_processor():
+    assert "amx_bf16" in precision.cpu_flags(XEON_AMX) and "fpu" in precision.cpu_flags(XEON_AMX)
+    assert precision.cpu_flags("") == set() and precision.cpu_flags("model name: x\n") == set()
+
+
+@pytest.mark.parametrize("cpuinfo, native, words", [
+    (XEON_AMX, True, "the CPU has amx_bf16 and avx512_bf16"),
+    (AVX512_BF16_ONLY, True, "the CPU has avx512_bf16"),
+    (EPYC_AVX2, False, "the CPU has no native bf16"),
+    ("", False, "the CPU has no native bf16"),
+])
+def test_native_bf16_from_the_flags(cpuinfo, native, words):
+    answer, reason = precision.native_bf16(torch.device("cpu"), cpuinfo)
+    assert answer is native and reason.startswith(words)
+
+
+class FakeRollout:
+    """A rollout whose call takes a set time per precision (sleeps), to test the choice alone."""
+
+    def __init__(self, seconds):
+        self.precision, self.seconds, self.calls = 32, seconds, []
+
+    def __call__(self):
+        import time
+
+        self.calls.append(self.precision)
+        time.sleep(self.seconds[self.precision])
+
+
+def test_without_native_bf16_fp32_is_chosen_without_timing():
+    rollout = FakeRollout({16: 0.0, 32: 0.0})
+    rollout.precision = 16
+    choice, reason = precision.choose(rollout, rollout, torch.device("cpu"), cpuinfo=EPYC_AVX2)
+    assert (choice, rollout.precision, rollout.calls) == (32, 32, [])
+    assert reason.startswith("fp32: the CPU has no native bf16")
+
+
+@pytest.mark.parametrize("seconds, expected", [({16: 0.002, 32: 0.02}, 16),   # bf16 10x faster
+                                               ({16: 0.02, 32: 0.002}, 32),   # bf16 10x slower (emulated)
+                                               ({16: 0.019, 32: 0.02}, 32)])  # 5% faster: under the margin
+def test_with_native_bf16_the_faster_precision_is_chosen(seconds, expected):
+    rollout = FakeRollout(seconds)
+    choice, reason = precision.choose(rollout, rollout, torch.device("cpu"), cpuinfo=XEON_AMX, repeats=3)
+    assert choice == expected and rollout.precision == expected
+    assert rollout.calls == [32] * 4 + [16] * 4        # a warm-up and 3 timed calls each
+    assert ("bf16: the CPU has amx_bf16" if expected == 16 else "fp32: the CPU has amx_bf16") in reason
+    assert "ms in bf16" in reason
+
+
+def test_config_takes_auto_16_and_32_and_names_them_on_a_bad_value():
+    assert tools.load_config([], []).plan_precision == "auto"
+    assert tools.load_config([], ["--plan_precision", "16"]).plan_precision == 16
+    with pytest.raises(tools.ConfigError, match="plan_precision' got 'fast'; allowed: auto"):
+        tools.load_config([], ["--plan_precision", "fast"])
+
+
+def test_a_run_with_auto_prints_and_logs_its_choice(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(precision, "read_cpuinfo", lambda: EPYC_AVX2)
+    config = tools.load_config(["tiny"], ["--task", "gym_tests.synthetic:PushRight-v0", "--action_repeat", "1",
+                                          "--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^",
+                                          "--decoder.mlp_keys", ".*", "--decoder.cnn_keys", "$^",
+                                          "--plan_precision", "auto", "--steps", "40", "--prefill", "20",
+                                          "--logdir", str(tmp_path)])
+    from tests import synthetic  # noqa: F401
+
+    dreamer.train(config)
+    err = capsys.readouterr().err
+    assert err.count("plan_precision auto -> fp32: the CPU has no native bf16") == 1
+    logged = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert {"step": 0, "plan_precision": 32.0} in logged
+
+
+def test_cpu_precision_16_warns_without_native_bf16(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(precision, "read_cpuinfo", lambda: EPYC_AVX2)
+    config = tools.load_config(["tiny"], ["--task", "gym_tests.synthetic:PushRight-v0", "--action_repeat", "1",
+                                          "--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^",
+                                          "--decoder.mlp_keys", ".*", "--decoder.cnn_keys", "$^",
+                                          "--use_plan", "False", "--cpu_precision", "16", "--steps", "30",
+                                          "--prefill", "20", "--logdir", str(tmp_path)])
+    from tests import synthetic  # noqa: F401
+
+    dreamer.train(config)
+    assert "warning: cpu_precision 16 on a CPU without native bf16" in capsys.readouterr().err
