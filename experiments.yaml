@@ -78,6 +78,22 @@ suites:
         encoder: {mlp_keys: '$^', cnn_keys: image, cnn_depth: 16}
         decoder: {mlp_keys: '$^', cnn_keys: image, cnn_depth: 16}
 
+  # Base DreamerV3 beside dreamerv3-torch (scripts/parity.py runs both codes; results/parity/).
+  # cpu_bench sizes; where this library's defaults differ from the reference's on purpose, the
+  # reference's value: dyn_rec_depth 1 (the paper's listing: 2, see configs.yaml) and the reward head's
+  # outscale 0 (the paper's listing: 1). No evaluation episodes: the curves are training returns.
+  parity:
+    blocks: [dmc_proprio, cpu_bench]
+    seeds: [0, 1, 2]
+    set: {dyn_rec_depth: 1, reward_head.outscale: 0.0, action_repeat: 2, prefill: 1000, train_ratio: 256,
+          log_every: 1000, eval_every: 1.0e+9}
+  # The same pipeline in minutes (scripts/parity.py --smoke, tested in CI): tiny's model, one seed.
+  parity_smoke:
+    blocks: [dmc_proprio, tiny]
+    seeds: [0]
+    set: {dyn_rec_depth: 1, reward_head.outscale: 0.0, action_repeat: 2, steps: 600, log_every: 200,
+          eval_every: 1.0e+9}
+
 # An experiment: one or more groups, each a suite x tasks x methods (x the suite's seeds).
 # tasks: a list of task names (each run gets --task NAME), or name: {overrides} (the suite's own
 # task, e.g. the maze with its porosity).
@@ -109,6 +125,23 @@ experiments:
       - suite: crafter
         tasks: [crafter_reward]
         methods: [dreamer, plan, plan2explore]
+
+  parity:
+    about: base DreamerV3 against dreamerv3-torch, same settings and seeds (scripts/parity.py runs both codes)
+    groups:
+      - suite: parity
+        tasks:
+          # Pendulum-v1: 200-frame episodes (gymnasium's own limit), 20k frames
+          pendulum: {task: gym_Pendulum-v1, steps: 2.0e+4, time_limit: 200}
+        methods: [dreamer]
+
+  parity_smoke:
+    about: scripts/parity.py --smoke, the parity pipeline on a tiny model in minutes
+    groups:
+      - suite: parity_smoke
+        tasks:
+          pendulum: {task: gym_Pendulum-v1, time_limit: 200}
+        methods: [dreamer]
 
   ablate_mpc:
     about: MPC-style replanning at every step, 90% of the steps (Figure "ObjectNav / Crafter ablations")

@@ -39,8 +39,9 @@ _CANDIDATES = [os.environ.get("DREAMERV3_TORCH"), ROOT.parent / "shared" / "refe
 
 
 def reference_dir() -> pathlib.Path | None:
-    """Where the reference's dreamer.py is, or None."""
-    for candidate in _CANDIDATES:
+    """Where the reference's dreamer.py is, or None. A set $DREAMERV3_TORCH is the only place looked."""
+    candidates = [os.environ["DREAMERV3_TORCH"]] if os.environ.get("DREAMERV3_TORCH") else _CANDIDATES[1:]
+    for candidate in candidates:
         if candidate and (pathlib.Path(candidate) / "dreamer.py").exists():
             return pathlib.Path(candidate)
     return None

@@ -1,0 +1,99 @@
+"""scripts/parity.py: the gate's arithmetic, the reference's metric names, and the smoke pipeline
+(both codes, metrics, aggregation, figures, gate) end to end."""
+
+import json
+import math
+import os
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+import parity  # noqa: E402
+
+
+def test_gate_within_two_combined_sem_by_hand():
+    # ours 1, 2, 3: mean 2, SEM 1/sqrt(3); reference 2, 4, 6: mean 4, SEM 2/sqrt(3); combined sqrt(5/3)
+    g = parity.gate([1.0, 2.0, 3.0], [2.0, 4.0, 6.0])
+    assert g["combined_sem"] == pytest.approx(math.sqrt(5.0 / 3.0))
+    assert g["difference_in_sem"] == pytest.approx(-2.0 / math.sqrt(5.0 / 3.0))   # -1.55: passes
+    assert g["passed"]
+    # reference 5, 6, 7: combined sqrt(2/3), difference -4 = -4.9 combined SEM: fails
+    g = parity.gate([1.0, 2.0, 3.0], [5.0, 6.0, 7.0])
+    assert g["difference_in_sem"] == pytest.approx(-4.0 / math.sqrt(2.0 / 3.0)) and not g["passed"]
+    assert parity.gate([9.0, 10.0, 11.0], [1.0, 2.0, 3.0])["passed"]           # above the reference
+
+
+def test_final_return_is_the_mean_of_the_last_tenth_of_episodes():
+    returns = np.arange(1.0, 21.0)                       # 20 episodes: the last 2
+    assert parity.final_return(returns) == pytest.approx(19.5)
+    assert parity.final_return(np.array([3.0, 5.0])) == 5.0   # at least one episode
+
+
+def test_reference_metrics_take_this_librarys_names():
+    lines = parity.convert_reference([{"step": 400, "train_return": -900.0, "train_length": 100.0},
+                                      {"step": 400, "model_loss": 8.0, "value_loss": 2.0, "kl": 1.5}])
+    assert lines[0] == {"step": 400, "episode_return": -900.0, "episode_length": 100.0}
+    assert lines[1]["critic_loss"] == 2.0 and lines[1]["world_model_loss"] == 8.0 and lines[1]["kl"] == 1.5
+    ours = parity.with_world_model_loss([{"step": 400, "model_loss": 10.0, "entropy_loss": 2.5}])
+    assert ours[0]["world_model_loss"] == 7.5
+
+
+def test_reference_gets_this_librarys_values_of_the_shared_keys():
+    import run_experiments
+
+    spec = run_experiments.load_experiments()
+    run = run_experiments.expand(spec, "parity", ROOT / "runs")[0]
+    config = run_experiments._resolve(run.configs, run.overrides)
+    args = parity.reference_args(config, 0, pathlib.Path("/tmp/ref"), 1)
+    given = dict(zip(args[::2], args[1::2]))
+    assert given["--task"] == "gym_Pendulum-v1" and given["--dyn_deter"] == "128" and given["--train_ratio"] == "256"
+    assert given["--dyn_rec_depth"] == "1" and given["--reward_head.outscale"] == "0"
+    assert given["--encoder.mlp_units"] == "128" and given["--steps"] == "20000"
+
+
+def run_smoke(tmp_path, **env):
+    environment = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1", **env}
+    return subprocess.run([sys.executable, "scripts/parity.py", "--smoke", "--root", str(tmp_path / "runs"),
+                           "--out", str(tmp_path / "out")], cwd=ROOT, env=environment, capture_output=True,
+                          text=True, timeout=900)
+
+
+@pytest.mark.slow
+def test_smoke_runs_both_codes_and_the_gate_matches_the_metrics(tmp_path):
+    if parity.run_ref.reference_dir() is None:
+        pytest.skip("dreamerv3-torch is not in ../shared/reference (the no-reference path is tested below)")
+    result = run_smoke(tmp_path)
+    assert result.returncode in (0, 1), result.stdout[-3000:] + result.stderr[-3000:]
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())["pendulum"]
+    # the final returns recomputed from the raw metrics of each code: the mean of the last 10% of the
+    # episodes that ended by 600 frames (the reference runs one chunk past it)
+    raw = {"dreamer": ("episode_return", tmp_path / "runs/parity/pendulum/dreamer/0/metrics.jsonl"),
+           "dreamerv3-torch": ("train_return", tmp_path / "runs/parity/pendulum/dreamerv3-torch/0/metrics.jsonl")}
+    finals = {}
+    for code, (key, path) in raw.items():
+        returns = [r[key] for r in map(json.loads, path.read_text().splitlines()) if key in r and r["step"] <= 600]
+        assert len(returns) == 3        # 600 frames of 200-frame episodes
+        finals[code] = returns[-1]      # ceil(10% of 3) = the last one
+        assert summary[code]["final_return"]["0"] == pytest.approx(finals[code])
+    passed = finals["dreamer"] >= finals["dreamerv3-torch"]   # one seed each: no SEM, the gate is ">="
+    assert summary["gate"]["passed"] is passed and result.returncode == (0 if passed else 1)
+    assert ("PASS" if passed else "FAIL") in result.stdout
+    for name in ("return_pendulum.png", "losses_pendulum.png", "curves.csv",
+                 "runs/parity/pendulum/dreamerv3-torch/0/metrics.jsonl"):
+        assert (tmp_path / "out" / name).stat().st_size > 0
+    codes = {line.split(",")[1] for line in (tmp_path / "out" / "curves.csv").read_text().splitlines()[1:]}
+    assert codes == {"dreamer", "dreamerv3-torch"}
+
+
+@pytest.mark.slow
+def test_smoke_without_the_reference_says_so_and_runs_this_library_alone(tmp_path):
+    result = run_smoke(tmp_path, DREAMERV3_TORCH=str(tmp_path / "nowhere"))
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert "dreamerv3-torch not found" in result.stdout and "pendulum: no gate" in result.stdout
+    assert (tmp_path / "runs/parity/pendulum/dreamer/0/done.json").exists()
+    assert not (tmp_path / "runs/parity/pendulum/dreamerv3-torch").exists()
