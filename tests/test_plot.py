@@ -88,7 +88,8 @@ def test_iqm_interval_brackets_the_point_and_is_reproducible():
     np.testing.assert_allclose(center, plot.iqm(scores, axis=0))
     assert (low <= center).all() and (center <= high).all() and (low < high).all()
     again = plot.iqm_interval(scores, reps=300, seed=1)
-    np.testing.assert_allclose(again[1], low) and np.testing.assert_allclose(again[2], high)
+    np.testing.assert_allclose(again[1], low)
+    np.testing.assert_allclose(again[2], high)
 
 
 # ----------------------------------------------------------------------------- runs
@@ -110,17 +111,20 @@ def test_read_metrics_drops_what_a_resumed_run_rewrote(tmp_path):
     records = plot.read_metrics(path)
     assert [(r["step"], r["a"]) for r in records] == [(0, 1), (10, 20), (30, 4)]
     steps, values = plot.to_series(records + [{"step": 35, "b": 1.0, "a": float("nan")}])["a"]
-    np.testing.assert_allclose(steps, [0, 10, 30]) and np.testing.assert_allclose(values, [1, 20, 4])
+    np.testing.assert_allclose(steps, [0, 10, 30])
+    np.testing.assert_allclose(values, [1, 20, 4])
 
 
 def test_labels_from_any_root_level_and_porosity_from_config(tmp_path):
     episode = [{"step": 100, "episode_length": 50.0}]
     write_run(tmp_path, "mazes", "maze_p0.25", "plan", 0, episode)
     write_run(tmp_path, "mazes", "maze", "plan", 1, episode, config="task: maze\nmaze:\n  porosity: 0.75\n  num_rows: 8\n")
-    for root in (tmp_path, tmp_path / "mazes", tmp_path / "mazes" / "maze_p0.25" / "plan" / "0"):
+    both = {("mazes", "maze_p0.25", "plan", "0"), ("mazes", "maze", "plan", "1")}
+    # the same labels whether the root is above the experiment, the experiment or one run itself
+    for root, expected in ((tmp_path, both), (tmp_path / "mazes", both),
+                           (tmp_path / "mazes" / "maze_p0.25" / "plan" / "0", {("mazes", "maze_p0.25", "plan", "0")})):
         runs = plot.find_runs([str(root)])
-        assert {(r.experiment, r.task, r.method, r.seed) for r in runs} <= {
-            ("mazes", "maze_p0.25", "plan", "0"), ("mazes", "maze", "plan", "1")}
+        assert {(r.experiment, r.task, r.method, r.seed) for r in runs} == expected, root
     runs = {r.task: r for r in plot.find_runs([str(tmp_path)])}
     assert runs["maze_p0.25"].porosity == 0.25 and runs["maze"].porosity == 0.75
     assert runs["maze"].suite == "maze"
@@ -234,9 +238,10 @@ def test_planner_csv_mean_std_band_and_max(figures):
     means = [r for r in rows if r["metric"] == "plan_replan_prob_mean"]
     assert means and all(float(r["y"]) == pytest.approx(0.55) for r in means)  # seeds 0.5 and 0.6
     assert all(float(r["low"]) == pytest.approx(0.45) and float(r["high"]) == pytest.approx(0.65) for r in means)
-    assert all(float(r["y"]) == pytest.approx(1.0) for r in rows if r["metric"] == "plan_replan_prob_max")
+    maxima = [r for r in rows if r["metric"] == "plan_replan_prob_max"]
+    assert maxima and all(float(r["y"]) == pytest.approx(1.0) for r in maxima)
     lengths = [r for r in read_csv(figures / "plan_length_maze.csv") if r["metric"] == "plan_length_mean"]
-    assert all(float(r["y"]) == pytest.approx(2.5) for r in lengths)
+    assert lengths and all(float(r["y"]) == pytest.approx(2.5) for r in lengths)    # seeds 2 and 3
 
 
 def test_ablations_take_only_ablation_experiments(figures):
@@ -275,6 +280,8 @@ def test_sem_flag_widens_the_band(tmp_path):
     out = tmp_path / "out"
     assert plot.main([str(tmp_path), "--out", str(out), "--points", "3", "--sem", "2"]) == 0
     rows = read_csv(out / "curves_dmc.csv")
+    assert len(rows) == 3   # --points 3
+    # mean 20, SEM 10: --sem 2 draws 20 +- 20
     assert all(float(r["low"]) == pytest.approx(0.0) and float(r["high"]) == pytest.approx(40.0) for r in rows)
 
 
