@@ -83,6 +83,7 @@ def test_planner_variants_run_end_to_end(tmp_path, blocks):
     episodes = [m for m in metrics if "plan_replans" in m]
     assert episodes and "eval_return" in metrics[-1] and "eval_plan_replans" in metrics[-1]
     if config.plan_mpc:  # MPC replans at every step: one plan per step, plan length 1
+        # every logged planning episode (dmc's 60 policy steps log one; it was skipped by episodes[1:])
         length = dreamer.Schedule.from_config(config).time_limit
-        assert all(m["plan_replans"] == m["episode_length"] == length for m in episodes[1:])
-        assert all(m["plan_length_max"] == 1 for m in episodes[1:])
+        assert all(m["plan_replans"] == m["episode_length"] == length for m in episodes)
+        assert all(m["plan_length_max"] == 1 for m in episodes)
