@@ -173,6 +173,18 @@ def _cell_centre(env, cell):
 ZERO = np.zeros(3, dtype=np.float32)
 
 
+def _with_bars(plain, colour, intensity):
+    """The 64x64 view with both proximity bars blended by hand: rows 24-39 (64 // 4 high, centred),
+    columns 22-23 and 40-41 (64 // 32 wide, 64 // 8 either side of the centre), each pixel
+    rint(p + intensity * (255 * colour - p)). Independent of L.bar_slices and L.draw_proximity_bars."""
+    out = plain.copy()
+    target = 255.0 * np.asarray(colour)
+    for cols in (slice(22, 24), slice(40, 42)):
+        patch = plain[24:40, cols].astype(np.float64)
+        out[24:40, cols] = np.rint(patch + intensity * (target - patch)).astype(np.uint8)
+    return out
+
+
 def test_observation_dict_shapes_and_dtypes(env):
     obs, info = env.reset(seed=1)
     assert set(obs) == {"image", "map"}
@@ -242,12 +254,12 @@ def test_proximity_reward_and_bars_on_a_scripted_trajectory(env):
     expected = (10 - 2) ** 2 * 0.03 + (10 - 5) ** 2 * 0.03
     assert info["reward_terms"]["proximity"] == pytest.approx(expected)
     assert reward == pytest.approx(-10.0 + info["reward_terms"]["exploration"] + expected)
-    bars = L.draw_proximity_bars(env.world.render_obs(), (1.0, 0.0, 0.0), 1.0 - 2.0 / 10.0)  # nearest: red
-    assert np.array_equal(obs["image"], bars)
+    plain = env.world.render_obs()
+    assert np.array_equal(obs["image"], _with_bars(plain, (1.0, 0.0, 0.0), 1.0 - 2.0 / 10.0))  # nearest: red
+    assert not np.array_equal(obs["image"], plain)
     green.pos = np.array([x, 0.0, z - reach - 1.0])  # green is now nearest
     obs, _, _, _, info = env.step(ZERO)
-    bars = L.draw_proximity_bars(env.world.render_obs(), (0.0, 1.0, 0.0), 0.9)
-    assert np.array_equal(obs["image"], bars)
+    assert np.array_equal(obs["image"], _with_bars(env.world.render_obs(), (0.0, 1.0, 0.0), 0.9))
     red.pos = np.array([x + reach + 10.5, 0.0, z])  # out of range
     _, _, _, _, info = env.step(ZERO)
     assert info["reward_terms"]["proximity"] == pytest.approx((10 - 1) ** 2 * 0.03)
