@@ -124,15 +124,20 @@ def test_noreward_is_zero_while_reward_task_is_not():
 
 def test_episode_log_at_end_of_episode():
     env = small_env("noreward")
+    # One earlier episode that collected wood and woke up, then a noop episode that unlocks nothing.
+    env.load_state_dict({"episodes": 1, "unlocked": dict.fromkeys(ACHIEVEMENTS, 0) | {"collect_wood": 1, "wake_up": 1}})
     env.reset()
     rewards, info = run_episode(env)
     assert len(rewards) == 20 and all(r == 0.0 for r in rewards)
+    assert not any(info["achievements"].values())
     log = info["episode_log"]
     assert {f"log_achievement_{name}" for name in ACHIEVEMENTS} <= set(log)
     assert {f"success_rate_{name}" for name in ACHIEVEMENTS} <= set(log)
     assert len(log) == 2 * 22 + 1 and all(isinstance(v, float) for v in log.values())
-    expected_rates = success_rates([info["achievements"]])
-    assert log["crafter_score"] == pytest.approx(crafter_score(expected_rates))
+    assert all(log[f"log_achievement_{name}"] == 0.0 for name in ACHIEVEMENTS)     # this episode's counts
+    assert log["success_rate_collect_wood"] == log["success_rate_wake_up"] == pytest.approx(50.0)   # 1 of 2
+    assert sum(log[f"success_rate_{name}"] for name in ACHIEVEMENTS) == pytest.approx(100.0)
+    assert log["crafter_score"] == pytest.approx(math.exp(2 * math.log(51) / 22) - 1)   # by hand
     with pytest.raises(RuntimeError, match="reset"):
         env.step(NOOP)  # the episode is over
 
