@@ -685,8 +685,8 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
                     counters["train_credit"] += schedule.updates_per_step
                     updates = int(counters["train_credit"])
                     counters["train_credit"] -= updates
-                updates_started, updates_before = time.perf_counter(), counters["updates"]
                 for done_updates in range(updates):
+                    update_started = time.perf_counter()
                     if stop.requested:   # between updates; what is left waits for the resumed run
                         if not pretraining:
                             counters["train_credit"] += updates - done_updates
@@ -705,8 +705,9 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
                         accumulator.add(metrics)
                     counters["updates"] += 1
                     counters["pretrain_done"] += int(pretraining)
-                update_seconds = time.perf_counter() - updates_started
-                eta.add_updates(counters["updates"] - updates_before, update_seconds)
+                    seconds = time.perf_counter() - update_started
+                    update_seconds += seconds
+                    eta.add_update(seconds)
 
             # ---- log, evaluate, checkpoint
             if counters["step"] - last_log >= schedule.log_every:

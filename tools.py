@@ -666,24 +666,32 @@ class RunEta:
     A training run is ``steps`` env steps (acting, planning, stepping the env) and
     ``updates_per_step`` updates per step after prefill (``train_ratio``), plus the ``pretrain``
     updates. Each part's cost is its mean measured so far in this process: policy steps only
-    (prefill's random steps are much cheaper) and updates. Until both have been measured the ETA is
-    unknown (None), never an extrapolation of random-policy speed.
+    (prefill's random steps are much cheaper) and updates, each without the first ``warmup`` of the
+    process (the first update allocates its working set, the first planning call its buffers: each costs
+    several times a later one). Until both have been measured the ETA is unknown
+    (None), never an extrapolation of random-policy speed.
     """
 
-    def __init__(self, total_steps: int, prefill: int, updates_per_step: float, pretrain: int):
+    def __init__(self, total_steps: int, prefill: int, updates_per_step: float, pretrain: int, warmup: int = 1):
         self.total_steps, self.prefill = int(total_steps), int(prefill)
         self.updates_per_step, self.pretrain = float(updates_per_step), int(pretrain)
-        self.step_seconds = self.update_seconds = 0.0   # summed measured costs
+        self.warmup = int(warmup)
+        self.step_seconds = self.update_seconds = 0.0   # summed measured costs, after the warm-up
         self.steps_measured = self.updates_measured = 0
+        self._steps_seen = self._updates_seen = 0
 
     def add_step(self, seconds: float) -> None:
         """One policy step's acting and env time (not its updates)."""
-        self.step_seconds += seconds
-        self.steps_measured += 1
+        self._steps_seen += 1
+        if self._steps_seen > self.warmup:
+            self.step_seconds += seconds
+            self.steps_measured += 1
 
-    def add_updates(self, count: int, seconds: float) -> None:
-        self.update_seconds += seconds
-        self.updates_measured += count
+    def add_update(self, seconds: float) -> None:
+        self._updates_seen += 1
+        if self._updates_seen > self.warmup:
+            self.update_seconds += seconds
+            self.updates_measured += 1
 
     def known(self, min_updates: int = 1, min_steps: int = 1) -> bool:
         return self.updates_measured >= min_updates and self.steps_measured >= min_steps

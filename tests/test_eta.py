@@ -6,11 +6,15 @@ import tools
 
 
 def test_eta_is_unknown_until_a_policy_step_and_an_update_are_measured():
-    eta = tools.RunEta(total_steps=1000, prefill=100, updates_per_step=0.5, pretrain=10)
+    eta = tools.RunEta(total_steps=1000, prefill=100, updates_per_step=0.5, pretrain=10, warmup=1)
     assert eta.remaining(50, 0) is None
     assert eta.postfix(50, 0) == "ETA unknown until the first updates"
-    eta.add_updates(10, 20.0)              # pretrain: 10 updates at 2 s
+    eta.add_update(30.0)                   # the warm-up update: not counted
+    assert eta.remaining(100, 1) is None
+    for _ in range(9):
+        eta.add_update(2.0)                # the rest of pretrain: 2 s each
     assert eta.remaining(100, 10) is None  # no policy step measured yet
+    eta.add_step(5.0)                      # the first planning call: not counted
     eta.add_step(0.01)
     eta.add_step(0.03)                     # 20 ms per step
     # after step 100 with pretrain done: 900 steps x 0.02 s + 900 x 0.5 updates x 2 s
@@ -22,16 +26,17 @@ def test_eta_is_unknown_until_a_policy_step_and_an_update_are_measured():
 
 
 def test_summary_names_the_parts_and_points_a_long_cpu_run_elsewhere():
-    eta = tools.RunEta(total_steps=500_000, prefill=2500, updates_per_step=0.5, pretrain=100)
-    eta.add_updates(20, 200.0)             # 10 s an update
+    eta = tools.RunEta(total_steps=500_000, prefill=2500, updates_per_step=0.5, pretrain=100, warmup=0)
+    for _ in range(20):
+        eta.add_update(10.0)
     eta.add_step(0.05)
     line = eta.summary("cpu")
     # 248,850 updates x 10 s + 500,000 x 50 ms = 2,513,500 s
     assert "29d 2h 11m" in line and "248,850 updates at 10.00 s" in line and "500,000 env steps at 50 ms" in line
     assert "a GPU (device auto) or a CPU-sized block" in line
     assert "GPU (device auto)" not in eta.summary("cuda")
-    short = tools.RunEta(total_steps=100, prefill=10, updates_per_step=0.1, pretrain=0)
-    short.add_updates(1, 1.0)
+    short = tools.RunEta(total_steps=100, prefill=10, updates_per_step=0.1, pretrain=0, warmup=0)
+    short.add_update(1.0)
     short.add_step(0.1)
     assert "GPU" not in short.summary("cpu") and short.summary("cpu").startswith(
         "estimated wall time of the whole run on this machine: 19s")
