@@ -156,7 +156,6 @@ def test_selection_is_the_argmax_of_the_weighted_score(weights):
     summary = result.summary_dict()
     assert math.isclose(summary["chosen_score"], float(score.max()), rel_tol=1e-5, abs_tol=1e-5)
     assert math.isclose(summary["candidate_score"], float(score.mean()), rel_tol=1e-5, abs_tol=1e-5)
-    assert summary["chosen_score"] >= summary["candidate_score"] - 1e-6
 
 
 def test_summary_spreads_and_mode_rank_are_recomputed_from_the_candidates():
@@ -490,9 +489,13 @@ def test_config_comes_from_configs_yaml_and_is_validated():
 # --------------------------------------------------------------------------- training and state
 
 
-def test_meta_head_trains_on_schedule_and_logs():
+def test_meta_head_trains_on_schedule_and_logs(monkeypatch):
     model = tiny_model()
     p = planner.Planner(SMALL, model[0].feat_dim, E, A)
+    scores = []                                   # every planning call's candidate scores [N]
+    call = candidates.CandidateRollout.__call__
+    monkeypatch.setattr(candidates.CandidateRollout, "__call__",
+                        lambda self, *a, **k: (result := call(self, *a, **k), scores.append(result.scores.clone()))[0])
     drive = Driver(p, model, episode_length=10)
     updates_at = []
     for step in range(1, 41):
@@ -506,7 +509,10 @@ def test_meta_head_trains_on_schedule_and_logs():
     for key in ("plan_latency_median", "plan_ppo_seconds", "meta_policy_loss", "meta_value_loss", "meta_entropy",
                 "plan_chosen_score", "plan_candidate_score", "plan_chosen_entropy", "plan_candidate_entropy"):
         assert key in logs and math.isfinite(logs[key]), key
-    assert logs["plan_chosen_score"] >= logs["plan_candidate_score"]
+    # the logged scores are the means over the calls of each call's best and mean candidate score
+    assert len(scores) == logs["plan_calls"] > 1
+    assert logs["plan_chosen_score"] == pytest.approx(float(np.mean([float(s.max()) for s in scores])), rel=1e-5)
+    assert logs["plan_candidate_score"] == pytest.approx(float(np.mean([float(s.mean()) for s in scores])), rel=1e-5)
     assert p.log_metrics().get("plan_calls") is None   # reset after reading
 
 
@@ -661,7 +667,7 @@ def test_return_normaliser_statistics_and_value_scale():
     head = meta.MetaHead(4, 5, 8, 1e-3, return_norm=True)
     head.return_stats.update(torch.tensor([1000.0, 3000.0]))
     obs = torch.randn(3, 4)
-    assert torch.allclose(head.value(obs), head.critic(obs) * head.return_stats.std + 2000.0)
+    assert torch.allclose(head.value(obs), head.critic(obs) * 1000.0 + 2000.0)   # std sqrt(1e6), mean 2000
     assert "return_stats.mean" in head.state_dict()               # checkpointed with the head
     assert meta.MetaHead(4, 5, 8, 1e-3).return_stats is None      # off by default (as in the paper)
 
