@@ -38,12 +38,15 @@ def test_diagnosis_of_a_tiny_maze_run(tmp_path):
     assert [r["run"] for r in rows] == ["maze_p0.4/plan/0"]
     row = rows[0]
     for key in ("image", "map"):
-        assert 0.0 <= float(row[f"open_loop_mse_{key}"]) < 1.0 and float(row[f"repeat_last_mse_{key}"]) >= 0.0
-        assert 0.0 <= float(row[f"reconstruction_mse_{key}"]) < 1.0
+        # frames in [0, 1]: errors below 1; the view changes as the agent moves, so repeating
+        # the last observed frame is not exact (0 would mean a frame compared with itself)
+        assert float(row[f"open_loop_mse_{key}"]) < 1.0 and float(row[f"reconstruction_mse_{key}"]) < 1.0
+        assert 0.0 < float(row[f"repeat_last_mse_{key}"]) < 1.0
     assert int(row["signal_steps_new"]) > 0 and int(row["signal_steps_new"]) + int(row["signal_steps_seen"]) == 2 * 60   # 61 entries an episode, step 0 neither
     assert math.isfinite(float(row["signal_prior_entropy_new"]))
-    assert float(row["cand_chosen_score"]) >= float(row["cand_candidate_score"]) - 1e-5
-    assert 0.0 <= float(row["cand_chosen_mode_rank"]) <= 1.0
+    # the candidates differ (in score and from the actor's mode), so the best one is above their mean
+    assert float(row["cand_candidate_score_std"]) > 0 and float(row["cand_candidate_mode_distance"]) > 0
+    assert float(row["cand_chosen_score"]) > float(row["cand_candidate_score"])
     result = json.loads((out / "diagnosis.json").read_text())["maze_p0.4/plan/0"]
     assert len(result["open_loop"]["image"]["model"]) == 20 - 5      # one error per imagined step
     assert (out / "open_loop_error.png").stat().st_size > 0 and (out / "entropy_new_vs_seen.png").exists()
