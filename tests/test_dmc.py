@@ -54,10 +54,26 @@ def test_same_seed_same_frames():
     assert np.array_equal(obs_a["image"], obs_b["image"])
 
 
-def test_proprio_keys_and_quadruped_camera():
+def test_proprio_keys_are_the_tasks_observations_as_float32_vectors():
     env = make("dmc_cartpole_swingup", proprio=True)
     obs, _ = env.reset(seed=0)
-    assert {"image", "position", "velocity"} <= set(obs) and obs["position"].dtype == np.float32
+    assert set(obs) == {"image", "position", "velocity"}             # cartpole: position [3], velocity [2]
+    assert obs["position"].shape == (3,) and obs["velocity"].shape == (2,)
+    assert obs["position"].dtype == obs["velocity"].dtype == np.float32
+    physics = env.unwrapped._env.physics
+    np.testing.assert_allclose(obs["velocity"], physics.velocity(), rtol=1e-6)   # hinge and slider, at rest
+    np.testing.assert_allclose(obs["position"][0], physics.named.data.qpos["slider"][0], rtol=1e-6)
+    assert env.observation_space.contains(obs)
+
+
+def test_quadruped_renders_from_camera_2_and_others_from_camera_0():
+    for task, camera in (("dmc_quadruped_walk", 2), ("dmc_walker_walk", 0)):
+        env = make(task)
+        obs, _ = env.reset(seed=0)
+        physics = env.unwrapped._env.physics
+        other = 0 if camera == 2 else 2 if physics.model.ncam > 2 else 1
+        assert np.array_equal(obs["image"], physics.render(64, 64, camera_id=camera)), task
+        assert not np.array_equal(obs["image"], physics.render(64, 64, camera_id=other)), task
 
 
 def test_unknown_task_names_the_closest():
