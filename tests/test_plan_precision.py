@@ -43,17 +43,23 @@ def test_native_bf16_from_the_flags(cpuinfo, native, words):
     assert answer is native and reason.startswith(words)
 
 
-class FakeRollout:
-    """A rollout whose call takes a set time per precision (sleeps), to test the choice alone."""
+class FakeClock:
+    now = 0.0
 
-    def __init__(self, seconds):
-        self.precision, self.seconds, self.calls = 32, seconds, []
+    def perf_counter(self):
+        return self.now
+
+
+class FakeRollout:
+    """A rollout whose call takes a set time per precision on a fake clock, to test the choice alone
+    (real sleeps are too noisy on a loaded machine for a 5% margin)."""
+
+    def __init__(self, seconds, clock=None):
+        self.precision, self.seconds, self.calls, self.clock = 32, seconds, [], clock or FakeClock()
 
     def __call__(self):
-        import time
-
         self.calls.append(self.precision)
-        time.sleep(self.seconds[self.precision])
+        self.clock.now += self.seconds[self.precision]
 
 
 def test_without_native_bf16_fp32_is_chosen_without_timing():
@@ -67,13 +73,15 @@ def test_without_native_bf16_fp32_is_chosen_without_timing():
 @pytest.mark.parametrize("seconds, expected", [({16: 0.002, 32: 0.02}, 16),   # bf16 10x faster
                                                ({16: 0.02, 32: 0.002}, 32),   # bf16 10x slower (emulated)
                                                ({16: 0.019, 32: 0.02}, 32)])  # 5% faster: under the margin
-def test_with_native_bf16_the_faster_precision_is_chosen(seconds, expected):
-    rollout = FakeRollout(seconds)
+def test_with_native_bf16_the_faster_precision_is_chosen(seconds, expected, monkeypatch):
+    clock = FakeClock()
+    monkeypatch.setattr(precision, "time", clock)
+    rollout = FakeRollout(seconds, clock)
     choice, reason = precision.choose(rollout, rollout, torch.device("cpu"), cpuinfo=XEON_AMX, repeats=3)
     assert choice == expected and rollout.precision == expected
     assert rollout.calls == [32] * 4 + [16] * 4        # a warm-up and 3 timed calls each
     assert ("bf16: the CPU has amx_bf16" if expected == 16 else "fp32: the CPU has amx_bf16") in reason
-    assert "ms in bf16" in reason
+    assert f"{1000 * seconds[16]:.1f} ms in bf16, {1000 * seconds[32]:.1f} ms in fp32" in reason
 
 
 def test_config_takes_auto_16_and_32_and_names_them_on_a_bad_value():
@@ -83,16 +91,18 @@ def test_config_takes_auto_16_and_32_and_names_them_on_a_bad_value():
         tools.load_config([], ["--plan_precision", "fast"])
 
 
+def push_right(logdir, *extra):
+    from tests import synthetic  # noqa: F401  (registers PushRight-v0)
+
+    return tools.load_config(["tiny"], ["--task", "gym_tests.synthetic:PushRight-v0", "--action_repeat", "1",
+                                        "--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^",
+                                        "--decoder.mlp_keys", ".*", "--decoder.cnn_keys", "$^",
+                                        "--prefill", "20", "--logdir", str(logdir), *extra])
+
+
 def test_a_run_with_auto_prints_and_logs_its_choice(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(precision, "read_cpuinfo", lambda: EPYC_AVX2)
-    config = tools.load_config(["tiny"], ["--task", "gym_tests.synthetic:PushRight-v0", "--action_repeat", "1",
-                                          "--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^",
-                                          "--decoder.mlp_keys", ".*", "--decoder.cnn_keys", "$^",
-                                          "--plan_precision", "auto", "--steps", "40", "--prefill", "20",
-                                          "--logdir", str(tmp_path)])
-    from tests import synthetic  # noqa: F401
-
-    dreamer.train(config)
+    dreamer.train(push_right(tmp_path, "--plan_precision", "auto", "--steps", "40"))
     err = capsys.readouterr().err
     assert err.count("plan_precision auto -> fp32: the CPU has no native bf16") == 1
     logged = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
@@ -101,12 +111,5 @@ def test_a_run_with_auto_prints_and_logs_its_choice(tmp_path, capsys, monkeypatc
 
 def test_cpu_precision_16_warns_without_native_bf16(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(precision, "read_cpuinfo", lambda: EPYC_AVX2)
-    config = tools.load_config(["tiny"], ["--task", "gym_tests.synthetic:PushRight-v0", "--action_repeat", "1",
-                                          "--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^",
-                                          "--decoder.mlp_keys", ".*", "--decoder.cnn_keys", "$^",
-                                          "--use_plan", "False", "--cpu_precision", "16", "--steps", "30",
-                                          "--prefill", "20", "--logdir", str(tmp_path)])
-    from tests import synthetic  # noqa: F401
-
-    dreamer.train(config)
+    dreamer.train(push_right(tmp_path, "--use_plan", "False", "--cpu_precision", "16", "--steps", "30"))
     assert "warning: cpu_precision 16 on a CPU without native bf16" in capsys.readouterr().err

@@ -62,21 +62,9 @@ import dreamer  # noqa: E402  (reference; provides Dreamer)
 
 def build_config(h):
     """defaults + dmc_vision, exactly like dreamer.py's __main__ block."""
-    text = (REF / "configs.yaml").read_text()
-    # dreamer.py uses yaml.safe_load, removed in ruamel.yaml >= 0.18; this is
-    # the equivalent safe loader.
-    configs = ruamel_yaml.YAML(typ="safe", pure=True).load(text)
+    from run_ref import merged_defaults   # beside this file
 
-    def recursive_update(base, update):
-        for key, value in update.items():
-            if isinstance(value, dict) and key in base:
-                recursive_update(base[key], value)
-            else:
-                base[key] = value
-
-    defaults = {}
-    for name in ["defaults", "dmc_vision"]:
-        recursive_update(defaults, configs[name])
+    defaults = merged_defaults(REF, ["dmc_vision"])
     parser = argparse.ArgumentParser()
     for key, value in sorted(defaults.items(), key=lambda x: x[0]):
         arg_type = tools.args_type(value)

@@ -142,16 +142,14 @@ def patch_make_env(dreamer, wrappers) -> None:
 
 
 # ---------------------------------------------------------------------------- main
-def parse(argv, ref: pathlib.Path, tools):
+def merged_defaults(ref: pathlib.Path, names) -> dict:
+    """``defaults`` and the named blocks of the reference's configs.yaml, merged as its __main__ block
+    does (with the safe loader that replaces the removed ``yaml.safe_load``)."""
     import ruamel.yaml as ruamel_yaml
 
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--configs", nargs="+")
-    parser.add_argument("--threads", type=int, default=1)
-    args, remaining = parser.parse_known_args(argv)
-    configs = ruamel_yaml.safe_load((ref / "configs.yaml").read_text())
+    configs = ruamel_yaml.YAML(typ="safe", pure=True).load((ref / "configs.yaml").read_text())
 
-    def recursive_update(base, update):   # the reference's __main__ block, as it is
+    def recursive_update(base, update):
         for key, value in update.items():
             if isinstance(value, dict) and key in base:
                 recursive_update(base[key], value)
@@ -159,8 +157,19 @@ def parse(argv, ref: pathlib.Path, tools):
                 base[key] = value
 
     defaults = {}
-    for name in ["defaults", *(args.configs or [])]:
+    for name in ["defaults", *names]:
         recursive_update(defaults, configs[name])
+    return defaults
+
+
+def parse(argv, ref: pathlib.Path, tools):
+    import ruamel.yaml as ruamel_yaml
+
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--configs", nargs="+")
+    parser.add_argument("--threads", type=int, default=1)
+    args, remaining = parser.parse_known_args(argv)
+    defaults = merged_defaults(ref, args.configs or [])
     # Nested keys as this library takes them (--encoder.mlp_units 128): the reference's command line
     # cannot set one field of a dict, so the harness sets it in the merged defaults.
     rest = []
