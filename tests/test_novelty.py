@@ -209,7 +209,8 @@ def test_novelty_metrics_are_logged_only_with_a_novelty_term():
     plan_once(off)
     assert "plan_chosen_entropy" in off.planner.log_metrics()
     plan_once(off)
-    assert not any("novelty" in k for k in off.planner.log_metrics())
+    logs = off.planner.log_metrics()
+    assert "plan_chosen_entropy" in logs and not any("novelty" in k for k in logs)   # a second call's logs, without novelty
     on = make_agent(config(blocks=("tiny", "score_entropy_disagreement")))
     plan_once(on)
     logs = on.planner.log_metrics()
