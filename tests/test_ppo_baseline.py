@@ -220,6 +220,7 @@ def test_stopped_run_resumes_from_its_step_without_repeating_metric_steps(tmp_pa
     assert metrics[:len(before)] == before            # the stopped run's lines are kept
     for key in ("episode_return", "fps"):
         steps = [m["step"] for m in metrics if key in m]
+        assert steps, key
         assert steps == sorted(steps) and len(set(steps)) == len(steps), (key, steps)
     assert any(m["step"] > step * 2 for m in metrics if "episode_return" in m)
     # A finished run exits at once.
