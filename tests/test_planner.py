@@ -504,7 +504,7 @@ def test_meta_head_trains_on_schedule_and_logs(monkeypatch):
             updates_at.append(step)
             assert math.isfinite(metrics["meta_policy_loss"]) and math.isfinite(metrics["meta_value_loss"])
     # buffer_minimum 8 with seq_length 2: 8 ready at step 10 (episode end), then every 4 steps
-    assert updates_at[0] == 10 and all(b - a == 4 for a, b in zip(updates_at, updates_at[1:]))
+    assert updates_at == [10, 14, 18, 22, 26, 30, 34, 38]
     logs = p.log_metrics()
     for key in ("plan_latency_median", "plan_ppo_seconds", "meta_policy_loss", "meta_value_loss", "meta_entropy",
                 "plan_chosen_score", "plan_candidate_score", "plan_chosen_entropy", "plan_candidate_entropy"):
