@@ -124,6 +124,7 @@ def test_a_full_disk_keeps_the_previous_files_and_stops_in_one_line(tmp_path, mo
     dreamer.train(config(tmp_path))
     before = {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.suffix == ".pt"}
     episodes = sorted((tmp_path / "train_eps").glob("*.npz"))
+    assert "checkpoint.pt" in before and len(episodes) == 2     # something to keep: 120 steps, two episodes
     real_open = open
 
     def full_disk_open(path, mode="r", *args, **kwargs):
