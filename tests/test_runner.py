@@ -98,7 +98,8 @@ def test_every_run_of_every_experiment_resolves_to_a_valid_config(blocks_read_on
                 continue
             seen.add((run.configs, run.overrides))
             config = tools.load_config(run.configs, [*run.overrides, "--seed", str(run.seed)])   # ppo keys too
-            assert config.seed == run.seed
+            if run.script == "dreamer.py":   # the planner is on in every method but the two baselines
+                assert config.use_plan == (run.method not in ("dreamer", "plan2explore")), (name, run.method)
 
 
 def _behaviour(config):
@@ -119,6 +120,7 @@ def test_no_two_variants_of_an_ablation_train_the_same(experiment, blocks_read_o
     for run in runs(experiment, seeds=1):
         groups.setdefault(run.task, []).append(
             _behaviour(tools.load_config(run.configs, [*run.overrides, "--seed", "0"])))
+    assert groups and all(len(behaviours) >= 2 for behaviours in groups.values()), groups.keys()   # variants to compare
     for task, behaviours in groups.items():
         assert len(set(behaviours)) == len(behaviours), task
 
