@@ -100,8 +100,10 @@ def test_first_visit_steps_and_colouring_of_a_hand_built_walk():
     assert image.shape == (12, 15, 3) and image.dtype == np.uint8
     at = lambda r, c: image[3 * r + 1, 3 * c + 1]
     np.testing.assert_array_equal(at(0, 0), visualize._VIRIDIS[0])               # step 0: the first colour
-    np.testing.assert_array_equal(at(0, 1), visualize.colormap(1 / 5))
-    np.testing.assert_array_equal(at(1, 2), visualize.colormap(3 / 5))
+    # step 1 of 0..5: 0.2 of the way, 0.8 between the table's colours 0 and 1, rounded
+    np.testing.assert_array_equal(at(0, 1), [61, 66, 128])       # 0.2 * (68, 1, 84) + 0.8 * (59, 82, 139)
+    # step 3: 0.6 of the way, 0.4 between colours 2 and 3
+    np.testing.assert_array_equal(at(1, 2), [57, 167, 123])      # 0.6 * (33, 145, 140) + 0.4 * (94, 201, 98)
     assert (at(3, 4) == 0).all() and (at(2, 0) == 0).all()                        # never visited: black
     np.testing.assert_array_equal(visualize.colormap(1.0), visualize._VIRIDIS[-1])   # the last step: yellow
     # the colours get lighter along the walk (viridis' luminance rises)
@@ -227,4 +229,5 @@ def test_tiny_maze_run_logs_every_video_and_image_and_render_videos_writes_them(
     assert not read_images(quiet)
     losses = lambda d: [(m["step"], m.get("model_loss"), m.get("actor_loss"), m.get("plan_replans"))
                         for m in map(json.loads, (d / "metrics.jsonl").read_text().splitlines())]
+    assert any(model_loss is not None for _, model_loss, _, _ in losses(logdir))   # there were losses to compare
     assert losses(quiet) == losses(logdir)
