@@ -44,7 +44,8 @@ def test_symlog_twohot_distribution_log_prob_is_cross_entropy():
     expected = 0.5 * log_softmax[1] + 0.5 * log_softmax[2]
     assert torch.allclose(dist.log_prob(x), expected.reshape(1))
     probs = torch.softmax(torch.tensor([0.0, 1.0, 2.0]), -1)
-    assert torch.allclose(dist.mean(), D.symexp((probs * bins).sum()).reshape(1, 1))
+    expected_bin = float(probs[2] - probs[0])                     # -1 p0 + 0 p1 + 1 p2 = 0.575 > 0
+    assert torch.allclose(dist.mean(), torch.tensor([[math.exp(expected_bin) - 1.0]]))   # symexp of it
 
 
 def test_unimix_mixes_one_percent_uniform():
