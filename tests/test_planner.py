@@ -568,7 +568,8 @@ def test_bench_script_runs_on_a_tiny_model(tmp_path, capsys):
     assert all(c["flops"] > 0 and c["ratio"] > 0 for c in result["latency"])
     assert result["ppo_update"][0]["L"] == 8
     check = result["precision_check"]           # bf16 against fp32 on the same trajectories
-    assert check["calls"] == 20 and 0.0 <= check["agreement"] <= 1.0 and check["bf16_median_s"] > 0
+    assert check["calls"] == 20 and check["bf16_median_s"] > 0
+    assert check["score_error_over_std_max"] > 0.0              # the bf16 call did run in bf16
     assert "| H \\ N |" in capsys.readouterr().out
     # --key value overrides after the blocks, and the maze's two image keys at its size.
     bench.main(["--configs", "maze", "tiny", "--quick", "--no-ppo", "--device", "cpu", "--repeats", "1",
