@@ -116,7 +116,7 @@ def test_plan_and_episode_frames_have_one_frame_per_step():
     frames = {"image": np.random.default_rng(0).uniform(size=(2, H, h, h, 3)),
               "map": np.zeros((2, H, h, h, 3))}
     video = visualize.plan_frames(frames, np.arange(2 * H).reshape(2, H), np.ones((2, H)), np.array([3.0, 1.0]))
-    scale = visualize._scale_for(h)
+    scale = 3                                       # 32-pixel frames upscaled to at least MIN_WIDTH 96
     assert video.shape[0] == H and video.shape[2] == 2 * h * scale + 2
     assert video.shape[1] == 12 + 2 * h * scale + 2 * 28          # label, two keys, two curves
     episode = {"image": np.zeros((10, h, h, 3), np.uint8), "map": np.zeros((10, h, h, 3), np.uint8)}
@@ -184,7 +184,8 @@ def test_tiny_maze_run_logs_every_video_and_image_and_render_videos_writes_them(
     for key in ("image", "map"):
         step, width, height, frames = images[f"openloop/{key}"][-1]
         assert frames.shape == (config.batch_length, 3 * size, 2 * size, 3)     # truth/pred/error, 2 sequences
-    scale = visualize._scale_for(size)
+    assert size == 64
+    scale = 2                                       # 64-pixel frames upscaled to at least MIN_WIDTH 96
     _, width, height, frames = images["plan/candidates"][-1]
     assert frames.shape[0] == config.plan_max_horizon and width == 2 * size * scale + 2
     assert height == 12 + 2 * size * scale + 2 * 28
