@@ -31,7 +31,8 @@ from gymnasium import spaces
 from envs import UnknownTaskError
 
 # Keys the loop and the replay write next to the observations: an env may not use them.
-RESERVED_KEYS = ("action", "reward", "is_first", "is_last", "is_terminal", "discount", "cont", "logprob")
+RESERVED_KEYS = ("action", "reward", "is_first", "is_last", "is_terminal", "discount", "cont", "logprob",
+                 "plan_replan")   # the last: visualize.REPLAN_KEY, stored per step by planning runs
 SUPPORTED = "Box, Discrete, or a Dict of them"
 
 
