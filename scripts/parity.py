@@ -3,6 +3,7 @@
     python scripts/parity.py [--root runs] [--out results/parity] [--tasks pendulum] [--seeds 3]
                              [--workers 2] [--threads 1]
     python scripts/parity.py --analyse-only --out results/parity       # redraw from the committed metrics
+    python scripts/parity.py --no-train --root runs --out results/parity   # collect finished runs, redraw
     python scripts/parity.py --smoke --root /tmp/parity --out /tmp/parity_out   # the whole pipeline, tiny
 
 The settings are experiments.yaml's ``parity`` experiment (suite ``parity``: cpu_bench sizes, base
@@ -389,7 +390,8 @@ def parse_args(argv):
     parser.add_argument("--workers", type=int, default=2, help="runs at a time (a pair: both codes, one seed)")
     parser.add_argument("--threads", type=int, default=1, help="threads per run")
     parser.add_argument("--smoke", action="store_true", help="the parity_smoke experiment: the pipeline in minutes")
-    parser.add_argument("--analyse-only", action="store_true", help="train nothing: redraw from OUT/runs")
+    parser.add_argument("--no-train", action="store_true", help="train nothing: collect ROOT's runs into OUT, redraw")
+    parser.add_argument("--analyse-only", action="store_true", help="train and collect nothing: redraw from OUT/runs")
     parser.add_argument("--experiments", default=str(run_experiments.EXPERIMENTS_PATH))
     return parser.parse_args(argv)
 
@@ -406,7 +408,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             for r in runs]
     configs = {r.name: run_experiments._resolve(r.configs, r.overrides) for r in runs}
     tasks = {r.task: float(configs[r.name].steps) for r in runs}
-    if not args.analyse_only:
+    if not (args.analyse_only or args.no_train):
         ref_dir = run_ref.reference_dir()
         if ref_dir is None:
             print("dreamerv3-torch not found (set DREAMERV3_TORCH, or put it in ../shared/reference/): "
@@ -418,6 +420,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if failed:
             print(f"error: {len(failed)} run(s) failed ({', '.join(failed)}); see their train.log", file=sys.stderr)
             return 1
+    if not args.analyse_only:
         collect(root, out, runs)
     summary, rows = analyse(out, tasks)
     write_outputs(out, summary, rows)
