@@ -133,12 +133,16 @@ def read_jsonl(path: pathlib.Path) -> list[dict]:
     return plot.read_metrics(path) if path.exists() else []
 
 
-def convert_reference(records: Sequence[Mapping[str, Any]]) -> list[dict]:
+def convert_reference(records: Sequence[Mapping[str, Any]], action_repeat: int) -> list[dict]:
     """The reference's metrics.jsonl lines in this library's names; its world-model loss is already
-    the DreamerV3 sum (``world_model_loss``)."""
+    the DreamerV3 sum (``world_model_loss``). Its prefill episodes are all logged at step 0 (its
+    logger's step moves only after prefill); they get the frames they ended at, ``dataset_size``
+    (steps stored so far) x ``action_repeat``, as every later episode line has."""
     out = []
     for record in records:
         line = {REFERENCE_NAMES.get(k, k): v for k, v in record.items()}
+        if line["step"] == 0 and "episode_return" in line and "dataset_size" in line:
+            line["step"] = int(line["dataset_size"]) * int(action_repeat)
         if "model_loss" in line:
             line["world_model_loss"] = line["model_loss"]
         out.append(line)
@@ -168,7 +172,8 @@ def collect(root: pathlib.Path, out: pathlib.Path, runs: Sequence[run_experiment
             target = out / "runs" / "parity" / run.task / code / str(run.seed)
             target.mkdir(parents=True, exist_ok=True)
             records = read_jsonl(metrics)
-            records = with_world_model_loss(records) if code == OURS else convert_reference(records)
+            repeat = run_experiments._resolve(run.configs, run.overrides).action_repeat
+            records = with_world_model_loss(records) if code == OURS else convert_reference(records, repeat)
             tools.atomic_write_bytes(target / "metrics.jsonl",
                                      "".join(json.dumps(r) + "\n" for r in records).encode())
             for name in ("config.yaml", "done.json"):

@@ -35,10 +35,12 @@ def test_final_return_is_the_mean_of_the_last_tenth_of_episodes():
 
 
 def test_reference_metrics_take_this_librarys_names():
-    lines = parity.convert_reference([{"step": 400, "train_return": -900.0, "train_length": 100.0},
-                                      {"step": 400, "model_loss": 8.0, "value_loss": 2.0, "kl": 1.5}])
-    assert lines[0] == {"step": 400, "episode_return": -900.0, "episode_length": 100.0}
-    assert lines[1]["critic_loss"] == 2.0 and lines[1]["world_model_loss"] == 8.0 and lines[1]["kl"] == 1.5
+    lines = parity.convert_reference([{"step": 0, "dataset_size": 100.0, "train_return": -1200.0},   # prefill
+                                      {"step": 400, "train_return": -900.0, "train_length": 100.0},
+                                      {"step": 400, "model_loss": 8.0, "value_loss": 2.0, "kl": 1.5}], 2)
+    assert lines[0] == {"step": 200, "dataset_size": 100.0, "episode_return": -1200.0}
+    assert lines[1] == {"step": 400, "episode_return": -900.0, "episode_length": 100.0}
+    assert lines[2]["critic_loss"] == 2.0 and lines[2]["world_model_loss"] == 8.0 and lines[2]["kl"] == 1.5
     ours = parity.with_world_model_loss([{"step": 400, "model_loss": 10.0, "entropy_loss": 2.5}])
     assert ours[0]["world_model_loss"] == 7.5
 
