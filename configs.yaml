@@ -115,6 +115,7 @@ defaults:
   opt: adam                  # only adam
 
   # --- actor-critic
+  # actor.lr 0 freezes the actor at its initial weights (the learning test's control: the rest still trains)
   actor: {layers: 2, dist: normal, entropy: 3e-4, unimix_ratio: 0.01, std: learned, min_std: 0.1, max_std: 1.0, lr: 3e-5, eps: 1e-5, grad_clip: 100.0, outscale: 1.0}
   critic: {layers: 2, dist: symlog_disc, slow_target: True, slow_target_update: 1, slow_target_fraction: 0.02, lr: 3e-5, eps: 1e-5, grad_clip: 100.0, outscale: 0.0}
   discount: 0.997

@@ -277,7 +277,9 @@ RANGES: dict[str, tuple[Any, str]] = {
     # actor-critic
     "discount": _RATE, "discount_lambda": _RATE, "imag_horizon": (lambda v: v >= 2, "an integer >= 2"),
     "imag_gradient": _one_of("dynamics", "reinforce", "both"), "imag_gradient_mix": _RATE,
-    "actor.unimix_ratio": _RATE, "actor.lr": _ABOVE_0, "critic.lr": _ABOVE_0,
+    "actor.unimix_ratio": _RATE, "critic.lr": _ABOVE_0,
+    # 0 freezes the actor at its initial weights (Adam moves nothing): the learning test's control
+    "actor.lr": (lambda v: v >= 0, "a number >= 0 (0 = the actor never learns)"),
     "actor.dist": _one_of("normal", "onehot"), "critic.slow_target_fraction": _RATE,
     "critic.slow_target_update": _COUNT,
     # exploration

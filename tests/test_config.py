@@ -114,6 +114,7 @@ def test_deterministic_run_sets_the_cublas_workspace_before_cuda_work(monkeypatc
     (["--plan_choices", "0"], "plan_choices", ">= 1"),
     (["--dataset_size", "0"], "dataset_size", ">= 1"),
     (["--imag_gradient", "both_ways"], "imag_gradient", "dynamics, reinforce, both"),
+    (["--actor.lr", "-1e-4"], "actor.lr", ">= 0 (0 = the actor never learns)"),   # 0 is the learning test's control
 ])
 def test_out_of_range_values_are_one_line_errors_naming_key_value_and_range(args, key, allowed):
     with pytest.raises(tools.ConfigError) as error:

@@ -31,6 +31,29 @@ def push_right_config(logdir, *extra):
     return tools.load_config(["tiny"], [*PUSH_RIGHT, "--logdir", str(logdir), *extra])
 
 
+# The learning test's run (results/tests_learning/measure_push_right.py measures it over ten seeds).
+# model_lr 1e-3 (the tiny block keeps DreamerV3's 1e-4): at batch 4 x 16 the reward head was still
+# far from fit after 800 steps (reward loss ~2.5), and the actor followed that model into the left
+# wall in 4 of 10 seeds; see test_tiny_agent_learns_push_right_and_a_frozen_actor_does_not.
+LEARN_STEPS = 800
+LEARN_ARGS = ["--steps", str(LEARN_STEPS), "--eval_every", str(LEARN_STEPS), "--eval_episode_num", "5",
+              "--train_ratio", "64", "--log_every", "400", "--actor.entropy", "0.01", "--pretrain", "100",
+              "--model_lr", "1e-3"]
+LEARN_SEEDS = (1, 2, 3)
+LEARN_BAR = 30.0        # a return a constant push right of 0.25 earns (0.2: 25.5, 0.5: 40.5, 1: 45.5)
+
+
+def push_right_final_return(logdir, seed: int, frozen_actor: bool = False, extra=()) -> float:
+    """Train the learning test's run -> its final eval return (the mean of 5 greedy episodes).
+    ``frozen_actor``: ``--actor.lr 0``, the actor keeps its initial weights while the world model
+    and critic train as usual (the control). ``extra``: more overrides (the measuring script's variants)."""
+    frozen = ["--actor.lr", "0"] if frozen_actor else []
+    dreamer.train(push_right_config(logdir, *LEARN_ARGS, "--seed", str(seed), *extra, *frozen))
+    evals = [m["eval_return"] for m in read_metrics(logdir) if "eval_return" in m]
+    assert evals, "the run logged no evaluation"
+    return evals[-1]
+
+
 def test_seed_gives_identical_losses(tmp_path):
     runs = []
     for name in ("a", "b"):
@@ -70,6 +93,31 @@ def test_checkpoint_round_trip_gives_identical_next_loss(tmp_path):
     actual = restored.update(batch)
     for key in ("model_loss", "actor_loss", "critic_loss", "return_p95"):
         assert torch.equal(expected[key], actual[key]), key
+
+
+def test_actor_lr_0_freezes_the_actor_and_nothing_else(tmp_path):
+    """The learning test's control: with ``--actor.lr 0`` ten updates leave every actor weight as
+    it was (bit for bit), while the world model and the critic still move."""
+    import envs
+
+    config = push_right_config(tmp_path, "--actor.lr", "0")
+    env = envs.make_env(config.task, dreamer.env_config(config, dreamer.Schedule.from_config(config)), seed=0)
+    rng = np.random.default_rng(0)
+    batch = {"position": rng.uniform(-1, 1, (4, 16, 1)).astype(np.float32),
+             "action": rng.uniform(-1, 1, (4, 16, 1)).astype(np.float32),
+             "reward": rng.standard_normal((4, 16)).astype(np.float32),
+             "is_first": np.eye(16, dtype=np.float32)[None, 0].repeat(4, 0),
+             "is_last": np.zeros((4, 16), np.float32), "is_terminal": np.zeros((4, 16), np.float32)}
+    torch.manual_seed(0)
+    agent = dreamer.Dreamer(env.observation_space, env.action_space, config, torch.device("cpu"))
+    behavior = agent.behavior
+    snapshot = lambda module: {k: v.detach().clone() for k, v in module.state_dict().items()}
+    actor, critic, model = snapshot(behavior.actor), snapshot(behavior.critic), snapshot(agent.world_model)
+    grad_norms = [float(agent.update(batch)["actor_grad_norm"]) for _ in range(10)]
+    assert min(grad_norms) > 0                                          # the actor had gradients to follow
+    assert all(torch.equal(v, behavior.actor.state_dict()[k]) for k, v in actor.items())
+    assert not all(torch.equal(v, behavior.critic.state_dict()[k]) for k, v in critic.items())
+    assert not all(torch.equal(v, agent.world_model.state_dict()[k]) for k, v in model.items())
 
 
 def test_cpu_bfloat16_updates_track_the_fp32_losses():
@@ -128,16 +176,27 @@ def test_a_planner_checkpoint_that_does_not_fit_is_a_clear_error(tmp_path):
 
 
 @pytest.mark.slow
-def test_tiny_agent_learns_push_right(tmp_path):
-    """A random policy earns about 0 on PushRight; the tiny agent learns to push right (~45) on at
-    least two of three seeds.
+def test_tiny_agent_learns_push_right_and_a_frozen_actor_does_not(tmp_path):
+    """The tiny agent learns to push right on PushRight; the same runs with the actor frozen at its
+    initial weights (``--actor.lr 0``: the world model and the critic still train) do not.
 
-    Why not every seed: on this toy problem the actor can lock onto the left wall early (seed 1
-    here): its tanh mean saturates at -1, where the dynamics gradient through tanh vanishes
-    (actor grad norm ~0.007 after 1,500 steps while the world model predicts the -1 rewards
-    correctly). dreamerv3-torch's bounded normal has the same trap. ``pretrain`` 100 (DreamerV3's
-    value; the tiny block uses 2) lets the reward head fit the prefill before the actor moves,
-    and a larger entropy bonus keeps the early actor wide.
+    Returns (tests/synthetic.py): a uniform random policy earns 0 +- 12; pushing right at a constant
+    0.2 earns 25.5, at 0.25 30.5, at 0.5 40.5, at 1 (the best) 45.5. The bar, 30, asks for a push of
+    about 0.25 or more at every step. An untrained actor (output scale 1.0) acts as its random
+    initialisation says, and that can be a push right: frozen, it earned 23.5 at best over ten seeds
+    here (0 of 10 above 30; with the tiny block's model_lr 1e-4, up to 39, and 3 of 10 above the
+    old bar of 25), while the learning actor earned 36.5 at worst (10 of 10 above 30). The numbers,
+    the command and the machine: results/tests_learning/README.md.
+
+    The known way this toy fails is the actor-saturation trap: an actor whose early updates push it
+    to the left wall has its tanh mean saturate at -1, where the dynamics gradient through tanh
+    vanishes, and the run ends near the worst return, -45, however long it trains (dreamerv3-torch's
+    bounded normal has the same trap). With model_lr 1e-4 4 of 10 seeds fell into it (the reward
+    head had not been fit when the actor moved); with 1e-3, none of 10. A trapped run fails the bar
+    by ~75, a frozen one by ~7 or more: the rule "at least 2 of 3 seeds above the bar" tolerates one
+    trapped seed, and the control fails it unless two of its three initial actors push right hard.
+    ``pretrain`` 100 (DreamerV3's value; the tiny block uses 2) lets the reward head fit the
+    prefill before the actor moves, and a larger entropy bonus keeps the early actor wide.
     """
     env = synthetic.PushRight()
     rng = np.random.default_rng(0)
@@ -150,16 +209,11 @@ def test_tiny_agent_learns_push_right(tmp_path):
             total += reward
         random_returns.append(total)
     assert np.mean(random_returns) < 8.0
-    finals = []
-    for seed in (1, 2, 3):
-        logdir = tmp_path / str(seed)
-        config = push_right_config(logdir, "--steps", "800", "--eval_every", "800", "--eval_episode_num", "5",
-                                   "--train_ratio", "64", "--log_every", "400", "--seed", str(seed),
-                                   "--actor.entropy", "0.01", "--pretrain", "100")
-        dreamer.train(config)
-        evals = [m["eval_return"] for m in read_metrics(logdir) if "eval_return" in m]
-        finals.append(evals[-1] if evals else float("nan"))
-    assert sum(r > 25.0 for r in finals) >= 2, (finals, np.mean(random_returns))
+    learned = [push_right_final_return(tmp_path / f"real{seed}", seed) for seed in LEARN_SEEDS]
+    frozen = [push_right_final_return(tmp_path / f"frozen{seed}", seed, frozen_actor=True) for seed in LEARN_SEEDS]
+    need = len(LEARN_SEEDS) - 1
+    assert sum(r > LEARN_BAR for r in learned) >= need, ("the agent did not learn", learned, frozen)
+    assert sum(r > LEARN_BAR for r in frozen) < need, ("a frozen actor passes the bar", learned, frozen)
 
 
 @pytest.mark.slow
