@@ -217,7 +217,7 @@ def gate(ours: Sequence[float], reference: Sequence[float], k: float = 2.0) -> d
     mean_o, mean_r = float(np.mean(ours)), float(np.mean(reference))
     combined = math.sqrt(sem(ours) ** 2 + sem(reference) ** 2)
     difference = mean_o - mean_r
-    in_sem = difference / combined if combined > 0 else (0.0 if difference == 0 else math.copysign(math.inf, difference))
+    in_sem = difference / combined if combined > 0 else None   # None: one seed each, no SEM
     return {"ours_mean": mean_o, "ours_sem": sem(ours), "reference_mean": mean_r, "reference_sem": sem(reference),
             "difference": difference, "combined_sem": combined, "difference_in_sem": in_sem,
             "passed": bool(difference >= -k * combined), "seeds": [len(ours), len(reference)]}
@@ -379,7 +379,8 @@ def report(summary: Mapping[str, Any]) -> tuple[str, int]:
         lines.append(f"  {task}: {'PASS' if g['passed'] else 'FAIL'}  this library {g['ours_mean']:.1f} +- "
                      f"{g['ours_sem']:.1f} ({g['seeds'][0]} seeds), dreamerv3-torch {g['reference_mean']:.1f} +- "
                      f"{g['reference_sem']:.1f} ({g['seeds'][1]} seeds): difference {g['difference']:+.1f} = "
-                     f"{g['difference_in_sem']:+.2f} combined SEM; wall time per frame "
+                     f"{'n/a (no SEM from one seed)' if g['difference_in_sem'] is None else format(g['difference_in_sem'], '+.2f')}"
+                     f" combined SEM; wall time per frame "
                      f"{'n/a' if ratio is None else f'{ratio:.2f}x'} the reference's")
         status = max(status, 0 if g["passed"] else 1)
     return "\n".join(lines), status
