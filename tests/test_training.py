@@ -65,17 +65,22 @@ def test_seed_gives_identical_losses(tmp_path):
         assert a["model_loss"] == b["model_loss"] and a["actor_loss"] == b["actor_loss"]
 
 
+def push_right_batch() -> dict[str, np.ndarray]:
+    """A fixed PushRight-shaped training batch [4, 16] (seeded): one episode start per sequence."""
+    rng = np.random.default_rng(0)
+    return {"position": rng.uniform(-1, 1, (4, 16, 1)).astype(np.float32),
+            "action": rng.uniform(-1, 1, (4, 16, 1)).astype(np.float32),
+            "reward": rng.standard_normal((4, 16)).astype(np.float32),
+            "is_first": np.eye(16, dtype=np.float32)[None, 0].repeat(4, 0),
+            "is_last": np.zeros((4, 16), np.float32), "is_terminal": np.zeros((4, 16), np.float32)}
+
+
 def test_checkpoint_round_trip_gives_identical_next_loss(tmp_path):
     config = push_right_config(tmp_path)
     import envs
     env = envs.make_env(config.task, dreamer.env_config(config, dreamer.Schedule.from_config(config)), seed=0)
     device = torch.device("cpu")
-    rng = np.random.default_rng(0)
-    batch = {"position": rng.uniform(-1, 1, (4, 16, 1)).astype(np.float32),
-             "action": rng.uniform(-1, 1, (4, 16, 1)).astype(np.float32),
-             "reward": rng.standard_normal((4, 16)).astype(np.float32),
-             "is_first": np.eye(16, dtype=np.float32)[None, 0].repeat(4, 0),
-             "is_last": np.zeros((4, 16), np.float32), "is_terminal": np.zeros((4, 16), np.float32)}
+    batch = push_right_batch()
     torch.manual_seed(0)
     agent = dreamer.Dreamer(env.observation_space, env.action_space, config, device)
     for _ in range(3):
@@ -102,12 +107,7 @@ def test_actor_lr_0_freezes_the_actor_and_nothing_else(tmp_path):
 
     config = push_right_config(tmp_path, "--actor.lr", "0")
     env = envs.make_env(config.task, dreamer.env_config(config, dreamer.Schedule.from_config(config)), seed=0)
-    rng = np.random.default_rng(0)
-    batch = {"position": rng.uniform(-1, 1, (4, 16, 1)).astype(np.float32),
-             "action": rng.uniform(-1, 1, (4, 16, 1)).astype(np.float32),
-             "reward": rng.standard_normal((4, 16)).astype(np.float32),
-             "is_first": np.eye(16, dtype=np.float32)[None, 0].repeat(4, 0),
-             "is_last": np.zeros((4, 16), np.float32), "is_terminal": np.zeros((4, 16), np.float32)}
+    batch = push_right_batch()
     torch.manual_seed(0)
     agent = dreamer.Dreamer(env.observation_space, env.action_space, config, torch.device("cpu"))
     behavior = agent.behavior
