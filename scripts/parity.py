@@ -102,14 +102,21 @@ def reference_done(logdir: pathlib.Path) -> bool:
     return (logdir / "done.json").exists()
 
 
-def run_pair(ours: run_experiments.Run, config, threads: int, ref_dir: pathlib.Path | None) -> list[tuple[str, int]]:
-    """Train one seed with each code, at the same time (two processes)."""
+def collected(out: pathlib.Path, run: run_experiments.Run, code: str) -> bool:
+    """Whether ``out`` already holds this code's finished run of this seed (committed results)."""
+    return (out / "runs" / "parity" / run.task / code / str(run.seed) / "done.json").exists()
+
+
+def run_pair(ours: run_experiments.Run, config, threads: int, ref_dir: pathlib.Path | None,
+             out: pathlib.Path) -> list[tuple[str, int]]:
+    """Train one seed with each code, at the same time (two processes); a run finished in ROOT or
+    already collected in OUT is skipped."""
     env = run_experiments.thread_env(threads)
     jobs = []
-    if not run_experiments.is_finished(ours):
+    if not (run_experiments.is_finished(ours) or collected(out, ours, OURS)):
         jobs.append((OURS, ours.command(), ours.log_path, None))
     ref_log = ours.logdir.parent.parent / REFERENCE / str(ours.seed)
-    if ref_dir is not None and not reference_done(ref_log):
+    if ref_dir is not None and not (reference_done(ref_log) or collected(out, ours, REFERENCE)):
         command = [sys.executable, str(REF_SCRIPT), *reference_args(config, ours.seed, ref_log, threads)]
         jobs.append((REFERENCE, command, ref_log / "train.log", ref_log))
 
@@ -421,7 +428,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                   "running this library alone, no gate", flush=True)
         workers = max(1, args.workers // 2) if ref_dir is not None else max(1, args.workers)
         with concurrent.futures.ThreadPoolExecutor(workers) as pool:
-            results = list(pool.map(lambda r: run_pair(r, configs[r.name], args.threads, ref_dir), runs))
+            results = list(pool.map(lambda r: run_pair(r, configs[r.name], args.threads, ref_dir, out), runs))
         failed = [name for pair in results for name, code in pair if code != 0]
         if failed:
             print(f"error: {len(failed)} run(s) failed ({', '.join(failed)}); see their train.log", file=sys.stderr)
