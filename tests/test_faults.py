@@ -189,7 +189,14 @@ def test_twenty_sigkills_lose_no_episode_never_rewind_the_checkpoint_and_the_run
         if proc.returncode == 0:   # finished before its kill moment: a machine faster than this test is sized for
             completed_early = attempt
             break
-        assert not (logdir / tools.DONE_MARKER).exists(), f"attempt {attempt}: done.json written by a killed run"
+        if (logdir / tools.DONE_MARKER).exists():
+            # The kill landed after the run finished (final checkpoint, then done.json) and before the
+            # process exited: right only if that checkpoint holds every step.
+            assert counters is not None and counters["step"] >= steps, (
+                f"attempt {attempt}: done.json written by a killed run at step "
+                f"{None if counters is None else counters['step']} of {steps}")
+            completed_early = attempt
+            break
     assert kills >= KILLS // 2, (f"only {kills} kills landed before the run finished {steps} steps by itself at "
                                  f"attempt {completed_early}: raise STEPS for this machine")
     killed_s = time.monotonic() - started_all
