@@ -41,6 +41,7 @@ import pathlib
 import shutil
 import subprocess
 import sys
+import warnings
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -214,8 +215,10 @@ def final_return(returns: np.ndarray, fraction: float = 0.1) -> float:
 
 
 def sem(values: Sequence[float]) -> float:
-    values = np.asarray(values, float)
-    return float(values.std(ddof=1) / math.sqrt(len(values))) if len(values) > 1 else 0.0
+    """plot.sem of one seed's value per run; 0 (no spread known) for a single seed."""
+    import plot
+
+    return float(plot.sem(np.asarray(values, float))) if len(values) > 1 else 0.0
 
 
 def gate(ours: Sequence[float], reference: Sequence[float], k: float = 2.0) -> dict[str, Any]:
@@ -300,7 +303,8 @@ def analyse(out: pathlib.Path, tasks: Mapping[str, float], bins: int = 20) -> tu
                 matrix = np.array(per_seed)
                 grid = edges if axis == "frames" else time_edges
                 centres = (grid[:-1] + grid[1:]) / 2
-                with np.errstate(invalid="ignore"), _quiet():
+                with warnings.catch_warnings():   # all-NaN bins (no episode ended there) stay NaN
+                    warnings.simplefilter("ignore", RuntimeWarning)
                     mean = np.nanmean(matrix, axis=0)
                     count = np.sum(~np.isnan(matrix), axis=0)
                     spread = np.nanstd(matrix, axis=0, ddof=1) / np.sqrt(np.maximum(count, 1))
@@ -310,18 +314,6 @@ def analyse(out: pathlib.Path, tasks: Mapping[str, float], bins: int = 20) -> tu
                                      "mean": float(mean[i]), "sem": float(spread[i]) if count[i] > 1 else 0.0,
                                      "seeds": int(count[i])})
     return summary, rows
-
-
-class _quiet:
-    def __enter__(self):
-        import warnings
-
-        self._catch = warnings.catch_warnings()
-        self._catch.__enter__()
-        warnings.simplefilter("ignore", RuntimeWarning)
-
-    def __exit__(self, *exc):
-        return self._catch.__exit__(*exc)
 
 
 def draw(out: pathlib.Path, rows: Sequence[Mapping[str, Any]]) -> list[pathlib.Path]:
