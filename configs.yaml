@@ -303,6 +303,40 @@ maze_small:
   prefill: 1000              # [steps] two random episodes
   pretrain: 20
 
+# maze_cpu: the maze at a scale where base Dreamer can learn on one CPU core (issue 17, results/cpu/
+# sizing.md records every configuration tried). On top of maze: `--configs maze maze_cpu`. It keeps the
+# paper's task (image and map observations, the four reward terms, three boxes, porosity) and its
+# ratios where maze_small broke them:
+# - 3x3 cells, steps twice MiniWorld's (0.3 units, 30 degrees: a cell in ~10 steps): a tour of the
+#   maze is ~16 cell-to-cell moves, ~210 steps, so the 300-step limit is ~1.4 tours (the paper's 8x8:
+#   2,730 steps against 4,096, 1.5 tours; maze_small's 4x4: 0.77 tours);
+# - proximity_range 3.75: the paper's 10 units are 0.39 of its 25.75-unit maze; 0.39 of this 9.5-unit
+#   maze is 3.7 (10 units lit the whole of it: maze_small's bars were nearly always on);
+# - baseline_reward -1, not -10: the appendix states both "-10 per step" and a return in [-T, 0]; the
+#   latter is -1 per step. At -10 a new-ground step's exploration reward (~0.25) is 0.011 in symlog,
+#   a 14th of a two-hot bin (0.157), and the critic's ~-3,300 values resolve only to ~15%; at -1 it
+#   is 0.13, most of a bin (results/cpu/sizing.md measures what the reward head makes of it).
+maze_cpu:
+  steps: 4e4
+  time_limit: 300            # [frames] ~1.4 tours of a 3x3 maze at forward_step 0.3
+  size: [32, 32]
+  maze: {num_rows: 3, num_cols: 3, forward_step: 0.3, strafe_step: 0.3, turn_step: 30.0,
+         proximity_range: 3.75, baseline_reward: -1.0}
+  eval_every: 5e3
+  eval_episode_num: 3
+  log_every: 1e3
+  dyn_hidden: 128
+  dyn_deter: 128
+  dyn_stoch: 16
+  dyn_discrete: 16
+  units: 128
+  encoder: {cnn_depth: 16, minres: 4}
+  decoder: {cnn_depth: 16, minres: 4}
+  batch_length: 32
+  train_ratio: 64            # one update every 8 steps: 5,000 updates over 40k steps, ~130 maze layouts
+  prefill: 1500              # [steps] five random episodes
+  pretrain: 100
+
 # Baselines and ablations; combine with a suite block, e.g. --configs dmc_vision plan_mpc.
 no_plan: {use_plan: False}                               # base Dreamer
 plan2explore: {expl_behavior: plan2explore, use_plan: False}  # Plan2Explore baseline (base Dreamer + disagreement exploration)
