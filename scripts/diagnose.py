@@ -16,6 +16,9 @@ For each run directory (config.yaml, checkpoint.pt, train_eps/), with the final 
   on ground the episode has already covered. New ground is read from the maze's ``map``
   observation (visited map cells are white and stay white): a step is new when the white count
   rises above every earlier count of the episode. Needs a ``map`` key (the maze); skipped otherwise.
+* **Reward resolution**: on the same episodes, the recorded reward and the reward head's prediction
+  on new-ground against covered steps (box pickups left out): does the head see the exploration
+  reward, or is it under a two-hot bin? Needs the ``map`` key.
 * **Candidates**: from ``--states`` posterior states of those episodes, the planner's own
   :class:`planner.candidates.CandidateRollout` (the run's N, H and score weights, the task actor,
   prior entropy): the spread of the candidates' scores, entropies and rewards, how far the best
@@ -118,6 +121,38 @@ def entropy_signal(agent, episodes) -> dict[str, float] | None:
 
 
 @torch.no_grad()
+def reward_signal(agent, episodes) -> dict[str, float] | None:
+    """Does the reward head resolve the exploration reward? On steps that enter new ground (maze
+    ``map`` key) against steps on covered ground: the recorded reward, the reward head's prediction
+    (mode, from the posterior feature of the same step) and its absolute error. ``predicted_gap``
+    near ``reward_gap`` means the head tells the two apart; near 0 means the exploration reward is
+    lost under its resolution. Steps that find a box are left out of both (their +50 would swamp
+    the means)."""
+    if "map" not in episodes[0]:
+        return None
+    wm = agent.world_model
+    true_new, true_seen, pred_new, pred_seen = [], [], [], []
+    for episode in episodes:
+        data = wm.preprocess(agent.to_tensors(replay_lib.episode_batch(episode)))
+        post, _ = wm.rssm.observe(wm.encoder(data), data["action"], data["is_first"])
+        predicted = wm.heads["reward"](wm.rssm.get_feat(post)).mode()[0, :, 0].numpy()
+        reward = np.asarray(episode["reward"], dtype=np.float64)
+        new = new_ground(episode["map"])
+        seen = ~new
+        seen[0] = False
+        ordinary = np.abs(reward - np.median(reward)) < 20.0      # no box pickup on this step
+        true_new.append(reward[new & ordinary]), true_seen.append(reward[seen & ordinary])
+        pred_new.append(predicted[new & ordinary]), pred_seen.append(predicted[seen & ordinary])
+    true_new, true_seen, pred_new, pred_seen = (np.concatenate(p) for p in (true_new, true_seen, pred_new, pred_seen))
+    mean = lambda x: float(x.mean()) if len(x) else float("nan")
+    return {"steps_new": int(len(true_new)), "steps_seen": int(len(true_seen)),
+            "reward_new": mean(true_new), "reward_seen": mean(true_seen),
+            "predicted_new": mean(pred_new), "predicted_seen": mean(pred_seen),
+            "abs_error_new": mean(np.abs(pred_new - true_new)), "abs_error_seen": mean(np.abs(pred_seen - true_seen)),
+            "reward_gap": mean(true_new) - mean(true_seen), "predicted_gap": mean(pred_new) - mean(pred_seen)}
+
+
+@torch.no_grad()
 def candidate_spread(agent, config, episodes, states: int, rng: np.random.Generator) -> dict[str, float]:
     """The planner's candidate statistics from ``states`` posterior states of the episodes."""
     wm = agent.world_model
@@ -169,6 +204,7 @@ def diagnose(logdir: pathlib.Path, args) -> dict:
         raise tools.ConfigError(f"no episode of {logdir} holds {args.length} steps; use a smaller --length")
     result["open_loop"] = open_loop_error(agent, batch, args.context)
     result["entropy_signal"] = entropy_signal(agent, newest)
+    result["reward_signal"] = reward_signal(agent, newest)
     result["candidates"] = candidate_spread(agent, config, newest, args.states, rng)
     result["curves"] = curve_ends(logdir / "metrics.jsonl", args.curve_points)
     return result
@@ -191,6 +227,7 @@ def flat_row(name: str, result: dict) -> dict[str, object]:
     for key, value in (result["entropy_signal"] or {}).items():
         if not key.startswith("_"):
             row[f"signal_{key}"] = value
+    row.update({f"reward_{k}": v for k, v in (result.get("reward_signal") or {}).items()})
     row.update({f"cand_{k}": v for k, v in result["candidates"].items()})
     for key, ends in result["curves"].items():
         row[f"{key}_start"], row[f"{key}_end"] = ends["start"], ends["end"]

@@ -47,6 +47,13 @@ def test_diagnosis_of_a_tiny_maze_run(tmp_path):
     # the candidates differ (in score and from the actor's mode), so the best one is above their mean
     assert float(row["cand_candidate_score_std"]) > 0 and float(row["cand_candidate_mode_distance"]) > 0
     assert float(row["cand_chosen_score"]) > float(row["cand_candidate_score"])
+    # the reward head's view of exploration: the recorded rewards of new-ground steps, from the
+    # episodes on disk (each new-ground step marked map cells, so it earned exploration reward)
+    _, _, episodes = dreamer.load_run(logdir)
+    rewards = np.concatenate([e["reward"][diagnose.new_ground(e["map"])] for e in episodes[-2:]])
+    assert int(row["reward_steps_new"]) == len(rewards) == int(row["signal_steps_new"])
+    assert float(row["reward_reward_new"]) == pytest.approx(rewards.mean(), rel=1e-6)
+    assert math.isfinite(float(row["reward_predicted_gap"])) and float(row["reward_abs_error_new"]) >= 0
     result = json.loads((out / "diagnosis.json").read_text())["maze_p0.4/plan/0"]
     assert len(result["open_loop"]["image"]["model"]) == 20 - 5      # one error per imagined step
     assert (out / "open_loop_error.png").stat().st_size > 0 and (out / "entropy_new_vs_seen.png").exists()
