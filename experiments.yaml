@@ -50,6 +50,8 @@ methods:
   # uncertainty term is. `plan` scores the prior entropy; these score the Plan2Explore ensemble's
   # disagreement instead of it, or beside it; plan_p2e adds Plan2Explore's exploration actor as the
   # candidates' proposer to the latter (configs.yaml: score_disagreement, score_entropy_disagreement, plan_p2e).
+  # The meta critic on standardised returns (meta_return_norm: not in the paper; planner/meta.py).
+  plan_norm:    {script: dreamer.py, set: {meta_return_norm: True}}
   score_disagreement:         {script: dreamer.py, blocks: [score_disagreement]}
   score_entropy_disagreement: {script: dreamer.py, blocks: [score_entropy_disagreement]}
   plan_p2e:                   {script: dreamer.py, blocks: [plan_p2e]}
@@ -77,6 +79,11 @@ suites:
         action_repeat: 1
         encoder: {mlp_keys: '$^', cnn_keys: image, cnn_depth: 16}
         decoder: {mlp_keys: '$^', cnn_keys: image, cnn_depth: 16}
+
+  # The maze at a scale base Dreamer learns on one CPU core (configs.yaml maze_cpu, results/cpu/).
+  maze_cpu:
+    blocks: [maze, maze_cpu]
+    seeds: [0, 409, 412]
 
   # Base DreamerV3 beside dreamerv3-torch (scripts/parity.py runs both codes; results/parity/).
   # cpu_bench sizes; where this library's defaults differ from the reference's on purpose, the
@@ -110,6 +117,18 @@ experiments:
           maze_p0.6: {maze.porosity: 0.6}
           maze_p0.8: {maze.porosity: 0.8}
         methods: [dreamer, plan, plan2explore, ppo]
+
+  maze_porosity_cpu:
+    about: the planner against base Dreamer where base Dreamer learns (maze_cpu, results/cpu/; issue 17)
+    groups:
+      # The order is the campaign's: dreamer and plan first (the must), then the normalised meta
+      # critic and MPC-style replanning; --methods picks a subset.
+      - suite: maze_cpu
+        tasks: {maze_p0.4: {maze.porosity: 0.4}}
+        methods: [dreamer, plan, plan_norm, plan_mpc, plan2explore, ppo]
+      - suite: maze_cpu
+        tasks: {maze_p0: {maze.porosity: 0.0}}
+        methods: [dreamer, plan]
 
   dmc:
     about: six DMC-vision tasks, 24h each (Figure "DMC-Vision learning curves")
