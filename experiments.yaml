@@ -152,6 +152,10 @@ experiments:
         tasks:
           # Pendulum-v1: 200-frame episodes (gymnasium's own limit), 20k frames
           pendulum: {task: gym_Pendulum-v1, steps: 2.0e+4, time_limit: 200}
+          # The DMC proprio candidates (issue 18 picks one from a first short run of each): 1000-frame
+          # episodes; 40k frames = 5,000 updates at train_ratio 256, ~2.5 h of the reference on one core
+          walker_stand: {task: dmc_walker_stand, steps: 4.0e+4}
+          reacher_easy: {task: dmc_reacher_easy, steps: 4.0e+4}
         methods: [dreamer]
 
   parity_smoke:
