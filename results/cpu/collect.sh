@@ -1,0 +1,52 @@
+#!/usr/bin/env bash
+# Rebuild results/cpu from the logdirs (see README.md here):
+#   results/cpu/collect.sh [RUNS_ROOT]        # default /work/runs
+# 1. sizing runs (RUNS_ROOT/sizing/<name>/): copies metrics.jsonl, config.yaml, done.json, time.txt to
+#    sizing/<name>/, diagnoses the final weights (sizing/<name>/diagnosis/) and prints sizing.py's table;
+# 2. campaign runs (RUNS_ROOT/maze_porosity_cpu/<task>/<method>/<seed>/): copies the same to
+#    runs/maze_porosity_cpu/..., draws the figures (figures/) and diagnoses every run (diagnosis/).
+# Logdirs, checkpoints and replay stay out of git; a diagnosis needs the logdir, so it is redone only
+# where the logdir is here.
+set -euo pipefail
+ROOT=${1:-/work/runs}
+HERE=$(cd "$(dirname "$0")" && pwd)
+REPO=$(cd "$HERE/../.." && pwd)
+PY=${PYTHON:-$REPO/.venv/bin/python}
+export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
+
+copy_run() {   # copy_run LOGDIR DEST
+  mkdir -p "$2"
+  cp "$1/metrics.jsonl" "$1/config.yaml" "$2/"
+  for f in done.json time.txt; do if [ -f "$1/$f" ]; then cp "$1/$f" "$2/"; fi; done
+}
+
+for run in "$ROOT"/sizing/*/; do
+  [ -f "$run/done.json" ] || continue
+  name=$(basename "$run")
+  copy_run "$run" "$HERE/sizing/$name"
+  if [ -f "$run/checkpoint.pt" ] && [ ! -f "$HERE/sizing/$name/diagnosis/diagnosis.json" ]; then
+    "$PY" "$REPO/scripts/diagnose.py" "$run" --out "$HERE/sizing/$name/diagnosis"
+  fi
+done
+"$PY" "$HERE/sizing.py" "$HERE/sizing"
+
+shopt -s nullglob
+campaign=("$ROOT"/maze_porosity_cpu/*/*/*/)
+[ ${#campaign[@]} -gt 0 ] || exit 0
+finished=()
+for run in "${campaign[@]}"; do
+  [ -f "$run/done.json" ] || continue
+  rel=${run#"$ROOT"/}
+  copy_run "$run" "$HERE/runs/$rel"
+  case "$run" in */ppo/*) ;; *) finished+=("$run") ;; esac   # PPO has no world model to diagnose
+done
+METRICS="map_coverage visited_fraction boxes_found episode_return kl prior_entropy image_loss map_loss reward_loss
+         meta_value_loss meta_explained_variance meta_entropy plan_replan_rate plan_length_mean
+         plan_candidate_score_std plan_candidate_entropy_std plan_candidate_reward_std plan_chosen_mode_rank
+         plan_latency_median fps"
+FLAGS=()
+for m in $METRICS; do FLAGS+=(--metric "$m"); done
+"$PY" "$REPO/scripts/plot.py" "$HERE/runs" --out "$HERE/figures" "${FLAGS[@]}"
+if [ ${#finished[@]} -gt 0 ]; then
+  "$PY" "$REPO/scripts/diagnose.py" "${finished[@]}" --out "$HERE/diagnosis"
+fi

@@ -1,0 +1,96 @@
+"""One row per sizing run of results/cpu/sizing.md, from the committed files of each run.
+
+    python results/cpu/sizing.py [results/cpu/sizing]       # prints the markdown table
+
+A run folder holds the run's ``metrics.jsonl``, ``config.yaml``, ``done.json`` and ``time.txt``
+(``/usr/bin/time -v`` of the training process: its user + system seconds are the run's
+core-minutes, whatever else shared the cores), and ``diagnosis/diagnosis.json`` from
+``scripts/diagnose.py`` on its final weights. Per run:
+
+* updates and env steps at the end, core-minutes, wall minutes;
+* the random policy's map coverage: the run's own prefill episodes (uniform random actions);
+* map coverage, boxes and episode length over the last 10% of the training episodes (and the ratio
+  of that coverage to random's: the learning bar is >= 2);
+* the diagnosis: the map's open-loop error against repeating the last frame, prior entropy on new
+  against covered ground, and the reward head's predicted new-minus-covered gap against the true one.
+"""
+
+import json
+import pathlib
+import re
+import statistics
+import sys
+
+import yaml
+
+
+def read_jsonl(path: pathlib.Path) -> list[dict]:
+    return [json.loads(line) for line in open(path) if line.strip()]
+
+
+def core_minutes(time_txt: pathlib.Path) -> float | None:
+    if not time_txt.exists():
+        return None
+    text = time_txt.read_text()
+    seconds = [float(m) for m in re.findall(r"(?:User|System) time \(seconds\): ([\d.]+)", text)]
+    return sum(seconds) / 60 if seconds else None
+
+
+def row(run: pathlib.Path) -> dict:
+    config = yaml.safe_load((run / "config.yaml").read_text())
+    records = read_jsonl(run / "metrics.jsonl")
+    episodes = [r for r in records if "episode_length" in r]
+    prefill = [r for r in episodes if r["step"] <= config["prefill"]]
+    trained = [r for r in episodes if r["step"] > config["prefill"]]
+    tail = trained[-max(1, len(trained) // 10):] if trained else []
+    mean = lambda rows, key: statistics.fmean(r[key] for r in rows) if rows else float("nan")
+    last = [r for r in records if "updates" in r]
+    out = {"run": run.name, "steps": records[-1]["step"] if records else 0,
+           "updates": int(last[-1]["updates"]) if last else 0,
+           "episodes": len(episodes),
+           "core_min": core_minutes(run / "time.txt"),
+           "wall_min": max((r.get("elapsed_seconds", 0) for r in records), default=0) / 60,
+           "random_coverage": mean(prefill, "map_coverage"),
+           "final_coverage": mean(tail, "map_coverage"), "final_boxes": mean(tail, "boxes_found"),
+           "final_length": mean(tail, "episode_length"), "tail_episodes": len(tail)}
+    out["coverage_ratio"] = out["final_coverage"] / out["random_coverage"]
+    diagnosis = run / "diagnosis" / "diagnosis.json"
+    if diagnosis.exists():
+        result = next(iter(json.loads(diagnosis.read_text()).values()))
+        loop = result["open_loop"]["map"]
+        out.update(map_open_loop=statistics.fmean(loop["model"]), map_repeat_last=statistics.fmean(loop["repeat_last"]),
+                   map_reconstruction=loop["reconstruction"])
+        signal = result["entropy_signal"] or {}
+        out.update(entropy_new=signal.get("prior_entropy_new"), entropy_seen=signal.get("prior_entropy_seen"),
+                   entropy_sem=max(signal.get("prior_entropy_new_sem", 0), signal.get("prior_entropy_seen_sem", 0)))
+        reward = result.get("reward_signal") or {}
+        out.update(reward_gap=reward.get("reward_gap"), predicted_gap=reward.get("predicted_gap"))
+    return out
+
+
+def fmt(value, digits=3) -> str:
+    if value is None:
+        return "—"
+    if isinstance(value, float):
+        return f"{value:.{digits}g}"
+    return str(value)
+
+
+def main(root: pathlib.Path) -> None:
+    rows = [row(run) for run in sorted(root.iterdir()) if (run / "metrics.jsonl").exists()]
+    print("| run | steps | updates | core-min | random coverage | final coverage (x random) | boxes | length "
+          "| map open-loop / repeat-last / recon | prior entropy new / covered (SEM) | reward gap true / predicted |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for r in rows:
+        diag = (f"{fmt(r.get('map_open_loop'))} / {fmt(r.get('map_repeat_last'))} / {fmt(r.get('map_reconstruction'))}"
+                if "map_open_loop" in r else "—")
+        ent = (f"{fmt(r['entropy_new'], 4)} / {fmt(r['entropy_seen'], 4)} ({fmt(r['entropy_sem'], 2)})"
+               if r.get("entropy_new") is not None else "—")
+        gap = f"{fmt(r['reward_gap'])} / {fmt(r['predicted_gap'])}" if r.get("reward_gap") is not None else "—"
+        print(f"| {r['run']} | {r['steps']} | {r['updates']} | {fmt(r['core_min'])} | {fmt(r['random_coverage'])} "
+              f"| {fmt(r['final_coverage'])} ({fmt(r['coverage_ratio'], 2)}x) | {fmt(r['final_boxes'], 2)} "
+              f"| {fmt(r['final_length'])} | {diag} | {ent} | {gap} |")
+
+
+if __name__ == "__main__":
+    main(pathlib.Path(sys.argv[1] if len(sys.argv) > 1 else pathlib.Path(__file__).parent / "sizing"))
