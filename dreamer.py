@@ -14,6 +14,7 @@ import contextlib
 import dataclasses
 import json
 import pathlib
+import re
 import signal
 import sys
 import time
@@ -374,9 +375,14 @@ class StopFlag:
         self.requested = True
 
 
-def env_config(config, schedule: Schedule) -> dict[str, Any]:
+def env_config(config, schedule: Schedule, render_image: bool | None = None) -> dict[str, Any]:
+    """The keys ``envs.make_env`` reads. ``render_image`` None: DMC renders its ``image`` only when
+    the encoder or decoder selects it (a dmc_proprio run skips the ~60 ms a frame of software GL);
+    True forces it (``scripts/evaluate.py --video`` of a proprio run)."""
+    if render_image is None:
+        render_image = any(re.match(keys, "image") for keys in (config.encoder.cnn_keys, config.decoder.cnn_keys))
     return {"size": list(config.size), "action_repeat": config.action_repeat, "time_limit": schedule.time_limit,
-            "camera": config.camera, "render_fast": config.render_fast,
+            "camera": config.camera, "render_fast": config.render_fast, "render_image": bool(render_image),
             "proprio": config.encoder.mlp_keys != "$^" or config.decoder.mlp_keys != "$^",
             "crafter": config.crafter.to_dict(), "maze": config.maze.to_dict()}
 

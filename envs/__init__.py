@@ -53,7 +53,9 @@ def make_env(task: str, env_config: Mapping[str, Any], seed: int):
 
     ``env_config`` holds the keys of the resolved config that environments read: ``size``,
     ``action_repeat``, ``time_limit`` (policy steps, already divided by ``action_repeat``),
-    ``camera``, ``render_fast``, ``mlp_keys``/``proprio`` and the suite's own block (``crafter``, ``maze``).
+    ``camera``, ``render_fast``, ``mlp_keys``/``proprio``, ``render_image`` (DMC: False leaves out the
+    ``image`` observation and its rendering, for runs where no network reads pixels) and the suite's
+    own block (``crafter``, ``maze``).
     """
     suite, name = split_task(task)
     if suite == "dmc":
@@ -66,6 +68,7 @@ def make_env(task: str, env_config: Mapping[str, Any], seed: int):
             camera=env_config.get("camera"),
             proprio=env_config.get("proprio", False),
             render_fast=env_config.get("render_fast", False),
+            render=env_config.get("render_image", True),
             seed=seed,
         )
     elif suite == "crafter":

@@ -25,7 +25,7 @@ class DeepMindControl(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, name: str, action_repeat: int = 2, size=(64, 64), camera: int | None = None,
-                 proprio: bool = False, render_fast: bool = False, seed: int | None = None):
+                 proprio: bool = False, render_fast: bool = False, render: bool = True, seed: int | None = None):
         gl.choose_mujoco_gl()
         from dm_control import suite
 
@@ -37,6 +37,11 @@ class DeepMindControl(gym.Env):
         self._size = tuple(size)
         self._camera = camera if camera is not None else (2 if domain == "quadruped" else 0)
         self._proprio = proprio
+        # Without a network that reads pixels (dmc_proprio), rendering is the step's whole cost: ~62 ms
+        # of software GL against ~1 ms of physics for walker at 64x64 on one core, so it is skipped.
+        self._render = render
+        if not (render or proprio):
+            raise ValueError("DeepMindControl needs render=True or proprio=True: it would observe nothing")
         if render_fast:
             # Shadows and multisampling dominate the cost of a 64x64 frame on software GL.
             self._env.physics.model.vis.quality.shadowsize = 0
@@ -46,7 +51,7 @@ class DeepMindControl(gym.Env):
         # The task's own bounds; the factory's NormalizeActions exposes them as [-1, 1].
         self.action_space = spaces.Box(spec.minimum.astype(np.float32), spec.maximum.astype(np.float32),
                                        spec.shape, dtype=np.float32)
-        obs_spaces = {"image": spaces.Box(0, 255, (*self._size, 3), dtype=np.uint8)}
+        obs_spaces = {"image": spaces.Box(0, 255, (*self._size, 3), dtype=np.uint8)} if render else {}
         if proprio:
             for key, value in self._env.observation_spec().items():
                 obs_spaces[key] = spaces.Box(-np.inf, np.inf, (int(np.prod(value.shape)) or 1,), dtype=np.float32)
@@ -68,7 +73,7 @@ class DeepMindControl(gym.Env):
                          f" (all: dm_control.suite.ALL_TASKS)")
 
     def _obs(self, time_step) -> dict[str, np.ndarray]:
-        obs = {"image": self.render_frame()}
+        obs = {"image": self.render_frame()} if self._render else {}
         if self._proprio:
             for key, value in time_step.observation.items():
                 obs[key] = np.asarray(value, np.float32).reshape(-1)

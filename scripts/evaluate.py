@@ -64,7 +64,8 @@ def evaluate(logdir: pathlib.Path, episodes: int, plan: bool, seed: int | None, 
                                 f"it has no meta-head; evaluate it without --plan")
     schedule = dreamer.Schedule.from_config(config)
     seed = config.seed + 10**6 if seed is None else seed
-    env = envs.make_env(config.task, dreamer.env_config(config, schedule), seed=seed)
+    env = envs.make_env(config.task, dreamer.env_config(config, schedule, render_image=True if video else None),
+                        seed=seed)
     observations = [] if video else None
     try:
         summaries = dreamer.run_episodes(env, agent, episodes, seed=seed, time_limit=schedule.time_limit,

@@ -66,6 +66,41 @@ def test_proprio_keys_are_the_tasks_observations_as_float32_vectors():
     assert env.observation_space.contains(obs)
 
 
+def test_without_render_image_a_proprio_env_never_renders_and_steps_the_same_physics(monkeypatch):
+    rendered, plain = make("dmc_cartpole_swingup", proprio=True), make("dmc_cartpole_swingup", proprio=True,
+                                                                       render_image=False)
+    physics = plain.unwrapped._env.physics
+    monkeypatch.setattr(physics, "render", lambda *a, **k: pytest.fail("rendered without render_image"))
+    assert set(plain.observation_space.spaces) == {"position", "velocity"}
+    obs_r, _ = rendered.reset(seed=4)
+    obs_p, _ = plain.reset(seed=4)
+    actions = np.random.default_rng(0).uniform(-1, 1, (6, 1)).astype(np.float32)
+    for action in actions:
+        assert set(obs_p) == {"position", "velocity"} and plain.observation_space.contains(obs_p)
+        for key in obs_p:
+            np.testing.assert_array_equal(obs_p[key], obs_r[key])
+        (obs_r, reward_r, *_), (obs_p, reward_p, *_) = rendered.step(action), plain.step(action)
+        assert reward_p == reward_r
+    with pytest.raises(ValueError, match="observe nothing"):
+        make("dmc_cartpole_swingup", render_image=False)
+
+
+def test_runs_render_dmc_images_only_when_a_network_reads_them():
+    import dreamer
+    import tools
+
+    def render_image(blocks, *extra):
+        config = tools.load_config(blocks, ["--task", "dmc_walker_walk", *extra])
+        return dreamer.env_config(config, dreamer.Schedule.from_config(config))["render_image"]
+
+    assert render_image(["dmc_vision"]) is True
+    assert render_image(["dmc_proprio"]) is False
+    assert render_image(["dmc_vision", "cpu_bench"]) is False                 # vectors only, no pixels read
+    assert render_image(["dmc_proprio"], "--decoder.cnn_keys", "image") is True   # decoding pixels needs them
+    config = tools.load_config(["dmc_proprio"], ["--task", "dmc_walker_walk"])
+    assert dreamer.env_config(config, dreamer.Schedule.from_config(config), render_image=True)["render_image"]
+
+
 def test_quadruped_renders_from_camera_2_and_others_from_camera_0():
     for task, camera in (("dmc_quadruped_walk", 2), ("dmc_walker_walk", 0)):
         env = make(task)
