@@ -20,7 +20,8 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspa
 from envs import maze  # noqa: E402
 
 
-def main():
+def parser() -> argparse.ArgumentParser:
+    """The maze settings a probe runs on (shared with tour_probe.py)."""
     p = argparse.ArgumentParser()
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--rows", type=int, default=3)
@@ -34,10 +35,18 @@ def main():
     p.add_argument("--blur", type=int, default=3)
     p.add_argument("--porosity", type=float, default=0.4)
     p.add_argument("--seed", type=int, default=0)
-    a = p.parse_args()
-    env = maze.MazeExplorer(seed=a.seed, size=a.size, time_limit=a.limit, num_rows=a.rows, num_cols=a.cols,
+    return p
+
+
+def make_env(a: argparse.Namespace) -> "maze.MazeExplorer":
+    return maze.MazeExplorer(seed=a.seed, size=a.size, time_limit=a.limit, num_rows=a.rows, num_cols=a.cols,
                             porosity=a.porosity, forward_step=a.forward, strafe_step=a.forward,
                             turn_step=a.turn, proximity_range=a.range, baseline_reward=a.baseline, blur=a.blur)
+
+
+def main():
+    a = parser().parse_args()
+    env = make_env(a)
     rng = np.random.default_rng(a.seed)
     rows, steps, seconds, explore_new = [], 0, 0.0, []
     for _ in range(a.episodes):

@@ -9,7 +9,6 @@ limit, the steps until every cell was entered (when boxes did not end the episod
 steps one full tour took: whether the learning bar (2x random coverage, or mazes
 finished within the limit) is reachable at all on this configuration.
 """
-import argparse
 import json
 import math
 import os
@@ -18,7 +17,9 @@ import sys
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
-from envs import maze, maze_layout  # noqa: E402
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import random_probe  # noqa: E402
+from envs import maze  # noqa: E402
 
 
 def tour(layout) -> list[tuple[int, int]]:
@@ -41,21 +42,8 @@ def tour(layout) -> list[tuple[int, int]]:
 
 
 def main():
-    p = argparse.ArgumentParser()
-    p.add_argument("--episodes", type=int, default=20)
-    p.add_argument("--rows", type=int, default=3)
-    p.add_argument("--cols", type=int, default=3)
-    p.add_argument("--size", type=int, default=32)
-    p.add_argument("--limit", type=int, default=300)
-    p.add_argument("--forward", type=float, default=0.15)
-    p.add_argument("--turn", type=float, default=15.0)
-    p.add_argument("--range", type=float, default=10.0)
-    p.add_argument("--porosity", type=float, default=0.4)
-    p.add_argument("--seed", type=int, default=0)
-    a = p.parse_args()
-    env = maze.MazeExplorer(seed=a.seed, size=a.size, time_limit=a.limit, num_rows=a.rows, num_cols=a.cols,
-                            porosity=a.porosity, forward_step=a.forward, strafe_step=a.forward, turn_step=a.turn,
-                            proximity_range=a.range)
+    a = random_probe.parser().parse_args()
+    env = random_probe.make_env(a)
     pitch = env.room_size + maze.GAP_SIZE
     rows, tour_steps = [], []
     for _ in range(a.episodes):
