@@ -294,6 +294,22 @@ class Dreamer(nn.Module):
 # --------------------------------------------------------------------------- episodes
 
 
+STEP_KEYS = ("action", "reward", "is_first", "is_last", "is_terminal")   # what a step stores beside its observation
+
+
+def drop_stale_keys(episodes: list[dict[str, np.ndarray]], observation_space) -> list[dict[str, np.ndarray]]:
+    """Episodes on disk without the observation keys the env no longer has (with one warning): a
+    dmc_proprio run written before DMC stopped rendering unread pixels stored an ``image`` its resumed
+    env does not produce, and the replay refuses steps whose keys differ."""
+    keep = set(observation_space.spaces) | set(STEP_KEYS) | set(replay_lib.EPISODE_ONLY_KEYS)
+    stale = sorted({k for episode in episodes for k in episode} - keep)
+    if not stale:
+        return episodes
+    print(f"warning: the replay episodes on disk hold {', '.join(stale)}, which this env does not observe; "
+          f"left out of the replay (the files keep them)", file=sys.stderr)
+    return [{k: v for k, v in episode.items() if k in keep} for episode in episodes]
+
+
 def empty_step(obs, action_dim: int) -> dict[str, np.ndarray]:
     return {**{k: np.asarray(v) for k, v in obs.items()}, "action": np.zeros(action_dim, np.float32),
             "reward": np.float32(0.0), "is_first": np.float32(1.0), "is_last": np.float32(0.0),
@@ -552,7 +568,7 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
     agent = Dreamer(train_env.observation_space, train_env.action_space, config, device)
     replay = replay_lib.Replay(config.dataset_size)
     episode_dir = logdir / "train_eps"
-    loaded = replay_lib.load_episodes(episode_dir, config.dataset_size)
+    loaded = drop_stale_keys(replay_lib.load_episodes(episode_dir, config.dataset_size), train_env.observation_space)
     for episode in loaded:
         replay.add_episode(episode)
     sample_rng = np.random.default_rng(config.seed)

@@ -168,6 +168,21 @@ def test_checkpoint_that_does_not_fit_is_a_clear_error(tmp_path):
         dreamer.train(push_right_config(tmp_path, "--steps", "120", "--dyn_deter", "64"))
 
 
+def test_resume_leaves_out_observation_keys_the_env_no_longer_has(tmp_path, capsys):
+    # a dmc_proprio run from before DMC stopped rendering unread pixels stored an `image` per step
+    dreamer.train(push_right_config(tmp_path, "--steps", "110", "--prefill", "100"))
+    for path in (tmp_path / "train_eps").glob("*.npz"):
+        with np.load(path) as data:
+            episode = {k: data[k] for k in data.files}
+        episode["image"] = np.zeros((len(episode["reward"]), 4, 4, 3), np.uint8)
+        np.savez(path, **episode)
+    dreamer.train(push_right_config(tmp_path, "--steps", "150", "--prefill", "100"))
+    assert "hold image, which this env does not observe" in capsys.readouterr().err
+    assert json.loads((tmp_path / "done.json").read_text())["frames"] == 150       # trained on to the end
+    with np.load(next((tmp_path / "train_eps").glob("*.npz"))) as data:
+        assert "image" in data.files                        # the files on disk are left as they were
+
+
 def test_a_planner_checkpoint_that_does_not_fit_is_a_clear_error(tmp_path):
     planned = ["--use_plan", "True", "--prefill", "100"]
     dreamer.train(push_right_config(tmp_path, "--steps", "110", *planned))
