@@ -319,7 +319,7 @@ maze_small:
 #   is 0.13, most of a bin (results/cpu/sizing.md measures what the reward head makes of it).
 maze_cpu:
   steps: 4e4
-  time_limit: 300            # [frames] ~1.4 tours of a 3x3 maze at forward_step 0.3
+  time_limit: 300            # [frames] ~1.6 tours of a 3x3 maze at forward_step 0.3
   size: [32, 32]
   maze: {num_rows: 3, num_cols: 3, forward_step: 0.3, strafe_step: 0.3, turn_step: 30.0,
          proximity_range: 3.75, baseline_reward: -1.0}

@@ -93,22 +93,36 @@ def open_loop_error(agent, batch: dict[str, np.ndarray], context: int) -> dict[s
 
 
 @torch.no_grad()
-def entropy_signal(agent, episodes) -> dict[str, float] | None:
-    """Prior entropy and KL at steps on new versus covered ground (maze ``map`` key)."""
+def filter_on_ground(agent, episodes) -> list[dict] | None:
+    """Each episode filtered through the world model once, with its new-ground and covered-ground
+    step masks (maze ``map`` key; None without one): ``{"episode", "post", "prior", "new", "seen"}``.
+    Step 0 is neither: it is where the episode starts."""
     if "map" not in episodes[0]:
         return None
     wm = agent.world_model
-    ent_new, ent_seen, kl_new, kl_seen = [], [], [], []
+    out = []
     for episode in episodes:
         data = wm.preprocess(agent.to_tensors(replay_lib.episode_batch(episode)))
         post, prior = wm.rssm.observe(wm.encoder(data), data["action"], data["is_first"])
-        entropy = wm.rssm.get_dist(prior).entropy()[0].numpy()
-        kl = wm.rssm.kl_terms(post, prior)[0][0].numpy()
         new = new_ground(episode["map"])                  # step 0 is never new
         seen = ~new
-        seen[0] = False                                   # the initial state is neither
-        ent_new.append(entropy[new]), ent_seen.append(entropy[seen])
-        kl_new.append(kl[new]), kl_seen.append(kl[seen])
+        seen[0] = False
+        out.append({"episode": episode, "post": post, "prior": prior, "new": new, "seen": seen})
+    return out
+
+
+@torch.no_grad()
+def entropy_signal(agent, filtered: list[dict] | None) -> dict[str, float] | None:
+    """Prior entropy and KL at steps on new versus covered ground (``filter_on_ground``'s episodes)."""
+    if filtered is None:
+        return None
+    rssm = agent.world_model.rssm
+    ent_new, ent_seen, kl_new, kl_seen = [], [], [], []
+    for f in filtered:
+        entropy = rssm.get_dist(f["prior"]).entropy()[0].numpy()
+        kl = rssm.kl_terms(f["post"], f["prior"])[0][0].numpy()
+        ent_new.append(entropy[f["new"]]), ent_seen.append(entropy[f["seen"]])
+        kl_new.append(kl[f["new"]]), kl_seen.append(kl[f["seen"]])
     cat = lambda parts: np.concatenate(parts) if parts else np.zeros(0)
     ent_new, ent_seen, kl_new, kl_seen = map(cat, (ent_new, ent_seen, kl_new, kl_seen))
     sem = lambda x: float(x.std(ddof=1) / math.sqrt(len(x))) if len(x) > 1 else float("nan")
@@ -121,28 +135,24 @@ def entropy_signal(agent, episodes) -> dict[str, float] | None:
 
 
 @torch.no_grad()
-def reward_signal(agent, episodes) -> dict[str, float] | None:
-    """Does the reward head resolve the exploration reward? On steps that enter new ground (maze
-    ``map`` key) against steps on covered ground: the recorded reward, the reward head's prediction
-    (mode, from the posterior feature of the same step) and its absolute error. ``predicted_gap``
-    near ``reward_gap`` means the head tells the two apart; near 0 means the exploration reward is
-    lost under its resolution. Steps that find a box are left out of both (their +50 would swamp
-    the means)."""
-    if "map" not in episodes[0]:
+def reward_signal(agent, filtered: list[dict] | None) -> dict[str, float] | None:
+    """Does the reward head resolve the exploration reward? On steps that enter new ground against
+    steps on covered ground (``filter_on_ground``'s episodes): the recorded reward, the reward head's
+    prediction (mode, from the posterior feature of the same step) and its absolute error.
+    ``predicted_gap`` near ``reward_gap`` means the head tells the two apart; near 0 means the
+    exploration reward is lost under its resolution. Steps that find a box are left out of both
+    (their +50 would swamp the means)."""
+    if filtered is None:
         return None
     wm = agent.world_model
     true_new, true_seen, pred_new, pred_seen = [], [], [], []
-    for episode in episodes:
-        data = wm.preprocess(agent.to_tensors(replay_lib.episode_batch(episode)))
-        post, _ = wm.rssm.observe(wm.encoder(data), data["action"], data["is_first"])
-        predicted = wm.heads["reward"](wm.rssm.get_feat(post)).mode()[0, :, 0].numpy()
-        reward = np.asarray(episode["reward"], dtype=np.float64)
-        new = new_ground(episode["map"])
-        seen = ~new
-        seen[0] = False
+    for f in filtered:
+        predicted = wm.heads["reward"](wm.rssm.get_feat(f["post"])).mode()[0, :, 0].numpy()
+        reward = np.asarray(f["episode"]["reward"], dtype=np.float64)
         ordinary = np.abs(reward - np.median(reward)) < 20.0      # no box pickup on this step
-        true_new.append(reward[new & ordinary]), true_seen.append(reward[seen & ordinary])
-        pred_new.append(predicted[new & ordinary]), pred_seen.append(predicted[seen & ordinary])
+        new, seen = f["new"] & ordinary, f["seen"] & ordinary
+        true_new.append(reward[new]), true_seen.append(reward[seen])
+        pred_new.append(predicted[new]), pred_seen.append(predicted[seen])
     true_new, true_seen, pred_new, pred_seen = (np.concatenate(p) for p in (true_new, true_seen, pred_new, pred_seen))
     mean = lambda x: float(x.mean()) if len(x) else float("nan")
     return {"steps_new": int(len(true_new)), "steps_seen": int(len(true_seen)),
@@ -203,8 +213,9 @@ def diagnose(logdir: pathlib.Path, args) -> dict:
     if batch is None:
         raise tools.ConfigError(f"no episode of {logdir} holds {args.length} steps; use a smaller --length")
     result["open_loop"] = open_loop_error(agent, batch, args.context)
-    result["entropy_signal"] = entropy_signal(agent, newest)
-    result["reward_signal"] = reward_signal(agent, newest)
+    filtered = filter_on_ground(agent, newest)          # one pass of the world model for both signals
+    result["entropy_signal"] = entropy_signal(agent, filtered)
+    result["reward_signal"] = reward_signal(agent, filtered)
     result["candidates"] = candidate_spread(agent, config, newest, args.states, rng)
     result["curves"] = curve_ends(logdir / "metrics.jsonl", args.curve_points)
     return result
