@@ -1,4 +1,6 @@
-"""What a uniform random policy (Dreamer's prefill) scores on a maze configuration.
+"""What a policy that learns nothing scores on a maze configuration: uniform random actions
+(Dreamer's prefill, the default) or ``--policy forward``, a reflex that walks ahead and turns when
+a wall stops it (no memory of the map: what motion habits alone reach).
 
     python results/cpu/random_probe.py --episodes 20 --rows 3 --cols 3 --limit 300 --forward 0.3 ...
 
@@ -35,6 +37,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--blur", type=int, default=3)
     p.add_argument("--porosity", type=float, default=0.4)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--policy", choices=("uniform", "forward"), default="uniform",
+                   help="uniform: Dreamer's prefill; forward: full steps ahead, a random turn of 1-3 "
+                        "steps when a wall stops it (a reflex with no memory of the map)")
     return p
 
 
@@ -44,18 +49,41 @@ def make_env(a: argparse.Namespace) -> "maze.MazeExplorer":
                             turn_step=a.turn, proximity_range=a.range, baseline_reward=a.baseline, blur=a.blur)
 
 
+class ForwardReflex:
+    """Walk ahead at full step; when the last step moved the agent less than half a step (a wall
+    stopped it, or it slides along one), turn one way (chosen at random) for 1-3 steps. What
+    coverage a policy without any memory of the map reaches."""
+
+    def __init__(self, env, rng):
+        self.env, self.rng, self.turning, self.last = env, rng, [], None
+
+    def __call__(self) -> np.ndarray:
+        pos = np.array(self.env.world.agent.pos)
+        # self.last is set only by a forward step: a turn moves nothing and must not count as blocked
+        if self.last is not None and np.linalg.norm(pos - self.last) < 0.5 * self.env.forward_step:
+            self.turning = [self.rng.choice((-1.0, 1.0))] * int(self.rng.integers(1, 4))
+        self.last = None
+        if self.turning:
+            return np.array([0.0, 0.0, self.turning.pop()])
+        self.last = pos
+        return np.array([1.0, 0.0, 0.0])
+
+
 def main():
     a = parser().parse_args()
     env = make_env(a)
     rng = np.random.default_rng(a.seed)
+    act = ForwardReflex(env, rng) if a.policy == "forward" else (lambda: rng.uniform(-1, 1, 3))
     rows, steps, seconds, explore_new = [], 0, 0.0, []
     for _ in range(a.episodes):
         env.reset()
+        if a.policy == "forward":
+            act.last, act.turning = None, []
         sums = {"baseline": 0.0, "exploration": 0.0, "proximity": 0.0, "goal": 0.0}
         length, done = 0, False
         while not done:
             t = time.perf_counter()
-            _, _, term, trunc, info = env.step(rng.uniform(-1, 1, 3))
+            _, _, term, trunc, info = env.step(act())
             seconds += time.perf_counter() - t
             steps += 1
             length += 1
