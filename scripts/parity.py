@@ -5,6 +5,7 @@
     python scripts/parity.py --analyse-only --out results/parity       # redraw from the committed metrics
     python scripts/parity.py --no-train --root runs --out results/parity   # collect finished runs, redraw
     python scripts/parity.py --smoke --root /tmp/parity --out /tmp/parity_out   # the whole pipeline, tiny
+    python scripts/parity.py --codes dreamerv3-torch --tasks pendulum --workers 1   # one code's runs only
 
 The settings are experiments.yaml's ``parity`` experiment (suite ``parity``: cpu_bench sizes, base
 Dreamer, the keys where this library's defaults differ from the reference's set to the reference's).
@@ -109,15 +110,16 @@ def collected(out: pathlib.Path, run: run_experiments.Run, code: str) -> bool:
 
 
 def run_pair(ours: run_experiments.Run, config, threads: int, ref_dir: pathlib.Path | None,
-             out: pathlib.Path) -> list[tuple[str, int]]:
-    """Train one seed with each code, at the same time (two processes); a run finished in ROOT or
-    already collected in OUT is skipped."""
+             out: pathlib.Path, codes: Sequence[str] = (OURS, REFERENCE)) -> list[tuple[str, int]]:
+    """Train one seed with each of ``codes``, at the same time (two processes); a run finished in
+    ROOT or already collected in OUT is skipped."""
     env = run_experiments.thread_env(threads)
     jobs = []
-    if not (run_experiments.is_finished(ours) or collected(out, ours, OURS)):
+    if OURS in codes and not (run_experiments.is_finished(ours) or collected(out, ours, OURS)):
         jobs.append((OURS, ours.command(), ours.log_path, None))
     ref_log = ours.logdir.parent.parent / REFERENCE / str(ours.seed)
-    if ref_dir is not None and not (reference_done(ref_log) or collected(out, ours, REFERENCE)):
+    if REFERENCE in codes and ref_dir is not None and not (reference_done(ref_log) or
+                                                           collected(out, ours, REFERENCE)):
         command = [sys.executable, str(REF_SCRIPT), *reference_args(config, ours.seed, ref_log, threads)]
         jobs.append((REFERENCE, command, ref_log / "train.log", ref_log))
 
@@ -394,6 +396,9 @@ def parse_args(argv):
     parser.add_argument("--seeds", type=int, default=None, help="only the first K seeds")
     parser.add_argument("--workers", type=int, default=2, help="runs at a time (a pair: both codes, one seed)")
     parser.add_argument("--threads", type=int, default=1, help="threads per run")
+    parser.add_argument("--codes", nargs="+", choices=(OURS, REFERENCE), default=[OURS, REFERENCE],
+                        help="train only these codes (e.g. the reference's seed alone on a core of its own "
+                             "when the other core is busy); the analysis still reads both")
     parser.add_argument("--smoke", action="store_true", help="the parity_smoke experiment: the pipeline in minutes")
     parser.add_argument("--no-train", action="store_true", help="train nothing: collect ROOT's runs into OUT, redraw")
     parser.add_argument("--analyse-only", action="store_true", help="train and collect nothing: redraw from OUT/runs")
@@ -418,9 +423,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if ref_dir is None:
             print("dreamerv3-torch not found (set DREAMERV3_TORCH, or put it in ../shared/reference/): "
                   "running this library alone, no gate", flush=True)
-        workers = max(1, args.workers // 2) if ref_dir is not None else max(1, args.workers)
+        pair = ref_dir is not None and len(args.codes) == 2
+        workers = max(1, args.workers // 2) if pair else max(1, args.workers)
         with concurrent.futures.ThreadPoolExecutor(workers) as pool:
-            results = list(pool.map(lambda r: run_pair(r, configs[r.name], args.threads, ref_dir, out), runs))
+            results = list(pool.map(lambda r: run_pair(r, configs[r.name], args.threads, ref_dir, out,
+                                                       args.codes), runs))
         failed = [name for pair in results for name, code in pair if code != 0]
         if failed:
             print(f"error: {len(failed)} run(s) failed ({', '.join(failed)}); see their train.log", file=sys.stderr)

@@ -58,6 +58,28 @@ def test_reference_gets_this_librarys_values_of_the_shared_keys():
     assert given["--encoder.mlp_units"] == "128" and given["--steps"] == "20000"
 
 
+@pytest.mark.parametrize("codes", [("dreamer",), ("dreamerv3-torch",), ("dreamer", "dreamerv3-torch")])
+def test_codes_trains_only_the_codes_asked_for(tmp_path, monkeypatch, codes):
+    import dataclasses
+
+    import run_experiments
+
+    spec = run_experiments.load_experiments()
+    run = run_experiments.expand(spec, "parity", tmp_path / "runs", tasks=["pendulum"])[0]
+    run = dataclasses.replace(run, logdir=tmp_path / "runs/parity/pendulum/dreamer/0")
+    config = run_experiments._resolve(run.configs, run.overrides)
+    launched = []
+    monkeypatch.setattr(run_experiments, "launch_timed",
+                        lambda command, cwd, log, env: (launched.append(command), (0, 12.0))[1])
+    results = parity.run_pair(run, config, 1, tmp_path / "ref", tmp_path / "out", codes)
+    assert sorted(name for name, _ in results) == sorted(codes)
+    ran_reference = any(str(parity.REF_SCRIPT) in map(str, c) for c in launched)
+    assert ran_reference == ("dreamerv3-torch" in codes) and len(launched) == len(codes)
+    # the reference's done marker (its wall time, for the time-per-frame ratio) only where it ran
+    marker = tmp_path / "runs/parity/pendulum/dreamerv3-torch/0/done.json"
+    assert marker.exists() == ran_reference
+
+
 def run_smoke(tmp_path, **env):
     environment = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1", **env}
     return subprocess.run([sys.executable, "scripts/parity.py", "--smoke", "--root", str(tmp_path / "runs"),
