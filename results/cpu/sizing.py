@@ -10,18 +10,25 @@ core-minutes, whatever else shared the cores), and ``diagnosis/diagnosis.json`` 
 * updates and env steps at the end, core-minutes, wall minutes;
 * the random policy's map coverage: the run's own prefill episodes (uniform random actions);
 * map coverage, boxes and episode length over the last 10% of the training episodes (and the ratio
-  of that coverage to random's: the learning bar is >= 2);
+  of that coverage to random's: the learning bar is >= 2), and how many of those episodes ended
+  before the time limit (all boxes found: the bar's other half is half of them);
+* the actor's sampling noise at the end: the per-dimension std of its Gaussian, from the last
+  logged ``actor_entropy`` (it starts at 0.89: the policy is as noisy as it was at initialisation
+  until this falls);
 * the diagnosis: the map's open-loop error against repeating the last frame, prior entropy on new
   against covered ground, and the reward head's predicted new-minus-covered gap against the true one.
 """
 
 import json
+import math
 import pathlib
 import re
 import statistics
 import sys
 
 import yaml
+
+ACTION_DIMS = 3  # the maze's Box(-1, 1, (3,)): forward/back, strafe, turn
 
 
 def read_jsonl(path: pathlib.Path) -> list[dict]:
@@ -52,7 +59,12 @@ def row(run: pathlib.Path) -> dict:
            "wall_min": max((r.get("elapsed_seconds", 0) for r in records), default=0) / 60,
            "random_coverage": mean(prefill, "map_coverage"),
            "final_coverage": mean(tail, "map_coverage"), "final_boxes": mean(tail, "boxes_found"),
-           "final_length": mean(tail, "episode_length"), "tail_episodes": len(tail)}
+           "final_length": mean(tail, "episode_length"), "tail_episodes": len(tail),
+           "finished": sum(r["episode_length"] < config["time_limit"] for r in tail)}
+    entropies = [r["actor_entropy"] for r in records if "actor_entropy" in r]
+    # a diagonal Gaussian's entropy per dimension is 0.5 ln(2 pi e) + ln std
+    out["actor_std"] = (math.exp(entropies[-1] / ACTION_DIMS - 0.5 * math.log(2 * math.pi * math.e))
+                        if entropies else None)
     out["coverage_ratio"] = out["final_coverage"] / out["random_coverage"]
     diagnosis = run / "diagnosis" / "diagnosis.json"
     if diagnosis.exists():
@@ -79,8 +91,9 @@ def fmt(value, digits=3) -> str:
 def main(root: pathlib.Path) -> None:
     rows = [row(run) for run in sorted(root.iterdir()) if (run / "metrics.jsonl").exists()]
     print("| run | steps | updates | core-min | random coverage | final coverage (x random) | boxes | length "
-          "| map open-loop / repeat-last / recon | prior entropy new / covered (SEM) | reward gap true / predicted |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+          "| finished | actor std | map open-loop / repeat-last / recon | prior entropy new / covered (SEM) "
+          "| reward gap true / predicted |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in rows:
         diag = (f"{fmt(r.get('map_open_loop'))} / {fmt(r.get('map_repeat_last'))} / {fmt(r.get('map_reconstruction'))}"
                 if "map_open_loop" in r else "—")
@@ -89,7 +102,8 @@ def main(root: pathlib.Path) -> None:
         gap = f"{fmt(r['reward_gap'])} / {fmt(r['predicted_gap'])}" if r.get("reward_gap") is not None else "—"
         print(f"| {r['run']} | {r['steps']} | {r['updates']} | {fmt(r['core_min'])} | {fmt(r['random_coverage'])} "
               f"| {fmt(r['final_coverage'])} ({fmt(r['coverage_ratio'], 2)}x) | {fmt(r['final_boxes'], 2)} "
-              f"| {fmt(r['final_length'])} | {diag} | {ent} | {gap} |")
+              f"| {fmt(r['final_length'])} | {r['finished']} of {r['tail_episodes']} | {fmt(r['actor_std'], 2)} "
+              f"| {diag} | {ent} | {gap} |")
 
 
 if __name__ == "__main__":
