@@ -19,6 +19,11 @@ For each run directory (config.yaml, checkpoint.pt, train_eps/), with the final 
 * **Reward resolution**: on the same episodes, the recorded reward and the reward head's prediction
   on new-ground against covered steps (box pickups left out): does the head see the exploration
   reward, or is it under a two-hot bin? Needs the ``map`` key.
+* **Actor**: on the posterior states of the same episodes, the task actor's mode and sampling
+  noise per action dimension: the mode's mean, how much it varies across states (near 0: the actor
+  does the same thing whatever it sees), the share of states where it sits at the bound of [-1, 1]
+  (a saturated tanh passes almost no gradient, so such a mean rarely comes back), and the mean std.
+  A discrete actor: the share of states whose mode is the most common action, and the mean entropy.
 * **Candidates**: from ``--states`` posterior states of those episodes, the planner's own
   :class:`planner.candidates.CandidateRollout` (the run's N, H and score weights, the task actor,
   prior entropy): the spread of the candidates' scores, entropies and rewards, how far the best
@@ -48,6 +53,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+import distributions  # noqa: E402
 import dreamer  # noqa: E402
 import replay as replay_lib  # noqa: E402
 import tools  # noqa: E402
@@ -93,28 +99,31 @@ def open_loop_error(agent, batch: dict[str, np.ndarray], context: int) -> dict[s
 
 
 @torch.no_grad()
-def filter_on_ground(agent, episodes) -> list[dict] | None:
-    """Each episode filtered through the world model once, with its new-ground and covered-ground
-    step masks (maze ``map`` key; None without one): ``{"episode", "post", "prior", "new", "seen"}``.
-    Step 0 is neither: it is where the episode starts."""
-    if "map" not in episodes[0]:
-        return None
+@torch.no_grad()
+def filter_episodes(agent, episodes) -> list[dict]:
+    """Each episode filtered through the world model once (every signal below reads this pass):
+    ``{"episode", "post", "prior", "new", "seen"}``, posteriors and priors ``[1, T, ...]``, with the
+    new-ground and covered-ground step masks from the maze's ``map`` key (None without one). Step 0
+    is neither: it is where the episode starts."""
     wm = agent.world_model
     out = []
     for episode in episodes:
         data = wm.preprocess(agent.to_tensors(replay_lib.episode_batch(episode)))
         post, prior = wm.rssm.observe(wm.encoder(data), data["action"], data["is_first"])
-        new = new_ground(episode["map"])                  # step 0 is never new
-        seen = ~new
-        seen[0] = False
+        new = seen = None
+        if "map" in episode:
+            new = new_ground(episode["map"])                  # step 0 is never new
+            seen = ~new
+            seen[0] = False
         out.append({"episode": episode, "post": post, "prior": prior, "new": new, "seen": seen})
     return out
 
 
 @torch.no_grad()
-def entropy_signal(agent, filtered: list[dict] | None) -> dict[str, float] | None:
-    """Prior entropy and KL at steps on new versus covered ground (``filter_on_ground``'s episodes)."""
-    if filtered is None:
+def entropy_signal(agent, filtered: list[dict]) -> dict[str, float] | None:
+    """Prior entropy and KL at steps on new versus covered ground (``filter_episodes``'s episodes;
+    None without a ``map`` key)."""
+    if filtered[0]["new"] is None:
         return None
     rssm = agent.world_model.rssm
     ent_new, ent_seen, kl_new, kl_seen = [], [], [], []
@@ -135,14 +144,14 @@ def entropy_signal(agent, filtered: list[dict] | None) -> dict[str, float] | Non
 
 
 @torch.no_grad()
-def reward_signal(agent, filtered: list[dict] | None) -> dict[str, float] | None:
+def reward_signal(agent, filtered: list[dict]) -> dict[str, float] | None:
     """Does the reward head resolve the exploration reward? On steps that enter new ground against
-    steps on covered ground (``filter_on_ground``'s episodes): the recorded reward, the reward head's
+    steps on covered ground (``filter_episodes``'s episodes): the recorded reward, the reward head's
     prediction (mode, from the posterior feature of the same step) and its absolute error.
     ``predicted_gap`` near ``reward_gap`` means the head tells the two apart; near 0 means the
     exploration reward is lost under its resolution. Steps that find a box are left out of both
-    (their +50 would swamp the means)."""
-    if filtered is None:
+    (their +50 would swamp the means). None without a ``map`` key."""
+    if filtered[0]["new"] is None:
         return None
     wm = agent.world_model
     true_new, true_seen, pred_new, pred_seen = [], [], [], []
@@ -163,16 +172,36 @@ def reward_signal(agent, filtered: list[dict] | None) -> dict[str, float] | None
 
 
 @torch.no_grad()
-def candidate_spread(agent, config, episodes, states: int, rng: np.random.Generator) -> dict[str, float]:
-    """The planner's candidate statistics from ``states`` posterior states of the episodes."""
+def actor_signal(agent, filtered: list[dict], saturated: float = 0.95) -> dict[str, float]:
+    """What the task actor does on the posterior states of ``filter_episodes``'s episodes.
+
+    A continuous actor, per action dimension ``i``: ``mode_mean_i`` and ``mode_spread_i`` (the mean
+    and the across-state std of its mode: ~0 spread is an actor that ignores what it sees),
+    ``saturated_i`` (share of states with |mode| > ``saturated``) and ``std_i`` (mean sampling std).
+    A discrete actor: ``majority_share`` (share of states whose mode is the most common action; 1.0
+    is a constant policy) and ``entropy``."""
+    rssm, actor = agent.world_model.rssm, agent.behavior.actor
+    policy = actor(torch.cat([rssm.get_feat(f["post"])[0] for f in filtered], 0))   # [N, A]
+    if isinstance(policy, distributions.GaussianLatent):
+        mode, std = policy.mode().numpy(), policy.std.numpy()
+        out = {}
+        for i in range(mode.shape[1]):
+            out.update({f"mode_mean_{i}": float(mode[:, i].mean()), f"mode_spread_{i}": float(mode[:, i].std()),
+                        f"saturated_{i}": float((np.abs(mode[:, i]) > saturated).mean()),
+                        f"std_{i}": float(std[:, i].mean())})
+        return out
+    choice = policy.mode().argmax(-1).numpy()
+    return {"majority_share": float(np.bincount(choice).max() / len(choice)),
+            "entropy": float(policy.entropy().mean())}
+
+
+@torch.no_grad()
+def candidate_spread(agent, config, filtered: list[dict], states: int, rng: np.random.Generator) -> dict[str, float]:
+    """The planner's candidate statistics from ``states`` posterior states of ``filter_episodes``'s episodes."""
     wm = agent.world_model
     rollout = candidates.CandidateRollout(config.plan_choices, config.plan_max_horizon, config.plan_reward_weight,
                                           config.plan_entropy_weight, cuda_graph=False)
-    posts = []
-    for episode in episodes:
-        data = wm.preprocess(agent.to_tensors(replay_lib.episode_batch(episode)))
-        post, _ = wm.rssm.observe(wm.encoder(data), data["action"], data["is_first"])
-        posts.append(post)
+    posts = [f["post"] for f in filtered]
     summaries, margins = [], []
     for _ in range(states):
         post = posts[rng.integers(len(posts))]
@@ -213,10 +242,11 @@ def diagnose(logdir: pathlib.Path, args) -> dict:
     if batch is None:
         raise tools.ConfigError(f"no episode of {logdir} holds {args.length} steps; use a smaller --length")
     result["open_loop"] = open_loop_error(agent, batch, args.context)
-    filtered = filter_on_ground(agent, newest)          # one pass of the world model for both signals
+    filtered = filter_episodes(agent, newest)           # one pass of the world model for every signal
     result["entropy_signal"] = entropy_signal(agent, filtered)
     result["reward_signal"] = reward_signal(agent, filtered)
-    result["candidates"] = candidate_spread(agent, config, newest, args.states, rng)
+    result["actor"] = actor_signal(agent, filtered)
+    result["candidates"] = candidate_spread(agent, config, filtered, args.states, rng)
     result["curves"] = curve_ends(logdir / "metrics.jsonl", args.curve_points)
     return result
 
@@ -239,6 +269,7 @@ def flat_row(name: str, result: dict) -> dict[str, object]:
         if not key.startswith("_"):
             row[f"signal_{key}"] = value
     row.update({f"reward_{k}": v for k, v in (result.get("reward_signal") or {}).items()})
+    row.update({f"actor_{k}": v for k, v in (result.get("actor") or {}).items()})
     row.update({f"cand_{k}": v for k, v in result["candidates"].items()})
     for key, ends in result["curves"].items():
         row[f"{key}_start"], row[f"{key}_end"] = ends["start"], ends["end"]

@@ -7,6 +7,7 @@ import sys
 
 import numpy as np
 import pytest
+import torch
 
 import dreamer
 import tools
@@ -54,9 +55,34 @@ def test_diagnosis_of_a_tiny_maze_run(tmp_path):
     assert int(row["reward_steps_new"]) == len(rewards) == int(row["signal_steps_new"])
     assert float(row["reward_reward_new"]) == pytest.approx(rewards.mean(), rel=1e-6)
     assert math.isfinite(float(row["reward_predicted_gap"])) and float(row["reward_abs_error_new"]) >= 0
+    # the actor's view: a freshly trained actor's mode varies with what it sees and is not pinned
+    for i in range(3):                                  # the maze's forward, strafe, turn
+        assert -1.0 <= float(row[f"actor_mode_mean_{i}"]) <= 1.0 and float(row[f"actor_mode_spread_{i}"]) > 0
+        assert float(row[f"actor_saturated_{i}"]) < 1.0 and 0.1 <= float(row[f"actor_std_{i}"]) <= 1.0
     result = json.loads((out / "diagnosis.json").read_text())["maze_p0.4/plan/0"]
     assert len(result["open_loop"]["image"]["model"]) == 20 - 5      # one error per imagined step
     assert (out / "open_loop_error.png").stat().st_size > 0 and (out / "entropy_new_vs_seen.png").exists()
+
+
+def test_actor_signal_reads_a_pinned_actor_by_hand(tmp_path):
+    """An actor whose output layer ignores its input: raw mean (3, -3, 0.1), raw std 0 in every state,
+    so the mode is tanh of those everywhere (spread 0), two of three dimensions beyond 0.95, and the
+    std (max - min) sigmoid(0 + 2) + min."""
+    logdir = tmp_path / "run"
+    dreamer.train(tools.load_config(["maze", "tiny"], [
+        "--logdir", str(logdir), "--time_limit", "40", "--prefill", "40", "--steps", "40", "--device", "cpu"]))
+    config, agent, episodes = dreamer.load_run(logdir)
+    out = agent.behavior.actor.mlp.out
+    with torch.no_grad():
+        out.weight.zero_()
+        out.bias.copy_(torch.tensor([3.0, -3.0, 0.1, 0.0, 0.0, 0.0]))
+    signal = diagnose.actor_signal(agent, diagnose.filter_episodes(agent, episodes))
+    std = (config.actor.max_std - config.actor.min_std) / (1 + math.exp(-2.0)) + config.actor.min_std
+    for i, raw in enumerate((3.0, -3.0, 0.1)):
+        assert signal[f"mode_mean_{i}"] == pytest.approx(math.tanh(raw), abs=1e-6)
+        assert signal[f"mode_spread_{i}"] == pytest.approx(0.0, abs=1e-6)
+        assert signal[f"saturated_{i}"] == (1.0 if abs(raw) > 1 else 0.0)
+        assert signal[f"std_{i}"] == pytest.approx(std, abs=1e-6)
 
 
 def test_a_directory_that_is_not_a_run_is_a_clear_error(tmp_path, capsys):

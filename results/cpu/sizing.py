@@ -16,7 +16,9 @@ core-minutes, whatever else shared the cores), and ``diagnosis/diagnosis.json`` 
   logged ``actor_entropy`` (it starts at 0.89: the policy is as noisy as it was at initialisation
   until this falls);
 * the diagnosis: the map's open-loop error against repeating the last frame, prior entropy on new
-  against covered ground, and the reward head's predicted new-minus-covered gap against the true one.
+  against covered ground, the reward head's predicted new-minus-covered gap against the true one, and
+  the actor's mode per action dimension (forward, strafe, turn) with the share of states where it
+  sits at the bound of [-1, 1].
 """
 
 import json
@@ -77,6 +79,9 @@ def row(run: pathlib.Path) -> dict:
                    entropy_sem=max(signal.get("prior_entropy_new_sem", 0), signal.get("prior_entropy_seen_sem", 0)))
         reward = result.get("reward_signal") or {}
         out.update(reward_gap=reward.get("reward_gap"), predicted_gap=reward.get("predicted_gap"))
+        actor = result.get("actor") or {}
+        if "mode_mean_0" in actor:
+            out["actor_mode"] = [(actor[f"mode_mean_{i}"], actor[f"saturated_{i}"]) for i in range(ACTION_DIMS)]
     return out
 
 
@@ -92,18 +97,19 @@ def main(root: pathlib.Path) -> None:
     rows = [row(run) for run in sorted(root.iterdir()) if (run / "metrics.jsonl").exists()]
     print("| run | steps | updates | core-min | random coverage | final coverage (x random) | boxes | length "
           "| finished | actor std | map open-loop / repeat-last / recon | prior entropy new / covered (SEM) "
-          "| reward gap true / predicted |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+          "| reward gap true / predicted | actor mode fwd, strafe, turn (share saturated) |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in rows:
         diag = (f"{fmt(r.get('map_open_loop'))} / {fmt(r.get('map_repeat_last'))} / {fmt(r.get('map_reconstruction'))}"
                 if "map_open_loop" in r else "—")
         ent = (f"{fmt(r['entropy_new'], 4)} / {fmt(r['entropy_seen'], 4)} ({fmt(r['entropy_sem'], 2)})"
                if r.get("entropy_new") is not None else "—")
         gap = f"{fmt(r['reward_gap'])} / {fmt(r['predicted_gap'])}" if r.get("reward_gap") is not None else "—"
+        mode = (", ".join(f"{m:+.2f} ({share:.2f})" for m, share in r["actor_mode"]) if r.get("actor_mode") else "—")
         print(f"| {r['run']} | {r['steps']} | {r['updates']} | {fmt(r['core_min'])} | {fmt(r['random_coverage'])} "
               f"| {fmt(r['final_coverage'])} ({fmt(r['coverage_ratio'], 2)}x) | {fmt(r['final_boxes'], 2)} "
               f"| {fmt(r['final_length'])} | {r['finished']} of {r['tail_episodes']} | {fmt(r['actor_std'], 2)} "
-              f"| {diag} | {ent} | {gap} |")
+              f"| {diag} | {ent} | {gap} | {mode} |")
 
 
 if __name__ == "__main__":
