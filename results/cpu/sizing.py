@@ -1,6 +1,7 @@
 """One row per sizing run of results/cpu/sizing.md, from the committed files of each run.
 
     python results/cpu/sizing.py [results/cpu/sizing]       # prints the markdown table
+    python results/cpu/sizing.py --curves [--bin 5000]      # coverage and actor std per bin of steps
 
 A run folder holds the run's ``metrics.jsonl``, ``config.yaml``, ``done.json`` and ``time.txt``
 (``/usr/bin/time -v`` of the training process: its user + system seconds are the run's
@@ -93,6 +94,33 @@ def fmt(value, digits=3) -> str:
     return str(value)
 
 
+def curves(root: pathlib.Path, width: int) -> None:
+    """Per run, per ``width`` env steps after the prefill: mean map coverage of the training episodes
+    that ended in the bin, and the actor's std (from the last ``actor_entropy`` logged in it)."""
+    runs = [run for run in sorted(root.iterdir()) if (run / "metrics.jsonl").exists()]
+    table = {}
+    for run in runs:
+        records = read_jsonl(run / "metrics.jsonl")
+        prefill = yaml.safe_load((run / "config.yaml").read_text())["prefill"]
+        for r in records:
+            if r["step"] <= prefill:
+                continue
+            cell = table.setdefault((r["step"] - 1) // width, {}).setdefault(run.name, {"coverage": [], "std": None})
+            if "map_coverage" in r and "episode_length" in r:
+                cell["coverage"].append(r["map_coverage"])
+            if "actor_entropy" in r:
+                cell["std"] = math.exp(r["actor_entropy"] / ACTION_DIMS - 0.5 * math.log(2 * math.pi * math.e))
+    print("| steps | " + " | ".join(f"{run.name} coverage (actor std)" for run in runs) + " |")
+    print("| --- |" + " --- |" * len(runs))
+    for b in sorted(table):
+        cells = []
+        for run in runs:
+            c = table[b].get(run.name)
+            cells.append("—" if not c or not c["coverage"] else
+                         f"{statistics.fmean(c['coverage']):.3f} ({fmt(c['std'], 2)})")
+        print(f"| {b * width // 1000}-{(b + 1) * width // 1000}k | " + " | ".join(cells) + " |")
+
+
 def main(root: pathlib.Path) -> None:
     rows = [row(run) for run in sorted(root.iterdir()) if (run / "metrics.jsonl").exists()]
     print("| run | steps | updates | core-min | random coverage | final coverage (x random) | boxes | length "
@@ -113,4 +141,14 @@ def main(root: pathlib.Path) -> None:
 
 
 if __name__ == "__main__":
-    main(pathlib.Path(sys.argv[1] if len(sys.argv) > 1 else pathlib.Path(__file__).parent / "sizing"))
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("root", nargs="?", default=str(pathlib.Path(__file__).parent / "sizing"))
+    parser.add_argument("--curves", action="store_true", help="coverage and actor std per bin of steps")
+    parser.add_argument("--bin", type=int, default=5000, help="[env steps] width of a --curves bin")
+    args = parser.parse_args()
+    if args.curves:
+        curves(pathlib.Path(args.root), args.bin)
+    else:
+        main(pathlib.Path(args.root))
