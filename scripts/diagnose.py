@@ -99,7 +99,6 @@ def open_loop_error(agent, batch: dict[str, np.ndarray], context: int) -> dict[s
 
 
 @torch.no_grad()
-@torch.no_grad()
 def filter_episodes(agent, episodes) -> list[dict]:
     """Each episode filtered through the world model once (every signal below reads this pass):
     ``{"episode", "post", "prior", "new", "seen"}``, posteriors and priors ``[1, T, ...]``, with the

@@ -38,7 +38,7 @@ def test_reflex_walks_ahead_turns_only_when_stopped_and_covers_more_than_random(
     reflex = random_probe.ForwardReflex(env, rng)
     reflex_coverage, random_coverage = [], []
     for seed in range(4):
-        reflex.last, reflex.turning = None, []
+        reflex.reset()
         actions, coverage = run_episode(env, seed, reflex)
         reflex_coverage.append(coverage)
         turning = actions[:, 2] != 0

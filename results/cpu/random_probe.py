@@ -55,7 +55,12 @@ class ForwardReflex:
     coverage a policy without any memory of the map reaches."""
 
     def __init__(self, env, rng):
-        self.env, self.rng, self.turning, self.last = env, rng, [], None
+        self.env, self.rng = env, rng
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the previous episode's turn and position (call after each ``env.reset``)."""
+        self.turning, self.last = [], None
 
     def __call__(self) -> np.ndarray:
         pos = np.array(self.env.world.agent.pos)
@@ -78,7 +83,7 @@ def main():
     for _ in range(a.episodes):
         env.reset()
         if a.policy == "forward":
-            act.last, act.turning = None, []
+            act.reset()
         sums = {"baseline": 0.0, "exploration": 0.0, "proximity": 0.0, "goal": 0.0}
         length, done = 0, False
         while not done:

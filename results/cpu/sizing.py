@@ -34,6 +34,12 @@ import yaml
 ACTION_DIMS = 3  # the maze's Box(-1, 1, (3,)): forward/back, strafe, turn
 
 
+def actor_std(entropy: float) -> float:
+    """Per-dimension std of a diagonal Gaussian actor from its logged entropy: each dimension's
+    entropy is 0.5 ln(2 pi e) + ln std."""
+    return math.exp(entropy / ACTION_DIMS - 0.5 * math.log(2 * math.pi * math.e))
+
+
 def read_jsonl(path: pathlib.Path) -> list[dict]:
     return [json.loads(line) for line in open(path) if line.strip()]
 
@@ -65,9 +71,7 @@ def row(run: pathlib.Path) -> dict:
            "final_length": mean(tail, "episode_length"), "tail_episodes": len(tail),
            "finished": sum(r["episode_length"] < config["time_limit"] for r in tail)}
     entropies = [r["actor_entropy"] for r in records if "actor_entropy" in r]
-    # a diagonal Gaussian's entropy per dimension is 0.5 ln(2 pi e) + ln std
-    out["actor_std"] = (math.exp(entropies[-1] / ACTION_DIMS - 0.5 * math.log(2 * math.pi * math.e))
-                        if entropies else None)
+    out["actor_std"] = actor_std(entropies[-1]) if entropies else None
     out["coverage_ratio"] = out["final_coverage"] / out["random_coverage"]
     diagnosis = run / "diagnosis" / "diagnosis.json"
     if diagnosis.exists():
@@ -109,7 +113,7 @@ def curves(root: pathlib.Path, width: int) -> None:
             if "map_coverage" in r and "episode_length" in r:
                 cell["coverage"].append(r["map_coverage"])
             if "actor_entropy" in r:
-                cell["std"] = math.exp(r["actor_entropy"] / ACTION_DIMS - 0.5 * math.log(2 * math.pi * math.e))
+                cell["std"] = actor_std(r["actor_entropy"])
     print("| steps | " + " | ".join(f"{run.name} coverage (actor std)" for run in runs) + " |")
     print("| --- |" + " --- |" * len(runs))
     for b in sorted(table):
