@@ -585,6 +585,10 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
         trim_metrics(logdir / "metrics.jsonl", counters["step"] * config.action_repeat)
         print(f"Resuming {logdir} at step {counters['step']} from {used.name} ({len(loaded)} episodes, "
               f"{len(replay)} replay steps)", file=sys.stderr)
+        if counters["step"] > 0 and not loaded:   # the prefill is behind the counter: it will not run again
+            print(f"warning: {used.name} is at step {counters['step']} but {episode_dir} holds no episodes (the "
+                  f"replay was removed or moved): training goes on from new episodes alone, without a prefill. "
+                  f"To start over, delete {checkpoint_path} too, or use a new --logdir", file=sys.stderr)
     # TensorBoard drops events at and after purge_step: those a crash logged past the checkpoint.
     logger = tools.Logger(logdir, purge_step=counters["step"] * config.action_repeat + 1 if counters["step"] else None)
     if agent.plan_precision is not None:   # plan_precision auto: say what it chose, once, and log it

@@ -183,6 +183,19 @@ def test_resume_leaves_out_observation_keys_the_env_no_longer_has(tmp_path, caps
         assert "image" in data.files                        # the files on disk are left as they were
 
 
+def test_resume_without_the_replay_says_the_prefill_will_not_run_again(tmp_path, capsys):
+    # a checkpoint left behind by a logdir whose train_eps was deleted: its counter is past the prefill
+    dreamer.train(push_right_config(tmp_path, "--steps", "110", "--prefill", "100"))
+    for path in (tmp_path / "train_eps").glob("*.npz"):
+        path.unlink()
+    capsys.readouterr()
+    dreamer.train(push_right_config(tmp_path, "--steps", "170", "--prefill", "100"))   # one 50-step episode
+    err = capsys.readouterr().err
+    assert "holds no episodes" in err and "without a prefill" in err and "checkpoint.pt" in err
+    dreamer.train(push_right_config(tmp_path, "--steps", "180", "--prefill", "100"))   # an episode on disk again
+    assert "holds no episodes" not in capsys.readouterr().err
+
+
 def test_a_planner_checkpoint_that_does_not_fit_is_a_clear_error(tmp_path):
     planned = ["--use_plan", "True", "--prefill", "100"]
     dreamer.train(push_right_config(tmp_path, "--steps", "110", *planned))
