@@ -310,6 +310,12 @@ class ImagBehavior(nn.Module):
                        imag_return=target.mean().detach(), imag_value=value.mean().detach(),
                        return_scale=scale.detach(), return_p05=self.return_norm.ema[0].clone(),
                        return_p95=self.return_norm.ema[1].clone())
+        if self.actor.continuous:
+            # The trap of a bounded Gaussian actor: a tanh mean at the bound passes almost no gradient
+            # back, so once most states sit there the mode rarely recovers (results/cpu/sizing.md).
+            with torch.no_grad():
+                mode = self.actor(feats[0].detach()).mode()                 # [N, A]: at the posterior starts
+            metrics["actor_mode_saturated"] = (mode.abs() > 0.95).float().mean()
         return actor_loss, critic_loss, metrics
 
     def train_step(self, world_model: WorldModel, start: Mapping[str, torch.Tensor], loss_fn=None,

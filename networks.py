@@ -127,6 +127,7 @@ class ActorHead(nn.Module):
         if dist not in ("normal", "onehot"):
             raise ValueError(f"actor.dist must be normal or onehot, got '{dist}'")
         self._dist = dist
+        self.continuous = dist == "normal"
         out = 2 * action_dim if dist == "normal" else action_dim
         self.mlp = MLP(in_dim, out, layers, units, act, norm, outscale)
         self._min_std, self._max_std, self._unimix = min_std, max_std, unimix_ratio

@@ -216,6 +216,31 @@ def test_imag_gradient_mix_weighs_the_dynamics_gradient():
     assert torch.allclose(actor_grad("half"), 0.5 * (dynamics + reinforce), atol=1e-6)
 
 
+def test_actor_mode_saturated_counts_the_dimensions_whose_tanh_mean_is_at_the_bound():
+    """A hand-set actor (output weights zero, the bias sets the raw means) with a mode of tanh(3) =
+    0.995 in one of three dimensions and tanh(1) = 0.76 in the others: 1/3 of every state's
+    dimensions are saturated (|mode| > 0.95), whatever the features; a discrete actor logs nothing."""
+    import tools
+
+    vector = ["--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^", "--decoder.mlp_keys", ".*",
+              "--decoder.cnn_keys", "$^"]
+    config = tools.load_config(["tiny"], vector)
+    torch.manual_seed(0)
+    wm = models.WorldModel({"position": (2,)}, 3, config)
+    data = wm.preprocess({"position": torch.randn(2, 4, 2), "action": torch.rand(2, 4, 3) * 2 - 1,
+                          "reward": torch.randn(2, 4), "is_first": torch.zeros(2, 4), "is_terminal": torch.zeros(2, 4)})
+    _, post, _ = wm.loss(data)
+    behavior = models.ImagBehavior(wm.rssm.feat_dim, 3, config)
+    with torch.no_grad():
+        behavior.actor.mlp.out.weight.zero_()
+        behavior.actor.mlp.out.bias.copy_(torch.tensor([3.0, -1.0, 1.0, 0.0, 0.0, 0.0]))   # raw means, raw stds
+    _, _, metrics = behavior.loss(wm, {k: v.detach() for k, v in post.items()})
+    assert metrics["actor_mode_saturated"].item() == pytest.approx(1 / 3)
+    discrete = tools.load_config(["tiny"], vector + ["--actor.dist", "onehot", "--actor.std", "none"])
+    _, _, metrics = models.ImagBehavior(wm.rssm.feat_dim, 3, discrete).loss(wm, {k: v.detach() for k, v in post.items()})
+    assert "actor_mode_saturated" not in metrics
+
+
 def test_mse_log_prob_and_its_gradient_by_hand():
     """-sum of squared errors over the event axes, gradient -2 (pred - target); the target broadcasts."""
     pred = torch.tensor([[[0.5, -1.0], [2.0, 0.0]]], requires_grad=True)      # [1, 2, 2], event_dims 2
