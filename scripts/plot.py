@@ -1,7 +1,7 @@
 """The paper's figures and final-value table, drawn from the ``metrics.jsonl`` of finished runs.
 
     python scripts/plot.py ROOT [ROOT ...] --out DIR [--sem 2] [--iqm] [--window 0.1]
-                           [--points 200] [--reps 2000] [--metric NAME ...]
+                           [--points 200] [--reps 2000] [--metric NAME ...] [--common_steps]
 
 Inputs. Run directories laid out as ``<root>/<experiment>/<task>/<method>/<seed>/metrics.jsonl``
 (one JSON object per line, each with ``step`` = environment frames). Every metrics.jsonl below each
@@ -25,7 +25,9 @@ where the method's shortest seed ends), then aggregated across seeds as the mean
 +-``--sem`` standard errors (1 by default; the paper's DMC figures use 2), or, with ``--iqm``, as
 the interquartile mean with a 95% stratified-bootstrap confidence interval from ``rliable``. A
 final value is a seed's mean over the last 10% of its step span; the table gives their mean +-
-1 SEM across seeds and, when rliable is importable, their IQM [95% CI].
+1 SEM across seeds and, when rliable is importable, their IQM [95% CI]. With ``--common_steps``
+every run's final window ends at the step the task's shortest run reached (for runs that a
+``time_budget`` stopped at different steps); the table's CSV says where in ``until_step``.
 
 Figures (PNG, each with a CSV of every plotted number: experiment, task, method, metric, seed
 (or ``aggregate``), stat, band, x, y, low, high, n_seeds):
@@ -382,6 +384,7 @@ class Settings:
     sem_k: float  # band half-width in SEMs
     use_iqm: bool
     reps: int  # bootstrap resamples
+    common_steps: bool = False  # final values up to the step every run of the task reached
 
 
 def seed_matrix(runs: Sequence[Run], metric: str, settings: Settings, grid: np.ndarray | None = None):
@@ -630,6 +633,12 @@ def planner_metric(runs: list[Run], settings: Settings, colors: dict, prefix: st
 # ============================================================================ table
 
 
+def until_step(steps: np.ndarray, values: np.ndarray, end: float) -> tuple[np.ndarray, np.ndarray]:
+    """One series cut at ``end``: steps [T], values [T] -> the points with step <= end."""
+    keep = np.asarray(steps) <= end
+    return np.asarray(steps)[keep], np.asarray(values)[keep]
+
+
 def final_table(runs: list[Run], settings: Settings, extra_metrics: Sequence[str]) -> tuple[str, list[dict]]:
     """Final-window values per experiment, task, metric and method -> (Markdown, CSV rows):
     mean +- 1 SEM across seeds and, when rliable is importable, IQM [95% stratified-bootstrap CI]."""
@@ -639,16 +648,27 @@ def final_table(runs: list[Run], settings: Settings, extra_metrics: Sequence[str
                                          key=lambda kv: (kv[0][0], task_order(kv[0][1]))):
         metrics = [main_metric(rs[0]), *TABLE_METRICS.get(rs[0].suite, ()), *extra_metrics]
         for metric in dict.fromkeys(metrics):
-            for method, seeds in sorted(group([r for r in rs if r.has(metric)], lambda r: r.method).items()):
-                finals = np.array([final_window_value(*r.series[metric], settings.window) for r in seeds])
+            logged = [r for r in rs if r.has(metric)]
+            if not logged:
+                continue
+            # --common_steps: every method's final window ends where the task's shortest run ends, so
+            # runs that a time budget stopped at different steps are compared at equal experience.
+            end = min(r.series[metric][0][-1] for r in logged) if settings.common_steps else math.inf
+            for method, seeds in sorted(group(logged, lambda r: r.method).items()):
+                finals = np.array([final_window_value(*until_step(*r.series[metric], end), settings.window)
+                                   for r in seeds])
+                last = max(min(r.series[metric][0][-1], end) for r in seeds)
                 row = dict(experiment=experiment, task=task, metric=metric, method=method, n_seeds=len(finals),
+                           until_step=float(last),
                            mean=float(finals.mean()), sem=float(sem(finals)),
                            seeds=" ".join(r.seed for r in seeds), iqm=math.nan, iqm_low=math.nan, iqm_high=math.nan)
                 if have_rliable:
                     center, low, high = iqm_interval(finals[:, None], settings.reps)
                     row.update(iqm=float(center[0]), iqm_low=float(low[0]), iqm_high=float(high[0]))
                 rows.append(row)
-    lines = [f"Final values: each seed's mean over the last {settings.window:.0%} of its steps; "
+    lines = [f"Final values: each seed's mean over the last {settings.window:.0%} of its steps"
+             + (" up to the step every run of its task reached (--common_steps; column until_step)"
+                if settings.common_steps else "") + "; "
              "mean ± 1 SEM across seeds" + (", IQM [95% stratified-bootstrap CI] (rliable)." if have_rliable
                                              else " (rliable not importable: no IQM)."),
              "Maze episode_length: lower is better.", "",
@@ -706,6 +726,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--window", type=float, default=0.1, help="rolling-mean and final window, fraction of a run's steps")
     parser.add_argument("--points", type=int, default=200, help="grid points per curve")
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples for IQM intervals")
+    parser.add_argument("--common_steps", action="store_true",
+                        help="final values up to the step every run of a task reached (runs a time budget cut)")
     parser.add_argument("--metric", action="append", default=[], help="also draw curves_<exp>_<metric> (repeatable)")
     args = parser.parse_args(argv)
     if not 0 <= args.window <= 1 or args.points < 1 or args.reps < 1 or args.sem < 0:
@@ -726,7 +748,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    settings = Settings(args.window, args.points, args.sem, args.iqm, args.reps)
+    settings = Settings(args.window, args.points, args.sem, args.iqm, args.reps, args.common_steps)
     colors = method_colors(runs)
     experiments = group(runs, lambda r: r.experiment)
     print(f"{len(runs)} runs: " + ", ".join(f"{name} ({len(rs)})" for name, rs in sorted(experiments.items())))
@@ -754,7 +776,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     markdown, rows = final_table(runs, settings, args.metric)
     (out / "final_table.md").write_text(markdown)
     write_csv(out / "final_table.csv", rows, ("experiment", "task", "metric", "method", "n_seeds", "mean", "sem",
-                                              "iqm", "iqm_low", "iqm_high", "seeds"))
+                                              "iqm", "iqm_low", "iqm_high", "seeds", "until_step"))
     print(f"wrote {out / 'final_table.md'} and .csv ({len(rows)} rows)")
     print(f"{len(report.written)} figures written, {len(report.skipped)} skipped")
     return 0

@@ -264,6 +264,25 @@ def test_final_table_markdown_and_csv(figures):
         assert float(row["iqm_low"]) <= 350.0 <= float(row["iqm_high"])
 
 
+def test_common_steps_ends_every_final_window_where_the_shortest_run_ends(tmp_path):
+    # dreamer ran 1000 steps, plan was stopped by a time budget at 500: plan's value is 1 throughout,
+    # dreamer's is 1 up to step 500 and 9 after, so only an equal-steps final window shows them equal
+    steps = list(range(0, 1001, 50))
+    write_run(tmp_path, "maze", "maze_p0.4", "dreamer", 0, [{"step": s, "episode_length": 1.0 if s <= 500 else 9.0}
+                                                            for s in steps])
+    write_run(tmp_path, "maze", "maze_p0.4", "plan", 0, [{"step": s, "episode_length": 1.0} for s in steps if s <= 500])
+    own, common = tmp_path / "own", tmp_path / "common"
+    assert plot.main([str(tmp_path / "maze"), "--out", str(own), "--points", "5"]) == 0
+    assert plot.main([str(tmp_path / "maze"), "--out", str(common), "--points", "5", "--common_steps"]) == 0
+    pick = lambda out, method: next(r for r in read_csv(out / "final_table.csv")
+                                    if r["method"] == method and r["metric"] == "episode_length")
+    assert float(pick(own, "dreamer")["mean"]) == 9.0 and float(pick(own, "dreamer")["until_step"]) == 1000
+    # the last 10% of 0..500: steps 450 and 500
+    assert float(pick(common, "dreamer")["mean"]) == 1.0 and float(pick(common, "dreamer")["until_step"]) == 500
+    assert float(pick(common, "plan")["mean"]) == 1.0
+    assert "up to the step every run of its task reached" in (common / "final_table.md").read_text()
+
+
 @needs_rliable
 def test_iqm_curves(tmp_path):
     synthetic_root(tmp_path / "runs")
