@@ -100,7 +100,8 @@ def fmt(value, digits=3) -> str:
 
 def curves(root: pathlib.Path, width: int) -> None:
     """Per run, per ``width`` env steps after the prefill: mean map coverage of the training episodes
-    that ended in the bin, and the actor's std (from the last ``actor_entropy`` logged in it)."""
+    that ended in the bin, and the actor's std (from the last ``actor_entropy`` logged in it) and,
+    where the run logs it, its saturated share (the last ``actor_mode_saturated``: "sat")."""
     runs = [run for run in sorted(root.iterdir()) if (run / "metrics.jsonl").exists()]
     table = {}
     for run in runs:
@@ -109,11 +110,14 @@ def curves(root: pathlib.Path, width: int) -> None:
         for r in records:
             if r["step"] <= prefill:
                 continue
-            cell = table.setdefault((r["step"] - 1) // width, {}).setdefault(run.name, {"coverage": [], "std": None})
+            cell = table.setdefault((r["step"] - 1) // width, {}).setdefault(run.name, {"coverage": [], "std": None,
+                                                                                       "sat": None})
             if "map_coverage" in r and "episode_length" in r:
                 cell["coverage"].append(r["map_coverage"])
             if "actor_entropy" in r:
                 cell["std"] = actor_std(r["actor_entropy"])
+            if "actor_mode_saturated" in r:
+                cell["sat"] = r["actor_mode_saturated"]
     print("| steps | " + " | ".join(f"{run.name} coverage (actor std)" for run in runs) + " |")
     print("| --- |" + " --- |" * len(runs))
     for b in sorted(table):
@@ -121,7 +125,8 @@ def curves(root: pathlib.Path, width: int) -> None:
         for run in runs:
             c = table[b].get(run.name)
             cells.append("—" if not c or not c["coverage"] else
-                         f"{statistics.fmean(c['coverage']):.3f} ({fmt(c['std'], 2)})")
+                         f"{statistics.fmean(c['coverage']):.3f} ({fmt(c['std'], 2)}"
+                         + (f", sat {c['sat']:.2f})" if c["sat"] is not None else ")"))
         print(f"| {b * width // 1000}-{(b + 1) * width // 1000}k | " + " | ".join(cells) + " |")
 
 
