@@ -1,0 +1,68 @@
+"""scripts/headline.py: the maze campaigns' headline numbers, by hand on synthetic metrics."""
+
+import json
+import pathlib
+import sys
+
+import pytest
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "scripts"))
+
+import headline  # noqa: E402
+
+
+def write_run(root, method, seed, rows, prefill=100):
+    run = root / "maze_cpu" / "maze_p0.4" / method / str(seed)
+    run.mkdir(parents=True)
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (run / "config.yaml").write_text(f"prefill: {prefill}\ntask: maze\n")
+
+
+def episode(step, coverage, length=300.0, **extra):
+    return dict(step=step, episode_length=length, map_coverage=coverage, visited_fraction=coverage,
+                boxes_found=1.0, episode_return=-length, **extra)
+
+
+def test_final_window_ratios_random_rows_and_planner_metrics_by_hand(tmp_path):
+    # dreamer: one prefill episode (step 100, coverage 0.1), then 19 at 0.2: the last 10% of 20
+    # episodes is the last two, 0.2; seed 1 the same at 0.4 -> mean 0.3, SEM 0.1
+    for seed, cov in ((0, 0.2), (1, 0.4)):
+        write_run(tmp_path, "dreamer", seed, [episode(100, 0.1)] + [episode(100 + 50 * i, cov) for i in range(1, 20)])
+    # plan: 20 episodes at 0.45, replan rate 0.5 for the first five and 0.1 for the last five; the
+    # meta-critic's explained variance -1 in its first 10% of logs, 0.5 in its last; one log of
+    # 100 frames at 10 fps (10 s) with 20 planning calls of 0.1 s: a planner share of 0.2
+    rows = [episode(100 + 50 * i, 0.45, plan_replan_rate=0.5 if i < 5 else (0.1 if i >= 15 else 0.3),
+                    plan_length_mean=2.0 if i < 5 else 4.0) for i in range(20)]
+    rows += [dict(step=1100 + 10 * i, meta_explained_variance=-1.0 if i == 0 else (0.5 if i == 9 else 0.0))
+             for i in range(10)]
+    rows += [dict(step=2000, fps=10.0), dict(step=2100, fps=10.0, plan_calls=20.0, plan_latency_median=0.1)]
+    rows.sort(key=lambda r: r["step"])
+    write_run(tmp_path, "plan", 0, rows)
+    groups = headline.collect(tmp_path)
+    dreamer = groups[("maze_p0.4", "dreamer")]
+    assert [s["map_coverage"] for s in dreamer] == pytest.approx([0.2, 0.4])
+    assert [s["map_coverage"] for s in groups[("maze_p0.4", "random (prefill episodes)")]] == pytest.approx([0.1, 0.1])
+    plan = groups[("maze_p0.4", "plan")][0]
+    assert plan["replan_rate_start"] == pytest.approx(0.5) and plan["replan_rate_end"] == pytest.approx(0.1)
+    assert plan["plan_length_start"] == 2.0 and plan["plan_length_end"] == 4.0
+    assert plan["meta_ev_start"] == -1.0 and plan["meta_ev_end"] == 0.5
+    assert plan["planner_share"] == pytest.approx(0.2)
+    assert headline.ratio(groups, "maze_p0.4", "plan", "map_coverage", "dreamer") == pytest.approx(0.45 / 0.3)
+    text = headline.table(groups, ["map_coverage", "planner_share"], "dreamer")
+    assert "| maze_p0.4 | dreamer | 2 | 0.3 +- 0.1 | n/a | 1.00 | 1.00 |" in text
+    assert "| maze_p0.4 | plan | 1 | 0.45 (1 seed) | 0.2 (1 seed) | 1.50 | 1.00 |" in text
+
+
+def test_common_steps_cuts_every_final_window_at_the_shortest_run(tmp_path):
+    # dreamer ran to step 1000 and covers 0.2 until step 500, 0.6 after; plan was stopped at 500
+    write_run(tmp_path, "dreamer", 0, [episode(s, 0.2 if s <= 500 else 0.6) for s in range(100, 1001, 50)])
+    write_run(tmp_path, "plan", 0, [episode(s, 0.3) for s in range(100, 501, 50)])
+    own = headline.collect(tmp_path)[("maze_p0.4", "dreamer")][0]
+    common = headline.collect(tmp_path, common_steps=True)[("maze_p0.4", "dreamer")][0]
+    assert own["map_coverage"] == pytest.approx(0.6) and own["until_step"] == 1000
+    assert common["map_coverage"] == pytest.approx(0.2) and common["until_step"] == 500
+
+
+def test_a_root_without_runs_is_a_one_line_error(tmp_path, capsys):
+    assert headline.main([str(tmp_path)]) == 2
+    assert "no <experiment>/<task>/<method>/<seed>/metrics.jsonl" in capsys.readouterr().err
