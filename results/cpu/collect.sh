@@ -4,7 +4,8 @@
 # 1. sizing runs (RUNS_ROOT/sizing/<name>/): copies metrics.jsonl, config.yaml, done.json, time.txt to
 #    sizing/<name>/, diagnoses the final weights (sizing/<name>/diagnosis/) and prints sizing.py's table;
 # 2. campaign runs (RUNS_ROOT/maze_porosity_cpu/<task>/<method>/<seed>/): copies the same to
-#    runs/maze_porosity_cpu/..., draws the figures (figures/) and diagnoses every run (diagnosis/).
+#    runs/maze_porosity_cpu/..., draws the figures (figures/), writes the headline (headline.md, from
+#    scripts/headline.py) and diagnoses every run (diagnosis/).
 # Logdirs, checkpoints and replay stay out of git; a diagnosis needs the logdir, so it is redone only
 # where the logdir is here.
 set -euo pipefail
@@ -46,7 +47,9 @@ METRICS="map_coverage visited_fraction boxes_found episode_return kl prior_entro
          plan_latency_median fps"
 FLAGS=()
 for m in $METRICS; do FLAGS+=(--metric "$m"); done
-"$PY" "$REPO/scripts/plot.py" "$HERE/runs" --out "$HERE/figures" "${FLAGS[@]}"
+# --common_steps: a time_budget may stop a plan run (~1.5x a dreamer step) before base Dreamer's run
+"$PY" "$REPO/scripts/plot.py" "$HERE/runs" --out "$HERE/figures" --common_steps "${FLAGS[@]}"
+"$PY" "$REPO/scripts/headline.py" "$HERE/runs" --common_steps > "$HERE/headline.md"
 if [ ${#finished[@]} -gt 0 ]; then
   "$PY" "$REPO/scripts/diagnose.py" "${finished[@]}" --out "$HERE/diagnosis"
 fi
