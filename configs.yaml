@@ -121,7 +121,10 @@ defaults:
   discount: 0.997
   discount_lambda: 0.95
   imag_horizon: 15
-  imag_gradient: dynamics    # dynamics (backprop through the model), reinforce, or both
+  imag_gradient: dynamics    # dynamics (backprop through the model), reinforce, or both. reinforce is
+                             # log pi(a) x the advantage / max(1, S), the return scale (DreamerV3 paper
+                             # v2 and its JAX code, for every action type); dreamerv3-torch's reinforce
+                             # uses the raw target - value (it predates that revision: its issue #64)
   imag_gradient_mix: 0.0     # with imag_gradient both: weight of the dynamics gradient, 1 - mix of
                              # reinforce (dreamerv3-torch's and DreamerV2's meaning)
   eval_state_mean: False     # evaluation uses the latent's mean instead of a sample

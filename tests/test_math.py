@@ -216,6 +216,40 @@ def test_imag_gradient_mix_weighs_the_dynamics_gradient():
     assert torch.allclose(actor_grad("half"), 0.5 * (dynamics + reinforce), atol=1e-6)
 
 
+def test_reinforce_gradient_is_the_advantage_over_the_return_scale():
+    """DreamerV3 (paper v2, JAX code): log pi(a) x sg((R - v) / max(1, S)) for every action type, so
+    the actor's gradient does not grow with the reward scale against the fixed entropy weight.
+    dreamerv3-torch's reinforce uses the raw R - v (results/parity/README.md); that would make the
+    two gradients below equal."""
+    import copy
+
+    import tools
+
+    vector = ["--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^", "--decoder.mlp_keys", ".*",
+              "--decoder.cnn_keys", "$^", "--imag_gradient", "reinforce", "--actor.entropy", "0"]
+    config = tools.load_config(["tiny"], vector)
+    torch.manual_seed(0)
+    wm = models.WorldModel({"position": (2,)}, 1, config)
+    data = wm.preprocess({"position": torch.randn(2, 4, 2), "action": torch.rand(2, 4, 1) * 2 - 1,
+                          "reward": torch.randn(2, 4), "is_first": torch.zeros(2, 4), "is_terminal": torch.zeros(2, 4)})
+    _, post, _ = wm.loss(data)
+    start = {k: v.detach() for k, v in post.items()}
+    base = models.ImagBehavior(wm.rssm.feat_dim, 1, config)
+
+    def actor_grad(ema_high):
+        behavior = copy.deepcopy(base)
+        behavior.return_norm.ema.copy_(torch.tensor([0.0, ema_high]))
+        torch.manual_seed(3)
+        actor_loss, _, metrics = behavior.loss(wm, start)
+        grads = torch.autograd.grad(actor_loss, list(behavior.actor.parameters()))
+        return torch.cat([g.flatten() for g in grads]), metrics["return_scale"].item()
+
+    (unscaled, scale_one), (scaled, scale_big) = actor_grad(0.0), actor_grad(1000.0)
+    assert scale_one == 1.0 and scale_big > 900.0        # the EMA moves 1% towards this batch's spread
+    assert unscaled.abs().max() > 1e-4
+    torch.testing.assert_close(scaled * scale_big, unscaled, rtol=1e-4, atol=1e-7)
+
+
 def test_actor_mode_saturated_counts_the_dimensions_whose_tanh_mean_is_at_the_bound():
     """A hand-set actor (output weights zero, the bias sets the raw means) with a mode of tanh(3) =
     0.995 in one of three dimensions and tanh(1) = 0.76 in the others: 1/3 of every state's
