@@ -182,38 +182,44 @@ def test_bounded_normal_rescales_out_of_range_samples_like_dreamerv3_torch():
             assert grad.item() == pytest.approx(1.0 / raw.item(), rel=1e-5) and grad.item() < 0.4
 
 
-def test_imag_gradient_mix_weighs_the_dynamics_gradient():
-    """dreamerv3-torch: actor_target = mix * dynamics + (1 - mix) * reinforce."""
+_VECTOR = ["--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^", "--decoder.mlp_keys", ".*",
+           "--decoder.cnn_keys", "$^"]
+
+
+def _actor_gradient(config, behavior_setup):
+    """The actor's flat loss gradient on a tiny vector world model's posterior starts, after
+    ``behavior_setup(behavior)`` changes a copy of one ImagBehavior (the same weights and the same
+    imagined samples for every call) -> ``(gradient, metrics)``."""
     import copy
 
-    import tools
-
-    vector = ["--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^", "--decoder.mlp_keys", ".*",
-              "--decoder.cnn_keys", "$^"]
-    configs = {name: tools.load_config(["tiny"], vector + ["--imag_gradient", grad, "--imag_gradient_mix", mix])
-               for name, grad, mix in (("dynamics", "dynamics", "0.0"), ("reinforce", "reinforce", "0.0"),
-                                       ("mix1", "both", "1.0"), ("mix0", "both", "0.0"), ("half", "both", "0.5"))}
     torch.manual_seed(0)
-    wm = models.WorldModel({"position": (2,)}, 1, configs["dynamics"])
+    wm = models.WorldModel({"position": (2,)}, 1, config)
     data = wm.preprocess({"position": torch.randn(2, 4, 2), "action": torch.rand(2, 4, 1) * 2 - 1,
                           "reward": torch.randn(2, 4), "is_first": torch.zeros(2, 4), "is_terminal": torch.zeros(2, 4)})
     _, post, _ = wm.loss(data)
     start = {k: v.detach() for k, v in post.items()}
-    base = models.ImagBehavior(wm.rssm.feat_dim, 1, configs["dynamics"])
+    behavior = copy.deepcopy(models.ImagBehavior(wm.rssm.feat_dim, 1, config))
+    behavior_setup(behavior)
+    torch.manual_seed(3)
+    actor_loss, _, metrics = behavior.loss(wm, start)
+    grads = torch.autograd.grad(actor_loss, list(behavior.actor.parameters()))
+    return torch.cat([g.flatten() for g in grads]), metrics
 
-    def actor_grad(name):
-        behavior = copy.deepcopy(base)
-        behavior._cfg.update(gradient=configs[name].imag_gradient, mix=configs[name].imag_gradient_mix)
-        torch.manual_seed(3)
-        actor_loss, _, _ = behavior.loss(wm, start)
-        grads = torch.autograd.grad(actor_loss, list(behavior.actor.parameters()))
-        return torch.cat([g.flatten() for g in grads])
 
-    dynamics, reinforce = actor_grad("dynamics"), actor_grad("reinforce")
+def test_imag_gradient_mix_weighs_the_dynamics_gradient():
+    """dreamerv3-torch: actor_target = mix * dynamics + (1 - mix) * reinforce."""
+    import tools
+
+    config = tools.load_config(["tiny"], _VECTOR)
+
+    def actor_grad(gradient, mix):
+        return _actor_gradient(config, lambda behavior: behavior._cfg.update(gradient=gradient, mix=mix))[0]
+
+    dynamics, reinforce = actor_grad("dynamics", 0.0), actor_grad("reinforce", 0.0)
     assert not torch.allclose(dynamics, reinforce, atol=1e-6)
-    assert torch.allclose(actor_grad("mix1"), dynamics, atol=1e-6)
-    assert torch.allclose(actor_grad("mix0"), reinforce, atol=1e-6)
-    assert torch.allclose(actor_grad("half"), 0.5 * (dynamics + reinforce), atol=1e-6)
+    assert torch.allclose(actor_grad("both", 1.0), dynamics, atol=1e-6)
+    assert torch.allclose(actor_grad("both", 0.0), reinforce, atol=1e-6)
+    assert torch.allclose(actor_grad("both", 0.5), 0.5 * (dynamics + reinforce), atol=1e-6)
 
 
 def test_reinforce_gradient_is_the_advantage_over_the_return_scale():
@@ -221,28 +227,14 @@ def test_reinforce_gradient_is_the_advantage_over_the_return_scale():
     the actor's gradient does not grow with the reward scale against the fixed entropy weight.
     dreamerv3-torch's reinforce uses the raw R - v (results/parity/README.md); that would make the
     two gradients below equal."""
-    import copy
-
     import tools
 
-    vector = ["--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^", "--decoder.mlp_keys", ".*",
-              "--decoder.cnn_keys", "$^", "--imag_gradient", "reinforce", "--actor.entropy", "0"]
-    config = tools.load_config(["tiny"], vector)
-    torch.manual_seed(0)
-    wm = models.WorldModel({"position": (2,)}, 1, config)
-    data = wm.preprocess({"position": torch.randn(2, 4, 2), "action": torch.rand(2, 4, 1) * 2 - 1,
-                          "reward": torch.randn(2, 4), "is_first": torch.zeros(2, 4), "is_terminal": torch.zeros(2, 4)})
-    _, post, _ = wm.loss(data)
-    start = {k: v.detach() for k, v in post.items()}
-    base = models.ImagBehavior(wm.rssm.feat_dim, 1, config)
+    config = tools.load_config(["tiny"], _VECTOR + ["--imag_gradient", "reinforce", "--actor.entropy", "0"])
 
     def actor_grad(ema_high):
-        behavior = copy.deepcopy(base)
-        behavior.return_norm.ema.copy_(torch.tensor([0.0, ema_high]))
-        torch.manual_seed(3)
-        actor_loss, _, metrics = behavior.loss(wm, start)
-        grads = torch.autograd.grad(actor_loss, list(behavior.actor.parameters()))
-        return torch.cat([g.flatten() for g in grads]), metrics["return_scale"].item()
+        gradient, metrics = _actor_gradient(
+            config, lambda behavior: behavior.return_norm.ema.copy_(torch.tensor([0.0, ema_high])))
+        return gradient, metrics["return_scale"].item()
 
     (unscaled, scale_one), (scaled, scale_big) = actor_grad(0.0), actor_grad(1000.0)
     assert scale_one == 1.0 and scale_big > 900.0        # the EMA moves 1% towards this batch's spread
@@ -256,9 +248,7 @@ def test_actor_mode_saturated_counts_the_dimensions_whose_tanh_mean_is_at_the_bo
     dimensions are saturated (|mode| > 0.95), whatever the features; a discrete actor logs nothing."""
     import tools
 
-    vector = ["--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^", "--decoder.mlp_keys", ".*",
-              "--decoder.cnn_keys", "$^"]
-    config = tools.load_config(["tiny"], vector)
+    config = tools.load_config(["tiny"], _VECTOR)
     torch.manual_seed(0)
     wm = models.WorldModel({"position": (2,)}, 3, config)
     data = wm.preprocess({"position": torch.randn(2, 4, 2), "action": torch.rand(2, 4, 3) * 2 - 1,
@@ -270,7 +260,7 @@ def test_actor_mode_saturated_counts_the_dimensions_whose_tanh_mean_is_at_the_bo
         behavior.actor.mlp.out.bias.copy_(torch.tensor([3.0, -1.0, 1.0, 0.0, 0.0, 0.0]))   # raw means, raw stds
     _, _, metrics = behavior.loss(wm, {k: v.detach() for k, v in post.items()})
     assert metrics["actor_mode_saturated"].item() == pytest.approx(1 / 3)
-    discrete = tools.load_config(["tiny"], vector + ["--actor.dist", "onehot", "--actor.std", "none"])
+    discrete = tools.load_config(["tiny"], _VECTOR + ["--actor.dist", "onehot", "--actor.std", "none"])
     _, _, metrics = models.ImagBehavior(wm.rssm.feat_dim, 3, discrete).loss(wm, {k: v.detach() for k, v in post.items()})
     assert "actor_mode_saturated" not in metrics
 
