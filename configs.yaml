@@ -320,8 +320,14 @@ maze_small:
 #   latter is -1 per step. At -10 a new-ground step's exploration reward (~0.25) is 0.011 in symlog,
 #   a 14th of a two-hot bin (0.157), and the critic's ~-3,300 values resolve only to ~15%; at -1 it
 #   is 0.13, most of a bin (results/cpu/sizing.md measures what the reward head makes of it).
+# The model and the update are sizing row s5 of results/cpu/sizing.md, the closest of five rows to the
+# learning bar (none met it within 150 core-minutes; the file says why): batch 8 x 32 at train_ratio 32,
+# 32 x 16 latents and CNN depth 32 (the map's reconstruction then beats repeating the last frame), and
+# the DreamerV3 revision's REINFORCE actor loss. A run is bounded by time: experiments.yaml's
+# maze_porosity_cpu gives each a 2 h time_budget (s5: 84k steps, 10.4k updates in 2 h on one core of
+# a fast machine) and compares methods at equal steps (plot.py / headline.py --common_steps).
 maze_cpu:
-  steps: 4e4
+  steps: 1e5
   time_limit: 300            # [frames] ~1.6 tours of a 3x3 maze at forward_step 0.3
   size: [32, 32]
   maze: {num_rows: 3, num_cols: 3, forward_step: 0.3, strafe_step: 0.3, turn_step: 30.0,
@@ -331,13 +337,16 @@ maze_cpu:
   log_every: 1e3
   dyn_hidden: 128
   dyn_deter: 128
-  dyn_stoch: 16
+  dyn_stoch: 32
   dyn_discrete: 16
   units: 128
-  encoder: {cnn_depth: 16, minres: 4}
-  decoder: {cnn_depth: 16, minres: 4}
+  encoder: {cnn_depth: 32, minres: 4}
+  decoder: {cnn_depth: 32, minres: 4}
+  batch_size: 8
   batch_length: 32
-  train_ratio: 64            # one update every 8 steps: 5,000 updates over 40k steps, ~130 maze layouts
+  train_ratio: 32            # one update every 8 steps (256 replayed steps each)
+  imag_gradient: reinforce   # DreamerV3 (paper v2) for every action type; backprop through the model
+                             # pinned every row's actor mode at the bounds within ~1k updates
   prefill: 1500              # [steps] five random episodes
   pretrain: 100
 

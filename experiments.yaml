@@ -84,6 +84,7 @@ suites:
   maze_cpu:
     blocks: [maze, maze_cpu]
     seeds: [0, 409, 412]
+    set: {time_budget: 2h}   # one run per core in a working period; compare at --common_steps
 
   # Base DreamerV3 beside dreamerv3-torch (scripts/parity.py runs both codes; results/parity/).
   # cpu_bench sizes; where this library's defaults differ from the reference's on purpose, the
