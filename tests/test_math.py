@@ -186,19 +186,22 @@ _VECTOR = ["--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^", "--decoder.ml
            "--decoder.cnn_keys", "$^"]
 
 
-def _actor_gradient(config, behavior_setup):
-    """The actor's flat loss gradient on a tiny vector world model's posterior starts, after
-    ``behavior_setup(behavior)`` changes a copy of one ImagBehavior (the same weights and the same
-    imagined samples for every call) -> ``(gradient, metrics)``."""
-    import copy
-
+def _posterior_starts(config, action_dim: int):
+    """A tiny vector world model (seeded) and its posterior states ``[2, 4]`` on random data."""
     torch.manual_seed(0)
-    wm = models.WorldModel({"position": (2,)}, 1, config)
-    data = wm.preprocess({"position": torch.randn(2, 4, 2), "action": torch.rand(2, 4, 1) * 2 - 1,
+    wm = models.WorldModel({"position": (2,)}, action_dim, config)
+    data = wm.preprocess({"position": torch.randn(2, 4, 2), "action": torch.rand(2, 4, action_dim) * 2 - 1,
                           "reward": torch.randn(2, 4), "is_first": torch.zeros(2, 4), "is_terminal": torch.zeros(2, 4)})
     _, post, _ = wm.loss(data)
-    start = {k: v.detach() for k, v in post.items()}
-    behavior = copy.deepcopy(models.ImagBehavior(wm.rssm.feat_dim, 1, config))
+    return wm, {k: v.detach() for k, v in post.items()}
+
+
+def _actor_gradient(config, behavior_setup):
+    """The actor's flat loss gradient on ``_posterior_starts`` after ``behavior_setup(behavior)``
+    changes the ImagBehavior; every call builds the same weights and draws the same imagined
+    samples (both seeded) -> ``(gradient, metrics)``."""
+    wm, start = _posterior_starts(config, 1)
+    behavior = models.ImagBehavior(wm.rssm.feat_dim, 1, config)
     behavior_setup(behavior)
     torch.manual_seed(3)
     actor_loss, _, metrics = behavior.loss(wm, start)
@@ -249,19 +252,15 @@ def test_actor_mode_saturated_counts_the_dimensions_whose_tanh_mean_is_at_the_bo
     import tools
 
     config = tools.load_config(["tiny"], _VECTOR)
-    torch.manual_seed(0)
-    wm = models.WorldModel({"position": (2,)}, 3, config)
-    data = wm.preprocess({"position": torch.randn(2, 4, 2), "action": torch.rand(2, 4, 3) * 2 - 1,
-                          "reward": torch.randn(2, 4), "is_first": torch.zeros(2, 4), "is_terminal": torch.zeros(2, 4)})
-    _, post, _ = wm.loss(data)
+    wm, start = _posterior_starts(config, 3)
     behavior = models.ImagBehavior(wm.rssm.feat_dim, 3, config)
     with torch.no_grad():
         behavior.actor.mlp.out.weight.zero_()
         behavior.actor.mlp.out.bias.copy_(torch.tensor([3.0, -1.0, 1.0, 0.0, 0.0, 0.0]))   # raw means, raw stds
-    _, _, metrics = behavior.loss(wm, {k: v.detach() for k, v in post.items()})
+    _, _, metrics = behavior.loss(wm, start)
     assert metrics["actor_mode_saturated"].item() == pytest.approx(1 / 3)
     discrete = tools.load_config(["tiny"], _VECTOR + ["--actor.dist", "onehot", "--actor.std", "none"])
-    _, _, metrics = models.ImagBehavior(wm.rssm.feat_dim, 3, discrete).loss(wm, {k: v.detach() for k, v in post.items()})
+    _, _, metrics = models.ImagBehavior(wm.rssm.feat_dim, 3, discrete).loss(wm, start)
     assert "actor_mode_saturated" not in metrics
 
 
