@@ -138,7 +138,9 @@ class CandidateRollout:
         self._entropy_fn = entropy_fn or (lambda state, action, next_state: rssm.get_dist(next_state).entropy())
         self._novelty_fn = novelty_fn
         with self._no_grad():
-            key = self._make_key(rssm, reward_head, actor, start)
+            # The precision is part of the key: buffers made under inference_mode (fp32) cannot be
+            # written under no_grad (bf16), and a graph captured under one autocast serves only it.
+            key = (self.precision, *self._make_key(rssm, reward_head, actor, start))
             if key != self._key:
                 self._allocate(rssm, actor, start)
                 self._graph, self._key = None, key

@@ -109,6 +109,18 @@ def test_a_run_with_auto_prints_and_logs_its_choice(tmp_path, capsys, monkeypatc
     assert {"step": 0, "plan_precision": 32.0} in logged
 
 
+def test_a_run_with_auto_on_a_bf16_cpu_times_both_precisions_on_the_real_rollout(tmp_path, capsys, monkeypatch):
+    """With native bf16 the choice runs the agent's own planning call at fp32 and then bf16 on
+    one rollout (a stand-in rollout in the tests above cannot show that the switch works)."""
+    monkeypatch.setattr(precision, "read_cpuinfo", lambda: XEON_AMX)
+    dreamer.train(push_right(tmp_path, "--plan_precision", "auto", "--steps", "40"))
+    err = capsys.readouterr().err
+    assert err.count("plan_precision auto -> ") == 1 and "a planning call took" in err
+    logged = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    chosen = [row["plan_precision"] for row in logged if "plan_precision" in row]
+    assert chosen and chosen[0] in (16.0, 32.0)
+
+
 def test_cpu_precision_16_warns_without_native_bf16(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(precision, "read_cpuinfo", lambda: EPYC_AVX2)
     dreamer.train(push_right(tmp_path, "--use_plan", "False", "--cpu_precision", "16", "--steps", "30"))

@@ -253,6 +253,25 @@ def test_bfloat16_rollout_agrees_with_fp32_on_the_same_trajectories():
         candidates.CandidateRollout(8, 4, precision=8)
 
 
+def test_one_rollout_switches_between_fp32_and_bf16():
+    """plan_precision auto times one rollout at 32 then 16 (then keeps one): its fp32 buffers are
+    inference tensors, which a bf16 call (under no_grad) must not write in place. Each switch
+    must give that precision's own result: fp32 again equals the first fp32 call exactly."""
+    rssm, reward, actor = tiny_model()
+    with torch.no_grad():
+        start = rssm.initial(1)
+    rollout = candidates.CandidateRollout(16, 4)
+    results = {}
+    for precision in (32, 16, 32):
+        rollout.precision = precision
+        torch.manual_seed(0)
+        result = rollout(rssm, reward, actor, start)
+        results.setdefault(precision, []).append(result.scores.clone())
+    assert torch.equal(results[32][0], results[32][1])
+    assert not torch.equal(results[16][0], results[32][0])        # the bf16 call really ran in bf16
+    assert torch.allclose(results[16][0], results[32][0], atol=0.1 * float(results[32][0].std()) + 1e-3)
+
+
 def test_rollout_reuses_its_buffers_and_draws_nothing_to_allocate():
     rssm, reward, actor = tiny_model()
     with torch.no_grad():
