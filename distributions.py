@@ -7,6 +7,7 @@ Every distribution here has the same five methods, all methods (never attributes
 
 from __future__ import annotations
 
+import functools
 import math
 
 import torch
@@ -26,6 +27,18 @@ def symexp(x: torch.Tensor) -> torch.Tensor:
     return torch.sign(x) * torch.expm1(torch.abs(x))
 
 
+def twohot_neighbours(x: torch.Tensor, bins: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The two bins around ``x [...]`` (sorted ``bins [K]``) -> ``(below, above, weight_above)``,
+    each ``[...]``: indices with ``above = below + 1`` and the share of the weight on ``above``
+    (values outside the range are clipped to the end bins)."""
+    num_bins = bins.shape[0]
+    x = x.clamp(bins[0], bins[-1])
+    above = torch.searchsorted(bins, x.contiguous(), right=True).clamp(1, num_bins - 1)
+    below = above - 1
+    low, high = bins[below], bins[above]
+    return below, above, ((x - low) / (high - low)).clamp(0.0, 1.0)
+
+
 def twohot_encode(x: torch.Tensor, bins: torch.Tensor) -> torch.Tensor:
     """Two-hot encoding of ``x [...]`` over sorted ``bins [K]`` -> ``[..., K]``.
 
@@ -33,13 +46,8 @@ def twohot_encode(x: torch.Tensor, bins: torch.Tensor) -> torch.Tensor:
     ``(twohot_encode(x, bins) * bins).sum(-1) == x`` for x inside the bin range; values outside
     are clipped to the end bins.
     """
-    num_bins = bins.shape[0]
-    x = x.clamp(bins[0], bins[-1])
-    above = torch.searchsorted(bins, x.contiguous(), right=True).clamp(1, num_bins - 1)
-    below = above - 1
-    low, high = bins[below], bins[above]
-    weight_high = ((x - low) / (high - low)).clamp(0.0, 1.0)
-    target = torch.zeros(*x.shape, num_bins, dtype=x.dtype, device=x.device)
+    below, above, weight_high = twohot_neighbours(x, bins)
+    target = torch.zeros(*x.shape, bins.shape[0], dtype=x.dtype, device=x.device)
     target.scatter_(-1, below.unsqueeze(-1), (1.0 - weight_high).unsqueeze(-1))
     target.scatter_add_(-1, above.unsqueeze(-1), weight_high.unsqueeze(-1))
     return target
@@ -176,7 +184,11 @@ class SymlogTwoHot:
     def __init__(self, logits: torch.Tensor, bins: torch.Tensor):
         self.logits = logits.float()
         self.bins = bins
-        self.probs = torch.softmax(self.logits, -1)
+
+    @functools.cached_property
+    def probs(self) -> torch.Tensor:
+        # On first use: a critic trained by log_prob alone never needs its [..., K] softmax.
+        return torch.softmax(self.logits, -1)
 
     def mean(self) -> torch.Tensor:
         return symexp(twohot_decode(self.probs, self.bins))
@@ -188,8 +200,14 @@ class SymlogTwoHot:
         return self.mean()
 
     def log_prob(self, x: torch.Tensor) -> torch.Tensor:
-        target = twohot_encode(symlog(x.float()), self.bins)
-        return (target * torch.log_softmax(self.logits, -1)).sum(-1).sum(-1)
+        # The two-hot cross-entropy from its two nonzero terms: the same sum as against
+        # twohot_encode's dense [..., K] target, without building or multiplying it.
+        # (gather does not broadcast: both are first expanded to the common batch shape)
+        shape = torch.broadcast_shapes(x.shape, self.logits.shape[:-1])
+        below, above, weight_high = twohot_neighbours(symlog(x.float()).expand(shape), self.bins)
+        log_probs = torch.log_softmax(self.logits, -1).expand(*shape, self.bins.shape[0])
+        at = lambda index: log_probs.gather(-1, index.unsqueeze(-1)).squeeze(-1)
+        return ((1.0 - weight_high) * at(below) + weight_high * at(above)).sum(-1)
 
     def entropy(self) -> torch.Tensor:
         return categorical_entropy(self.probs).sum(-1)

@@ -35,6 +35,28 @@ def test_twohot_round_trip_through_symlog_bins():
     assert torch.allclose(decoded, values, rtol=1e-4, atol=1e-4)
 
 
+def test_symlog_twohot_log_prob_equals_the_dense_two_hot_cross_entropy():
+    """log_prob takes the two nonzero terms only: it must equal the cross-entropy against
+    twohot_encode's dense target, in value and in gradient, inside and outside the bin range
+    and where the target broadcasts against the logits."""
+    torch.manual_seed(0)
+    bins = torch.linspace(-20, 20, 255)
+    logits = torch.randn(6, 5, 1, 255, requires_grad=True)
+    x = torch.cat([D.symexp(torch.randn(6, 4, 1) * 5), torch.tensor([1e12, -1e12, 0.0, 3.0, -7.5, 20.0]
+                                                                   ).reshape(6, 1, 1)], 1)
+    dense = lambda: (D.twohot_encode(D.symlog(x), bins) * torch.log_softmax(logits, -1)).sum(-1).sum(-1)
+    expected = dense()
+    (grad_expected,) = torch.autograd.grad(expected.sum(), logits)
+    got = D.SymlogTwoHot(logits, bins).log_prob(x)
+    (grad_got,) = torch.autograd.grad(got.sum(), logits)
+    assert got.shape == expected.shape == (6, 5)
+    assert torch.allclose(got, expected, atol=1e-5) and torch.allclose(grad_got, grad_expected, atol=1e-6)
+    one_target = D.SymlogTwoHot(logits, bins).log_prob(x[:1, :1])            # [1, 1, 1] against [6, 5, 1, K]
+    assert one_target.shape == (6, 5)
+    assert torch.allclose(one_target, (D.twohot_encode(D.symlog(x[:1, :1]), bins)
+                                       * torch.log_softmax(logits, -1)).sum(-1).sum(-1), atol=1e-5)
+
+
 def test_symlog_twohot_distribution_log_prob_is_cross_entropy():
     bins = torch.tensor([-1.0, 0.0, 1.0])
     logits = torch.tensor([[0.0, 1.0, 2.0]]).unsqueeze(-2)  # [1, 1, 3]
