@@ -20,6 +20,10 @@
 # steps_scale (a fraction of the run's resolved `steps`).
 methods:
   dreamer:      {script: dreamer.py, blocks: [no_plan]}                 # base DreamerV3, no planner
+  # base DreamerV3 with bfloat16 autocast on CPU (cpu_precision 16): fast only where the CPU has
+  # native bf16 (avx512_bf16 or amx_bf16; on AVX2 it is several times slower than fp32). The parity
+  # experiment runs it beside fp32 (issue 18: a deliberate difference is run both ways).
+  dreamer_bf16: {script: dreamer.py, blocks: [no_plan], set: {cpu_precision: 16}}
   plan:         {script: dreamer.py}                                    # the paper's planner (use_plan: True is the default)
   plan2explore: {script: dreamer.py, blocks: [no_plan, plan2explore]}   # ensemble-disagreement baseline
   ppo:          {script: scripts/ppo.py}                                # model-free PPO (same CLI as dreamer.py)
@@ -158,6 +162,12 @@ experiments:
           walker_stand: {task: dmc_walker_stand, steps: 4.0e+4}
           reacher_easy: {task: dmc_reacher_easy, steps: 4.0e+4}
         methods: [dreamer]
+      # The same Pendulum runs in bf16 (scripts/parity.py gates them against the reference on a line
+      # of their own): the same learning at a fraction of the time, on a CPU with native bf16?
+      - suite: parity
+        tasks:
+          pendulum: {task: gym_Pendulum-v1, steps: 2.0e+4, time_limit: 200}
+        methods: [dreamer_bf16]
 
   parity_smoke:
     about: scripts/parity.py --smoke, the parity pipeline on a tiny model in minutes

@@ -6,6 +6,7 @@
     python scripts/parity.py --no-train --root runs --out results/parity   # collect finished runs, redraw
     python scripts/parity.py --smoke --root /tmp/parity --out /tmp/parity_out   # the whole pipeline, tiny
     python scripts/parity.py --codes dreamerv3-torch --tasks pendulum --workers 1   # one code's runs only
+    python scripts/parity.py --codes dreamer_bf16 --tasks pendulum --workers 2      # this library in bf16
 
 The settings are experiments.yaml's ``parity`` experiment (suite ``parity``: cpu_bench sizes, base
 Dreamer, the keys where this library's defaults differ from the reference's set to the reference's).
@@ -26,7 +27,10 @@ For every run of it this script
 
 The gate, per task: this library's final return (each run's mean over its last 10% of episodes,
 then mean over seeds) is within 2 combined SEM of the reference's, or above it. Exit status 1 when a
-task fails it, 0 when every task passes. ``--smoke`` runs the same pipeline on the ``parity_smoke``
+task fails it, 0 when every task passes. A "code" is the reference or one of the experiment's
+methods: ``dreamer`` (paired with the reference, seed by seed) and variants of it that the issue asks
+to run both ways, such as ``dreamer_bf16`` (bfloat16 autocast on CPU; Pendulum only), each trained
+alone and gated against the reference on its own line. ``--smoke`` runs the same pipeline on the ``parity_smoke``
 settings (one seed, a tiny model, a few hundred frames: minutes); where the reference is not found it
 says so and runs this library alone (no gate).
 """
@@ -111,14 +115,16 @@ def collected(out: pathlib.Path, run: run_experiments.Run, code: str) -> bool:
 
 def run_pair(ours: run_experiments.Run, config, threads: int, ref_dir: pathlib.Path | None,
              out: pathlib.Path, codes: Sequence[str] = (OURS, REFERENCE)) -> list[tuple[str, int]]:
-    """Train one seed with each of ``codes``, at the same time (two processes); a run finished in
-    ROOT or already collected in OUT is skipped."""
+    """Train one seed of this library's ``ours.method`` and, where that is :data:`OURS`, the
+    reference's run of the same seed, at the same time (two processes), each only if it is in
+    ``codes``; a run finished in ROOT or already collected in OUT is skipped."""
     env = run_experiments.thread_env(threads)
     jobs = []
-    if OURS in codes and not (run_experiments.is_finished(ours) or collected(out, ours, OURS)):
-        jobs.append((OURS, ours.command(), ours.log_path, None))
+    code = ours.method
+    if code in codes and not (run_experiments.is_finished(ours) or collected(out, ours, code)):
+        jobs.append((code, ours.command(), ours.log_path, None))
     ref_log = ours.logdir.parent.parent / REFERENCE / str(ours.seed)
-    if REFERENCE in codes and ref_dir is not None and not (reference_done(ref_log) or
+    if code == OURS and REFERENCE in codes and ref_dir is not None and not (reference_done(ref_log) or
                                                            collected(out, ours, REFERENCE)):
         command = [sys.executable, str(REF_SCRIPT), *reference_args(config, ours.seed, ref_log, threads)]
         jobs.append((REFERENCE, command, ref_log / "train.log", ref_log))
@@ -172,10 +178,12 @@ def with_world_model_loss(records: Sequence[Mapping[str, Any]]) -> list[dict]:
 
 
 def collect(root: pathlib.Path, out: pathlib.Path, runs: Sequence[run_experiments.Run]) -> None:
-    """Both codes' finished files under ``out/runs`` (metrics.jsonl, config, done marker)."""
+    """Every code's files under ``out/runs`` (metrics.jsonl, config, done marker); the reference's
+    with the runs of :data:`OURS`."""
     for run in runs:
         ref_log = run.logdir.parent.parent / REFERENCE / str(run.seed)
-        for code, source in ((OURS, run.logdir), (REFERENCE, ref_log)):
+        sources = [(run.method, run.logdir)] + ([(REFERENCE, ref_log)] if run.method == OURS else [])
+        for code, source in sources:
             metrics = source / "metrics.jsonl"
             if not metrics.exists():
                 continue
@@ -183,7 +191,7 @@ def collect(root: pathlib.Path, out: pathlib.Path, runs: Sequence[run_experiment
             target.mkdir(parents=True, exist_ok=True)
             records = read_jsonl(metrics)
             repeat = run_experiments._resolve(run.configs, run.overrides).action_repeat
-            records = with_world_model_loss(records) if code == OURS else convert_reference(records, repeat)
+            records = convert_reference(records, repeat) if code == REFERENCE else with_world_model_loss(records)
             tools.atomic_write_bytes(target / "metrics.jsonl",
                                      "".join(json.dumps(r) + "\n" for r in records).encode())
             for name in ("config.yaml", "done.json"):
@@ -245,11 +253,18 @@ def run_time(records: Sequence[Mapping[str, Any]], frames: float) -> float | Non
 
 
 # --------------------------------------------------------------------------- analysis
+def code_order(codes) -> list[str]:
+    """:data:`OURS` first, its variants by name, the reference last."""
+    return sorted(codes, key=lambda c: (c != OURS, c == REFERENCE, c))
+
+
 def load_task(out: pathlib.Path, task: str) -> dict[str, dict[int, list[dict]]]:
+    """``{code: {seed: records}}`` of every code collected for ``task`` (in :func:`code_order`)."""
     base = out / "runs" / "parity" / task
     found: dict[str, dict[int, list[dict]]] = {}
-    for code in (OURS, REFERENCE):
-        for seed_dir in sorted((base / code).glob("*")) if (base / code).exists() else []:
+    codes = [d.name for d in base.iterdir() if d.is_dir()] if base.exists() else []
+    for code in code_order(codes):
+        for seed_dir in sorted((base / code).glob("*")):
             records = read_jsonl(seed_dir / "metrics.jsonl")
             if records:
                 found.setdefault(code, {})[int(seed_dir.name)] = records
@@ -278,12 +293,17 @@ def analyse(out: pathlib.Path, tasks: Mapping[str, float], bins: int = 20) -> tu
             task_summary[code] = {"final_return": finals, "seconds": seconds,
                                   "seconds_per_frame": float(np.mean([s / frames for s in seconds.values() if s]))
                                   if any(seconds.values()) else None}
-        if OURS in data and REFERENCE in data and task_summary[OURS]["final_return"] and \
-                task_summary[REFERENCE]["final_return"]:
-            task_summary["gate"] = gate(list(task_summary[OURS]["final_return"].values()),
-                                        list(task_summary[REFERENCE]["final_return"].values()))
-            o, r = task_summary[OURS]["seconds_per_frame"], task_summary[REFERENCE]["seconds_per_frame"]
-            task_summary["wall_time_ratio"] = o / r if o and r else None
+        reference = task_summary.get(REFERENCE, {})
+        for code in data:
+            if code == REFERENCE or not (task_summary[code]["final_return"] and reference.get("final_return")):
+                continue
+            o, r = task_summary[code]["seconds_per_frame"], reference["seconds_per_frame"]
+            task_summary.setdefault("gates", {})[code] = dict(
+                gate(list(task_summary[code]["final_return"].values()), list(reference["final_return"].values())),
+                wall_time_ratio=o / r if o and r else None)
+        if OURS in task_summary.get("gates", {}):   # base DreamerV3's gate under its own keys, as before variants
+            task_summary["gate"] = task_summary["gates"][OURS]
+            task_summary["wall_time_ratio"] = task_summary["gates"][OURS]["wall_time_ratio"]
         summary[task] = task_summary
         # curves: returns and losses in frame bins; returns in wall-clock bins
         edges = np.linspace(0.0, frames, bins + 1)
@@ -324,19 +344,23 @@ def draw(out: pathlib.Path, rows: Sequence[Mapping[str, Any]]) -> list[pathlib.P
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    colors = {OURS: "tab:blue", REFERENCE: "tab:orange"}
-    labels = {OURS: "this library (no_plan)", REFERENCE: "dreamerv3-torch"}
+    colors = {OURS: "tab:blue", REFERENCE: "tab:orange", "dreamer_bf16": "tab:green"}
+    labels = {OURS: "this library (no_plan)", REFERENCE: "dreamerv3-torch",
+              "dreamer_bf16": "this library, bf16 autocast (cpu_precision 16)"}
+    spare = iter(["tab:purple", "tab:brown", "tab:pink", "tab:olive"])
     written = []
     for task in dict.fromkeys(r["task"] for r in rows):
         for name, panels in ((f"return_{task}", [("episode_return", "frames"), ("episode_return", "minutes")]),
                              (f"losses_{task}", [(loss, "frames") for loss in LOSSES])):
             fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 3.4), squeeze=False)
             for ax, (metric, axis) in zip(axes[0], panels):
-                for code in (OURS, REFERENCE):
+                for code in code_order({r["code"] for r in rows if r["task"] == task}):
                     sel = [r for r in rows if r["task"] == task and r["code"] == code and r["metric"] == metric
                            and r["axis"] == axis]
                     if not sel:
                         continue
+                    if code not in colors:
+                        colors[code], labels[code] = next(spare, "tab:gray"), f"this library ({code})"
                     x = np.array([r["x"] for r in sel])
                     mean, err = np.array([r["mean"] for r in sel]), np.array([r["sem"] for r in sel])
                     seeds = max(r["seeds"] for r in sel)
@@ -346,7 +370,8 @@ def draw(out: pathlib.Path, rows: Sequence[Mapping[str, Any]]) -> list[pathlib.P
                 ax.set_ylabel(metric)
                 ax.set_title(f"{task}: {metric}", fontsize=9)
                 ax.grid(alpha=0.3)
-            axes[0][0].legend(fontsize=7)
+            if axes[0][0].get_legend_handles_labels()[0]:   # a task with no losses logged has no curve there
+                axes[0][0].legend(fontsize=7)
             fig.tight_layout()
             path = out / f"{name}.png"
             fig.savefig(path, dpi=110)
@@ -368,22 +393,25 @@ def write_outputs(out: pathlib.Path, summary: Mapping[str, Any], rows: Sequence[
 
 
 def report(summary: Mapping[str, Any]) -> tuple[str, int]:
-    """The gate's lines and the exit status (1 when a task with both codes fails)."""
+    """The gate's lines, one per task and code of this library, and the exit status (1 when any
+    gated code of any task fails)."""
     lines, status = ["parity gate: this library's final return within 2 combined SEM of dreamerv3-torch's, or above"], 0
     for task, s in summary.items():
-        if "gate" not in s:
-            codes = [c for c in (OURS, REFERENCE) if s.get(c, {}).get("final_return")]
+        if not s.get("gates"):
+            codes = [c for c in code_order(k for k in s if isinstance(s[k], dict) and "final_return" in s[k])
+                     if s[c]["final_return"]]
             lines.append(f"  {task}: no gate (finished episodes from {', '.join(codes) or 'neither code'} only)")
             continue
-        g = s["gate"]
-        ratio = s.get("wall_time_ratio")
-        lines.append(f"  {task}: {'PASS' if g['passed'] else 'FAIL'}  this library {g['ours_mean']:.1f} +- "
-                     f"{g['ours_sem']:.1f} ({g['seeds'][0]} seeds), dreamerv3-torch {g['reference_mean']:.1f} +- "
-                     f"{g['reference_sem']:.1f} ({g['seeds'][1]} seeds): difference {g['difference']:+.1f} = "
-                     f"{'n/a (no SEM from one seed)' if g['difference_in_sem'] is None else format(g['difference_in_sem'], '+.2f')}"
-                     f" combined SEM; wall time per frame "
-                     f"{'n/a' if ratio is None else f'{ratio:.2f}x'} the reference's")
-        status = max(status, 0 if g["passed"] else 1)
+        for code, g in s["gates"].items():
+            ratio = g.get("wall_time_ratio")
+            name = "this library" if code == OURS else f"this library ({code})"
+            lines.append(f"  {task}: {'PASS' if g['passed'] else 'FAIL'}  {name} {g['ours_mean']:.1f} +- "
+                         f"{g['ours_sem']:.1f} ({g['seeds'][0]} seeds), dreamerv3-torch {g['reference_mean']:.1f} +- "
+                         f"{g['reference_sem']:.1f} ({g['seeds'][1]} seeds): difference {g['difference']:+.1f} = "
+                         f"{'n/a (no SEM from one seed)' if g['difference_in_sem'] is None else format(g['difference_in_sem'], '+.2f')}"
+                         f" combined SEM; wall time per frame "
+                         f"{'n/a' if ratio is None else f'{ratio:.2f}x'} the reference's")
+            status = max(status, 0 if g["passed"] else 1)
     return "\n".join(lines), status
 
 
@@ -396,9 +424,10 @@ def parse_args(argv):
     parser.add_argument("--seeds", type=int, default=None, help="only the first K seeds")
     parser.add_argument("--workers", type=int, default=2, help="runs at a time (a pair: both codes, one seed)")
     parser.add_argument("--threads", type=int, default=1, help="threads per run")
-    parser.add_argument("--codes", nargs="+", choices=(OURS, REFERENCE), default=[OURS, REFERENCE],
-                        help="train only these codes (e.g. the reference's seed alone on a core of its own "
-                             "when the other core is busy); the analysis still reads both")
+    parser.add_argument("--codes", nargs="+", default=None,
+                        help="train only these codes: the experiment's methods (dreamer, dreamer_bf16) and "
+                             "dreamerv3-torch (e.g. the reference's seed alone on a core of its own when the "
+                             "other core is busy); the analysis still reads every code")
     parser.add_argument("--smoke", action="store_true", help="the parity_smoke experiment: the pipeline in minutes")
     parser.add_argument("--no-train", action="store_true", help="train nothing: collect ROOT's runs into OUT, redraw")
     parser.add_argument("--analyse-only", action="store_true", help="train and collect nothing: redraw from OUT/runs")
@@ -418,16 +447,23 @@ def main(argv: Sequence[str] | None = None) -> int:
             for r in runs]
     configs = {r.name: run_experiments._resolve(r.configs, r.overrides) for r in runs}
     tasks = {r.task: float(configs[r.name].steps) for r in runs}
+    known = code_order({r.method for r in runs} | {REFERENCE})
+    codes = known if args.codes is None else args.codes
+    unknown = [c for c in codes if c not in known]
+    if unknown:
+        print(f"error: unknown code(s) {', '.join(unknown)}; the {experiment} experiment has {', '.join(known)}",
+              file=sys.stderr)
+        return 2
     if not (args.analyse_only or args.no_train):
         ref_dir = run_ref.reference_dir()
         if ref_dir is None:
             print("dreamerv3-torch not found (set DREAMERV3_TORCH, or put it in ../shared/reference/): "
                   "running this library alone, no gate", flush=True)
-        pair = ref_dir is not None and len(args.codes) == 2
+        pair = ref_dir is not None and OURS in codes and REFERENCE in codes
         workers = max(1, args.workers // 2) if pair else max(1, args.workers)
         with concurrent.futures.ThreadPoolExecutor(workers) as pool:
-            results = list(pool.map(lambda r: run_pair(r, configs[r.name], args.threads, ref_dir, out,
-                                                       args.codes), runs))
+            results = list(pool.map(lambda r: run_pair(r, configs[r.name], args.threads, ref_dir, out, codes),
+                                    runs))
         failed = [name for pair in results for name, code in pair if code != 0]
         if failed:
             print(f"error: {len(failed)} run(s) failed ({', '.join(failed)}); see their train.log", file=sys.stderr)

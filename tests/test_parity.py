@@ -80,6 +80,64 @@ def test_codes_trains_only_the_codes_asked_for(tmp_path, monkeypatch, codes):
     assert marker.exists() == ran_reference
 
 
+def test_a_variant_of_this_library_trains_alone_never_beside_a_second_reference(tmp_path, monkeypatch):
+    """dreamer_bf16 (the Pendulum runs in bf16) is gated against the reference's dreamer-paired runs:
+    its own seed must not launch the reference again."""
+    import dataclasses
+
+    import run_experiments
+
+    spec = run_experiments.load_experiments()
+    runs = run_experiments.expand(spec, "parity", tmp_path / "runs", tasks=["pendulum"], methods=["dreamer_bf16"])
+    assert [r.seed for r in runs] == [0, 1, 2] and all("--cpu_precision" in r.overrides for r in runs)
+    run = dataclasses.replace(runs[0], logdir=tmp_path / "runs/parity/pendulum/dreamer_bf16/0")
+    config = run_experiments._resolve(run.configs, run.overrides)
+    assert config.cpu_precision == 16 and not config.use_plan
+    launched = []
+    monkeypatch.setattr(run_experiments, "launch_timed",
+                        lambda command, cwd, log, env: (launched.append(command), (0, 12.0))[1])
+    results = parity.run_pair(run, config, 1, tmp_path / "ref", tmp_path / "out", ("dreamer_bf16", "dreamerv3-torch"))
+    assert [name for name, _ in results] == ["dreamer_bf16"] and len(launched) == 1
+    assert not (tmp_path / "runs/parity/pendulum/dreamerv3-torch").exists()
+
+
+def test_every_code_of_this_library_gets_its_own_gate_line(tmp_path):
+    """Three codes, two seeds each, written as collected metrics: dreamer within 2 combined SEM of
+    the reference, dreamer_bf16 far below it -> a PASS line, a FAIL line and exit status 1; the CSV
+    and the figures carry all three."""
+    finals = {"dreamer": [-160.0, -170.0], "dreamer_bf16": [-400.0, -410.0], "dreamerv3-torch": [-150.0, -165.0]}
+    for code, values in finals.items():
+        for seed, final in enumerate(values):
+            run = tmp_path / "runs/parity/pendulum" / code / str(seed)
+            run.mkdir(parents=True)
+            # 10 episodes of 200 frames: the last (10% of 10) is the final return
+            lines = [{"step": 200 * (i + 1), "episode_return": -1000.0 + 50 * i, "elapsed_seconds": 10.0 * (i + 1)
+                      * (0.5 if code != "dreamerv3-torch" else 1.0)} for i in range(9)]
+            lines.append({"step": 2000, "episode_return": final, "elapsed_seconds": 100.0
+                          * (0.5 if code != "dreamerv3-torch" else 1.0)})
+            (run / "metrics.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+    summary, rows = parity.analyse(tmp_path, {"pendulum": 2000.0})
+    gates = summary["pendulum"]["gates"]
+    assert list(gates) == ["dreamer", "dreamer_bf16"]
+    # dreamer: -165 +- 5 against -157.5 +- 7.5: -7.5 / sqrt(25 + 56.25) = -0.83 combined SEM
+    assert gates["dreamer"]["difference_in_sem"] == pytest.approx(-7.5 / math.sqrt(81.25)) and gates["dreamer"]["passed"]
+    assert not gates["dreamer_bf16"]["passed"] and gates["dreamer_bf16"]["wall_time_ratio"] == pytest.approx(0.5)
+    assert summary["pendulum"]["gate"] == gates["dreamer"]          # base DreamerV3's gate, under its old key
+    text, status = parity.report(summary)
+    assert status == 1
+    assert "pendulum: PASS  this library -165.0" in text and "pendulum: FAIL  this library (dreamer_bf16) -405.0" in text
+    parity.write_outputs(tmp_path, summary, rows)
+    codes = {line.split(",")[1] for line in (tmp_path / "curves.csv").read_text().splitlines()[1:]}
+    assert codes == set(finals)
+    assert (tmp_path / "return_pendulum.png").stat().st_size > 0
+
+
+def test_an_unknown_code_is_named_with_the_known_ones(capsys):
+    assert parity.main(["--codes", "dreamer_fp8", "--analyse-only", "--out", "/nonexistent"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown code(s) dreamer_fp8" in err and "dreamer, dreamer_bf16, dreamerv3-torch" in err
+
+
 def run_smoke(tmp_path, **env):
     environment = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1", **env}
     return subprocess.run([sys.executable, "scripts/parity.py", "--smoke", "--root", str(tmp_path / "runs"),
