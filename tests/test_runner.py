@@ -98,8 +98,9 @@ def test_every_run_of_every_experiment_resolves_to_a_valid_config(blocks_read_on
                 continue
             seen.add((run.configs, run.overrides))
             config = tools.load_config(run.configs, [*run.overrides, "--seed", str(run.seed)])   # ppo keys too
-            if run.script == "dreamer.py":   # the planner is on in every method but the two baselines
-                assert config.use_plan == (run.method not in ("dreamer", "plan2explore")), (name, run.method)
+            if run.script == "dreamer.py":   # the planner is on in every method but the baselines
+                assert config.use_plan == (run.method not in ("dreamer", "dreamer_bf16", "plan2explore")), \
+                    (name, run.method)
 
 
 def _behaviour(config):
