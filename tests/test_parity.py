@@ -138,6 +138,36 @@ def test_an_unknown_code_is_named_with_the_known_ones(capsys):
     assert "unknown code(s) dreamer_fp8" in err and "dreamer, dreamer_bf16, dreamerv3-torch" in err
 
 
+def _resident_mb() -> float:
+    for line in pathlib.Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS"):
+            return int(line.split()[1]) / 1024
+    raise AssertionError("no VmRSS in /proc/self/status")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc_trim and /proc are Linux's")
+def test_the_harness_hands_freed_heap_memory_back():
+    """The reference's resident memory grew with its freed buffers (glibc keeps them in the heap):
+    the harness trims once per log line. Here 200 MB of 64 KiB heap blocks are freed behind one
+    block still in use (so glibc cannot shrink the heap's top): the trim must return them."""
+    import ctypes
+
+    libc = ctypes.CDLL("libc.so.6")
+    libc.malloc.restype, libc.malloc.argtypes = ctypes.c_void_p, [ctypes.c_size_t]
+    libc.free.argtypes = [ctypes.c_void_p]
+    size, count = 64 * 1024, 3200
+    blocks = [libc.malloc(size) for _ in range(count)]
+    for block in blocks:
+        ctypes.memset(block, 1, size)            # touch every page: resident
+    for block in blocks[:-1]:
+        libc.free(block)
+    before = _resident_mb()
+    assert parity.run_ref.release_freed_memory()
+    after = _resident_mb()
+    libc.free(blocks[-1])
+    assert before - after > 100, (before, after)
+
+
 def run_smoke(tmp_path, **env):
     environment = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1", **env}
     return subprocess.run([sys.executable, "scripts/parity.py", "--smoke", "--root", str(tmp_path / "runs"),

@@ -15,7 +15,12 @@ file). Its files are not changed; this harness only
   (``--threads``), ``torch.set_flush_denormal(True)`` (as this library does on CPU), and
   ``MUJOCO_GL=egl`` instead of the osmesa its dreamer.py sets at import (the same frames, rendered
   on the GPU-less EGL of this machine; osmesa needs an extra package and is several times slower);
-* adds ``elapsed_seconds`` (wall time since the harness started) to every line its logger writes.
+* adds ``elapsed_seconds`` (wall time since the harness started) to every line its logger writes;
+* hands freed heap memory back to the system at each of those lines (glibc's ``malloc_trim``): on
+  CPU its updates free and reallocate growing buffers (``torch.cat`` in ``tools.static_scan``, new
+  float batches in ``preprocess``) that glibc keeps in its heap, so its resident memory grew by about
+  0.3 GB per 1,000 Pendulum frames (8.96 GB at 20k) with about 120 MB in use; one trim took a
+  process from 1,677 MB to 420 MB. It changes no computation.
 
 Usage (the reference's own command line, plus --threads):
   python results/bench/reference/run_ref.py --configs dmc_proprio --task gym_Pendulum-v1 \\
@@ -189,6 +194,21 @@ def parse(argv, ref: pathlib.Path, tools):
     return parser.parse_args([*remaining, *forced]), args.threads
 
 
+def release_freed_memory() -> bool:
+    """Return the heap's free pages to the system (glibc ``malloc_trim(0)``) -> whether it could
+    (False where the C library has no malloc_trim: not glibc)."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        trim = libc.malloc_trim
+    except (OSError, AttributeError):
+        return False
+    trim(0)
+    return True
+
+
 def main(argv=None) -> int:
     ref = reference_dir()
     if ref is None:
@@ -220,7 +240,9 @@ def main(argv=None) -> int:
 
     def timed_write(self, *args, **kwargs):
         self.scalar("elapsed_seconds", time.monotonic() - started)
-        return write(self, *args, **kwargs)
+        result = write(self, *args, **kwargs)
+        release_freed_memory()   # once per log line: its heap would otherwise keep every freed buffer
+        return result
 
     tools.Logger.write = timed_write
     dreamer.main(config)
