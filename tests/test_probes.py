@@ -1,5 +1,5 @@
-"""results/cpu's no-learning probes: the forward reflex, the floor the sizing bar is read against
-(results/cpu/sizing.md), on a real maze_cpu-sized MiniWorld maze."""
+"""results/cpu's tools: the no-learning probes (the forward reflex, the floor the sizing bar is read
+against, results/cpu/sizing.md) on a real maze_cpu-sized MiniWorld maze, and the run comparison."""
 
 from __future__ import annotations
 
@@ -50,3 +50,24 @@ def test_reflex_walks_ahead_turns_only_when_stopped_and_covers_more_than_random(
         _, coverage = run_episode(env, seed, lambda: rng.uniform(-1, 1, 3))
         random_coverage.append(coverage)
     assert np.mean(reflex_coverage) > 1.5 * np.mean(random_coverage)
+
+
+def test_same_run_finds_equal_trainings_and_names_what_differs(tmp_path):
+    """results/cpu/same_run.py: equal values -> 0 differ (speed metrics ignored), one changed value
+    -> that metric and step, compared only up to the last step both logged."""
+    import json
+
+    import same_run   # results/cpu is on the path (above)
+
+    a = [{"step": 100, "model_loss": 2.5, "fps": 10.0}, {"step": 200, "model_loss": 2.0, "kl": 1.0}]
+    b = [{"step": 100, "model_loss": 2.5, "fps": 99.0}, {"step": 200, "model_loss": 2.0, "kl": 1.0},
+         {"step": 300, "model_loss": 7.0}]
+    def write(name, rows):
+        (tmp_path / name).write_text("".join(json.dumps(r) + "\n" for r in rows))
+        return str(tmp_path / name)
+
+    assert same_run.main([write("a", a), write("b", b)]) == 0          # step 300 is past a's last
+    b[1]["kl"] = 1.5
+    count, differ, last = same_run.compare(same_run.values(tmp_path / "a"), same_run.values(pathlib.Path(write("b", b))))
+    assert (count, differ, last) == (3, [(200.0, "kl")], 200.0)
+    assert same_run.main([str(tmp_path / "a"), str(tmp_path / "b")]) == 1
