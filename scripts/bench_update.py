@@ -2,6 +2,7 @@
 
     python scripts/bench_update.py --configs dmc_vision [--iters 10] [--warmup 2] [--out u.json] [--key value ...]
     python scripts/bench_update.py --configs dmc_vision --cpu_precision 16     # bfloat16 autocast on CPU
+    python scripts/bench_update.py --configs dmc_vision --profile 3            # + where 3 updates spend their time
 
 Builds the agent for the config's task (the env is constructed for its spaces only; no frame is
 rendered) and trains on random uint8 batches of ``batch_size x batch_length``. Prints the median
@@ -51,6 +52,8 @@ def main(argv=None) -> None:
     parser.add_argument("--iters", type=int, default=10)
     parser.add_argument("--warmup", type=int, default=2)
     parser.add_argument("--out", default="", help="also write the figures as JSON here")
+    parser.add_argument("--profile", type=int, default=0, metavar="N",
+                        help="after timing, profile N updates: the top ops by self time and the matmuls' share")
     args, rest = parser.parse_known_args(argv)
     config = tools.load_config(args.configs, rest)
     device = tools.resolve_device(config.device)
@@ -78,6 +81,8 @@ def main(argv=None) -> None:
           f"min {min(seconds):.3f} s, max {max(seconds):.3f} s")
     print(f"{flops / 1e12:.2f} TFLOP per update; matmul rate here {rate / 1e9:.0f} GFLOP/s -> floor "
           f"{flops / rate:.2f} s/update; measured/floor {median / (flops / rate):.2f}")
+    if args.profile:
+        profile(agent, batch, args.profile)
     if args.out:
         name = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
         result = {"configs": args.configs, "overrides": rest, "device": name, "threads": torch.get_num_threads(),
@@ -89,6 +94,25 @@ def main(argv=None) -> None:
                   "floor_s": flops / rate, "measured_over_floor": median / (flops / rate)}
         pathlib.Path(args.out).write_text(json.dumps(result, indent=1))
         print(f"wrote {args.out}")
+
+
+def profile(agent, batch, updates: int, rows: int = 12) -> None:
+    """Print the ops of ``updates`` updates by self time (torch.profiler) and the share of the
+    matrix multiplies (``mm``, ``addmm``, ``bmm``, convolutions) in it."""
+    from torch.profiler import ProfilerActivity
+    from torch.profiler import profile as torch_profile
+
+    activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if torch.cuda.is_available() else [])
+    with torch_profile(activities=activities) as prof:
+        for _ in range(updates):
+            float(agent.update(batch)["model_loss"])
+    averages = prof.key_averages()
+    print(averages.table(sort_by="self_cpu_time_total", row_limit=rows))
+    total = sum(e.self_cpu_time_total for e in averages)
+    matmul = sum(e.self_cpu_time_total for e in averages
+                 if e.key in ("aten::mm", "aten::addmm", "aten::bmm", "aten::mkldnn_convolution",
+                              "aten::convolution_backward"))
+    print(f"matmuls and convolutions: {100 * matmul / max(total, 1e-9):.0f}% of the self CPU time of {updates} updates")
 
 
 def count_flops(agent, batch) -> float:

@@ -10,19 +10,21 @@ with the same config and code on one thread are bit-reproducible (results/cpu/RE
 
 from __future__ import annotations
 
-import json
 import pathlib
 import sys
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2] / "scripts"))
+import plot  # noqa: E402
 
 # Wall-clock figures: they differ between any two runs, whatever they trained.
 SPEED = ("fps", "updates_per_second", "elapsed_seconds", "plan_latency_mean", "plan_latency_median", "plan_ppo_seconds")
 
 
 def values(path: pathlib.Path) -> dict[tuple[float, str], float]:
-    """``{(step, metric): value}`` of every number in a metrics.jsonl (speed metrics left out)."""
+    """``{(step, metric): value}`` of every number in a metrics.jsonl (speed metrics left out), read
+    as plot.py reads it: a line still being written is skipped, a resumed run's replaced lines dropped."""
     found = {}
-    for line in path.read_text().splitlines():
-        record = json.loads(line)
+    for record in plot.read_metrics(path):
         for key, value in record.items():
             if key != "step" and key not in SPEED and isinstance(value, (int, float)):
                 found[(float(record["step"]), key)] = float(value)
@@ -32,7 +34,7 @@ def values(path: pathlib.Path) -> dict[tuple[float, str], float]:
 def compare(a: dict, b: dict) -> tuple[int, list[tuple[float, str]], float]:
     """-> (values compared, the (step, metric) pairs that differ, the last step compared)."""
     last = min(max((s for s, _ in a), default=0.0), max((s for s, _ in b), default=0.0))
-    common = [k for k in a if k in b and k[0] <= last]
+    common = [k for k in a if k in b]   # a step both logged is at most ``last``
     return len(common), sorted(k for k in common if a[k] != b[k]), last
 
 

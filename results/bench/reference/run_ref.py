@@ -29,6 +29,7 @@ Usage (the reference's own command line, plus --threads):
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import pathlib
 import sys
@@ -194,16 +195,22 @@ def parse(argv, ref: pathlib.Path, tools):
     return parser.parse_args([*remaining, *forced]), args.threads
 
 
-def release_freed_memory() -> bool:
-    """Return the heap's free pages to the system (glibc ``malloc_trim(0)``) -> whether it could
-    (False where the C library has no malloc_trim: not glibc)."""
+@functools.lru_cache(maxsize=1)
+def _malloc_trim():
+    """glibc's ``malloc_trim``, or None where the C library has none (not glibc)."""
     import ctypes
     import ctypes.util
 
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        trim = libc.malloc_trim
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
     except (OSError, AttributeError):
+        return None
+
+
+def release_freed_memory() -> bool:
+    """Return the heap's free pages to the system (glibc ``malloc_trim(0)``) -> whether it could."""
+    trim = _malloc_trim()
+    if trim is None:
         return False
     trim(0)
     return True
