@@ -35,8 +35,10 @@ PUSH_RIGHT = ["--task", "gym_tests.synthetic:PushRight-v0", "--action_repeat", "
               "--decoder.cnn_keys", "$^", "--device", "cpu"]
 # 20 kills at 2-6 s get ~900-2300 steps done (planner off) and ~400-2000 (planner on: slower
 # start-up and steps, so under load most kills land before the next checkpoint), depending on how
-# busy the 2 cores are; the final rerun does the rest (10-65 s). A run that finishes before its
-# kill ends the kills early (the tally says so).
+# busy the 2 cores are; the final rerun does the rest (10-65 s). On a faster machine 20 delays of
+# 2-6 s can finish the run, so each attempt is also killed as soon as it writes a checkpoint past
+# its share of the steps (attempt k of 20: k+1 / 21 of STEPS, 143 steps apart, more than the
+# 100 between checkpoints): the kills always land before the end, at any machine speed.
 STEPS = 3000
 KILLS = 20
 # Imports take ~2.2 s and the 100 prefill steps ~1.2 s more on one core (first checkpoint at ~3.5 s,
@@ -121,8 +123,10 @@ def test_twenty_sigkills_lose_no_episode_never_rewind_the_checkpoint_and_the_run
     targeted_episodes = len(known_episodes)
 
     completed_early = None             # the attempt whose run finished before its kill moment, if any
+    capped = 0                         # kills at the progress cap rather than at the random delay
     for attempt in range(KILLS):
         delay = rng.uniform(*DELAY_S)
+        step_cap = steps * (attempt + 1) // (KILLS + 1)
         log = tmp_path / f"attempt{attempt:02d}.log"
         with open(log, "w") as out:
             proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=out, stderr=subprocess.STDOUT)
@@ -134,26 +138,36 @@ def test_twenty_sigkills_lose_no_episode_never_rewind_the_checkpoint_and_the_run
         started = time.monotonic()
         version = file_version(checkpoint_path)
 
-        def poll_checkpoint():
-            """Each checkpoint the run writes (atomically) is at or past the one it resumed from."""
+        def poll_checkpoint() -> int | None:
+            """Each checkpoint the run writes (atomically) is at or past the one it resumed from.
+            Returns the step of a checkpoint written since the last call, else None."""
             nonlocal version
             if file_version(checkpoint_path) == version:
-                return
+                return None
             version = file_version(checkpoint_path)
             if version is None:   # between the renames of a checkpoint write
-                return
-            step = checkpoint_counters(logdir)["step"]
+                return None
+            counters = checkpoint_counters(logdir)
+            if counters is None:  # renamed away between the stat and the load
+                return None
+            step = counters["step"]
             assert last_checkpoint_step is None or step >= last_checkpoint_step, (
                 f"attempt {attempt}: the resumed run wrote a checkpoint at step {step}, behind the checkpoint at "
                 f"step {last_checkpoint_step} it should have resumed from: the step counter went back")
             checkpoint_steps.append(step)
+            return step
 
+        at_cap = False
         while time.monotonic() - started < delay and proc.poll() is None:
             time.sleep(0.05)
-            poll_checkpoint()
+            step = poll_checkpoint()
+            if step is not None and step >= step_cap and step < steps:
+                at_cap = True
+                break
         if proc.poll() is None:
             proc.kill()
             kills += 1
+            capped += at_cap
         proc.wait()
         output = log.read_text()
         assert proc.returncode in (0, -signal.SIGKILL), (
@@ -235,7 +249,7 @@ def test_twenty_sigkills_lose_no_episode_never_rewind_the_checkpoint_and_the_run
     # (4) tally
     stale = list((logdir / "train_eps").glob(".*.tmp*")) + list(logdir.glob(".*.tmp*"))
     early = "" if completed_early is None else f" (attempt {completed_early} finished before its kill)"
-    print(f"\n[faults use_plan={use_plan}] random kills {kills}{early} ({before_first_checkpoint} before the first "
+    print(f"\n[faults use_plan={use_plan}] random kills {kills}{early} ({capped} at their progress cap, {before_first_checkpoint} before the first "
           f"checkpoint existed) after 1 targeted kill ({targeted_episodes} episode(s) on disk, checkpoint "
           f"{'absent' if targeted_before_checkpoint else 'present'}) in {killed_s:.0f} s; checkpoint steps seen "
           f"{checkpoint_steps}; resumed the final rerun at step {last_checkpoint_step}; "
