@@ -10,6 +10,8 @@ Each run's logdir is ``<root>/<experiment>/<task>/<method>/<seed>``; its stdout 
 ``<logdir>/run.log`` (appended: a resumed run keeps its history). A run whose ``done.json`` (written
 by dreamer.py after its final checkpoint) shows it reached the steps, or spent the time budget, it
 is asked for is skipped; any other run is (re)launched on its logdir, which dreamer.py resumes.
+``--collected DIR`` also skips runs whose done marker was copied into committed results laid out
+the same way (``results/cpu/runs``): a campaign that spans machines trains only what is missing.
 
 Local backend: ``--workers`` processes at a time (default: one per GPU, else one per CPU core),
 each its own subprocess (DMC and MiniWorld must not share a process: their OpenGL contexts clash),
@@ -219,20 +221,27 @@ def exit_status(run: Run, code: int) -> str:
     return "done" if is_finished(run) else "interrupted"
 
 
-def is_finished(run: Run) -> bool:
+def is_finished(run: Run, collected: pathlib.Path | None = None) -> bool:
     """True when the run's done marker shows it reached the frames its config asks for, or spent its
-    time budget. A marker from a shorter run (the steps were raised since) does not count."""
-    marker = tools.read_done_marker(run.logdir)
-    if marker is None:
+    time budget. A marker from a shorter run (the steps were raised since) does not count.
+
+    ``collected``: a folder of committed results laid out as the root is
+    (``collected/<experiment>/<task>/<method>/<seed>/done.json``, e.g. ``results/cpu/runs``); a run
+    whose copied marker there shows it finished counts as finished too, so a campaign resumed on a
+    fresh machine (no logdirs) does not train its committed runs again."""
+    markers = [tools.read_done_marker(run.logdir)]
+    if collected is not None:
+        markers.append(tools.read_done_marker(collected / run.experiment / run.task / run.method / str(run.seed)))
+    markers = [m for m in markers if m is not None]
+    if not markers:
         return False
     config = _resolve(run.configs, run.overrides)  # the seed changes neither steps nor time_budget
     if config is None:
         return False
     target = dreamer.Schedule.from_config(config).total_steps * config.action_repeat   # frames, as the run counts
-    if float(marker.get("frames", -1)) >= target:
-        return True
     budget = tools.parse_duration(config.time_budget)
-    return budget is not None and float(marker.get("elapsed_s", 0.0)) >= budget
+    return any(float(m.get("frames", -1)) >= target
+               or (budget is not None and float(m.get("elapsed_s", 0.0)) >= budget) for m in markers)
 
 
 # --------------------------------------------------------------------------- launching
@@ -482,6 +491,9 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser.add_argument("--list", action="store_true", help="list the experiments and their run counts")
     parser.add_argument("--root", default="runs", help="runs live in ROOT/EXPERIMENT/TASK/METHOD/SEED (default runs)")
     parser.add_argument("--dry-run", action="store_true", help="print the runs and their commands; run nothing")
+    parser.add_argument("--collected", default=None, metavar="DIR",
+                        help="also skip runs whose done.json was copied to DIR/EXPERIMENT/TASK/METHOD/SEED "
+                             "(committed results, e.g. results/cpu/runs: a campaign resumed on a fresh machine)")
     parser.add_argument("--backend", choices=("local", "ray"), default="local")
     parser.add_argument("--workers", type=int, default=None,
                         help="local: runs at a time (default: the GPU count, else the CPU core count)")
@@ -526,16 +538,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not runs:
         print(f"error: no runs in '{args.experiment}' match --methods/--tasks", file=sys.stderr)
         return 2
+    collected = None if args.collected is None else pathlib.Path(args.collected)
+    if collected is not None and not collected.is_dir():
+        print(f"error: --collected {collected}: no such folder (it holds copied runs, e.g. results/cpu/runs)",
+              file=sys.stderr)
+        return 2
     if args.dry_run:
         for run in runs:
-            state = " [finished: skipped]" if is_finished(run) else ""
+            state = " [finished: skipped]" if is_finished(run, collected) else ""
             print(f"{run.name}{state}\n  {shlex.join(run.command(pathlib.Path(sys.executable).name))}")
         print(f"{len(runs)} runs")
         return 0
-    skipped = [r for r in runs if is_finished(r)]
+    skipped = [r for r in runs if is_finished(r, collected)]
     todo = [r for r in runs if r not in skipped]
     for run in skipped:
-        print(f"skip   {run.name} (finished: {run.logdir / tools.DONE_MARKER})")
+        where = run.logdir if is_finished(run) else collected / run.experiment / run.task / run.method / str(run.seed)
+        print(f"skip   {run.name} (finished: {where / tools.DONE_MARKER})")
     outcomes: list[Outcome] = []
     if todo:
         try:

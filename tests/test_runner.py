@@ -211,6 +211,31 @@ def test_a_finished_run_is_skipped_and_a_shorter_or_unfinished_one_is_not(tmp_pa
     assert "0 done, 0 failed, 1 skipped" in out and not run.log_path.exists()
 
 
+def test_a_run_collected_into_committed_results_is_skipped_on_a_fresh_root(tmp_path, capsys):
+    """A campaign spans machines: ``--collected`` reads the done markers that collect scripts copy
+    into results/ (no logdir on the new machine), and only the missing seeds are trained."""
+    args = ["maze_porosity_small", "--tasks", "maze_p0", "--methods", "plan", "--seeds", "2", "--steps", "500"]
+    fresh, collected = tmp_path / "fresh_root", tmp_path / "results_runs"
+    first, second = rx.expand(SPEC, "maze_porosity_small", fresh, tasks=["maze_p0"], methods=["plan"], seeds=2,
+                              steps=500)
+    copy = collected / first.experiment / first.task / first.method / str(first.seed)
+    copy.mkdir(parents=True)
+    tools.write_done_marker(copy, frames=400, elapsed_s=10.0, reason="steps")
+    assert not rx.is_finished(first, collected)          # a shorter copied run does not count
+    tools.write_done_marker(copy, frames=500, elapsed_s=10.0, reason="steps")
+    assert rx.is_finished(first, collected) and not rx.is_finished(first)
+    assert not rx.is_finished(second, collected)
+    assert rx.main([*args, "--root", str(fresh), "--collected", str(collected), "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert f"{first.name} [finished: skipped]" in out
+    assert f"{second.name} [finished" not in out and f"{second.name}\n" in out
+    # Without --collected the fresh root trains both; a missing folder is a clear error, not a silent skip of nothing.
+    assert rx.main([*args, "--root", str(fresh), "--dry-run"]) == 0
+    assert "[finished" not in capsys.readouterr().out
+    assert rx.main([*args, "--root", str(fresh), "--collected", str(tmp_path / "nope"), "--dry-run"]) == 2
+    assert "--collected" in capsys.readouterr().err
+
+
 def test_failed_runs_are_reported_with_their_log_and_the_others_carry_on(tmp_path, capsys):
     ok = tmp_path / "ok.py"   # "trains" and marks its logdir finished, as dreamer.py does
     ok.write_text("import json, pathlib, sys; print('trained', sys.argv[1:]); "
