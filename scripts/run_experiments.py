@@ -221,6 +221,11 @@ def exit_status(run: Run, code: int) -> str:
     return "done" if is_finished(run) else "interrupted"
 
 
+def collected_dir(run: Run, collected: pathlib.Path) -> pathlib.Path:
+    """Where a collect script copies ``run``'s metrics and done marker under ``collected``."""
+    return collected / run.experiment / run.task / run.method / str(run.seed)
+
+
 def is_finished(run: Run, collected: pathlib.Path | None = None) -> bool:
     """True when the run's done marker shows it reached the frames its config asks for, or spent its
     time budget. A marker from a shorter run (the steps were raised since) does not count.
@@ -231,7 +236,7 @@ def is_finished(run: Run, collected: pathlib.Path | None = None) -> bool:
     fresh machine (no logdirs) does not train its committed runs again."""
     markers = [tools.read_done_marker(run.logdir)]
     if collected is not None:
-        markers.append(tools.read_done_marker(collected / run.experiment / run.task / run.method / str(run.seed)))
+        markers.append(tools.read_done_marker(collected_dir(run, collected)))
     markers = [m for m in markers if m is not None]
     if not markers:
         return False
@@ -552,7 +557,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     skipped = [r for r in runs if is_finished(r, collected)]
     todo = [r for r in runs if r not in skipped]
     for run in skipped:
-        where = run.logdir if is_finished(run) else collected / run.experiment / run.task / run.method / str(run.seed)
+        where = run.logdir if is_finished(run) else collected_dir(run, collected)
         print(f"skip   {run.name} (finished: {where / tools.DONE_MARKER})")
     outcomes: list[Outcome] = []
     if todo:

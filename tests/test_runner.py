@@ -218,7 +218,7 @@ def test_a_run_collected_into_committed_results_is_skipped_on_a_fresh_root(tmp_p
     fresh, collected = tmp_path / "fresh_root", tmp_path / "results_runs"
     first, second = rx.expand(SPEC, "maze_porosity_small", fresh, tasks=["maze_p0"], methods=["plan"], seeds=2,
                               steps=500)
-    copy = collected / first.experiment / first.task / first.method / str(first.seed)
+    copy = rx.collected_dir(first, collected)
     copy.mkdir(parents=True)
     tools.write_done_marker(copy, frames=400, elapsed_s=10.0, reason="steps")
     assert not rx.is_finished(first, collected)          # a shorter copied run does not count
@@ -229,6 +229,12 @@ def test_a_run_collected_into_committed_results_is_skipped_on_a_fresh_root(tmp_p
     out = capsys.readouterr().out
     assert f"{first.name} [finished: skipped]" in out
     assert f"{second.name} [finished" not in out and f"{second.name}\n" in out
+    # A real start trains nothing for the collected seed and says where its marker is.
+    one_seed = [a if a != "2" else "1" for a in args]
+    assert rx.main([*one_seed, "--root", str(fresh), "--collected", str(collected)]) == 0
+    out = capsys.readouterr().out
+    assert f"skip   {first.name} (finished: {copy / tools.DONE_MARKER})" in out and "1 skipped" in out
+    assert not first.logdir.exists()
     # Without --collected the fresh root trains both; a missing folder is a clear error, not a silent skip of nothing.
     assert rx.main([*args, "--root", str(fresh), "--dry-run"]) == 0
     assert "[finished" not in capsys.readouterr().out
