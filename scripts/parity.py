@@ -109,8 +109,9 @@ def reference_done(logdir: pathlib.Path) -> bool:
 
 
 def collected(out: pathlib.Path, run: run_experiments.Run, code: str) -> bool:
-    """Whether ``out`` already holds this code's finished run of this seed (committed results)."""
-    return (out / "runs" / "parity" / run.task / code / str(run.seed) / "done.json").exists()
+    """Whether ``out`` already holds this code's finished run of this seed (committed results, laid
+    out as the runner's ``--collected`` reads them)."""
+    return (run_experiments.collected_dir(dataclasses.replace(run, method=code), out / "runs") / "done.json").exists()
 
 
 def run_pair(ours: run_experiments.Run, config, threads: int, ref_dir: pathlib.Path | None,
