@@ -7,6 +7,7 @@ import os
 import pathlib
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -166,6 +167,56 @@ def test_the_harness_hands_freed_heap_memory_back():
     after = _resident_mb()
     libc.free(blocks[-1])
     assert before - after > 100, (before, after)
+
+
+def test_the_harness_renders_only_where_a_network_reads_the_image():
+    config = lambda encoder, decoder: SimpleNamespace(encoder={"cnn_keys": encoder}, decoder={"cnn_keys": decoder})
+    assert not parity.run_ref.images_read(config("$^", "$^"))          # dmc_proprio
+    assert parity.run_ref.images_read(config("image", "image"))        # dmc_vision
+    assert parity.run_ref.images_read(config("$^", "image"))           # decoded only: still read
+    assert not parity.run_ref.images_read(config("$^", "orientations"))
+
+
+# In a subprocess: the harness's shims put a stand-in `gym` module into sys.modules; run outside the
+# repository, whose `envs` package would shadow the reference's (a namespace package) from the cwd.
+_UNRENDERED_DMC = """
+import sys
+import numpy as np
+sys.path.insert(0, sys.argv[1]); sys.path.insert(0, sys.argv[2])
+import run_ref
+run_ref.install_shims()
+import envs.dmc as dmc
+rendered = dmc.DeepMindControl("walker_stand", 2, (64, 64), seed=3)
+original = dmc.DeepMindControl.render
+run_ref.skip_unread_renders(dmc)
+rendered.render = original.__get__(rendered)   # the class is patched: this instance keeps the original
+black = dmc.DeepMindControl("walker_stand", 2, (64, 64), seed=3)
+def no_render(*args, **kwargs):
+    raise AssertionError("rendered")
+black._env.physics.render = no_render
+first = [rendered.reset(), black.reset()]
+assert first[0]["image"].std() > 0, "the unpatched env renders a real frame"
+action = np.full(rendered.action_space.shape, 0.3, np.float32)
+for obs in [first] + [[rendered.step(action)[0], black.step(action)[0]] for _ in range(5)]:
+    seen, unread = obs
+    assert unread["image"].shape == (64, 64, 3) and not unread["image"].any()
+    assert seen.keys() == unread.keys()
+    for key in seen:
+        if key != "image":
+            np.testing.assert_array_equal(np.asarray(seen[key]), np.asarray(unread[key]))
+print("ok")
+"""
+
+
+@pytest.mark.slow
+def test_an_unrendered_dmc_step_gives_the_same_vectors_and_a_black_frame(tmp_path):
+    ref = parity.run_ref.reference_dir()
+    if ref is None:
+        pytest.skip("dreamerv3-torch is not in ../shared/reference")
+    result = subprocess.run([sys.executable, "-c", _UNRENDERED_DMC, str(ROOT / "results/bench/reference"), str(ref)],
+                            cwd=tmp_path, env={**os.environ, "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1"}, capture_output=True,
+                            text=True, timeout=300)
+    assert result.returncode == 0 and "ok" in result.stdout, result.stdout[-2000:] + result.stderr[-3000:]
 
 
 def run_smoke(tmp_path, **env):

@@ -15,6 +15,11 @@ file). Its files are not changed; this harness only
   (``--threads``), ``torch.set_flush_denormal(True)`` (as this library does on CPU), and
   ``MUJOCO_GL=egl`` instead of the osmesa its dreamer.py sets at import (the same frames, rendered
   on the GPU-less EGL of this machine; osmesa needs an extra package and is several times slower);
+* skips the 64x64 render of every DMC step when no network reads ``image`` (its proprio runs:
+  neither ``encoder.cnn_keys`` nor ``decoder.cnn_keys`` matches it), storing a black frame of the
+  same shape instead: the same observations reach the networks, and the run's wall time measures
+  the algorithm rather than the software renderer (~60 ms a frame here, a sixth of a 40k-frame
+  run), as this library's proprio runs do not render either;
 * adds ``elapsed_seconds`` (wall time since the harness started) to every line its logger writes;
 * hands freed heap memory back to the system at each of those lines (glibc's ``malloc_trim``): on
   CPU its updates free and reallocate growing buffers (``torch.cat`` in ``tools.static_scan``, new
@@ -32,6 +37,7 @@ import argparse
 import functools
 import os
 import pathlib
+import re
 import sys
 import time
 import types
@@ -131,6 +137,22 @@ class GymnasiumAdapter:
 
     def close(self):
         self._env.close()
+
+
+def images_read(config) -> bool:
+    """Whether a network of the reference reads the ``image`` key (its encoder and decoder take the
+    keys that ``re.match`` their ``cnn_keys``)."""
+    return any(re.match(config.__dict__[part]["cnn_keys"], "image") for part in ("encoder", "decoder"))
+
+
+def skip_unread_renders(dmc) -> None:
+    """Make the reference's ``DeepMindControl`` return a black frame of its image shape instead of
+    rendering one (call it only where :func:`images_read` is false)."""
+
+    def render(self, *args, **kwargs):
+        return np.zeros(tuple(self._size) + (3,), np.uint8)
+
+    dmc.DeepMindControl.render = render
 
 
 def patch_make_env(dreamer, wrappers) -> None:
@@ -242,6 +264,10 @@ def main(argv=None) -> int:
     torch.set_num_threads(threads)
     torch.set_flush_denormal(True)
     patch_make_env(dreamer, wrappers)
+    if config.task.startswith("dmc_") and not images_read(config):
+        import envs.dmc as dmc
+
+        skip_unread_renders(dmc)
     # Wall time in its metrics.jsonl (it logs none), for the curves over wall-clock time.
     started, write = time.monotonic(), tools.Logger.write
 
