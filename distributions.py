@@ -104,6 +104,11 @@ class OneHotCategorical:
         onehot = F.one_hot(index, self.probs.shape[-1]).to(self.probs.dtype)
         return onehot + self.probs - self.probs.detach()
 
+    def sample_with_score_point(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(sample, sample)``: a one-hot sample is also where its ``log_prob`` is taken."""
+        sample = self.sample()
+        return sample, sample
+
     def sample(self) -> torch.Tensor:
         # Inverse CDF: one uniform per categorical and a compare against the cumulative
         # probabilities (no logarithms; torch.multinomial samples row by row).
@@ -162,15 +167,29 @@ class BoundedNormal(GaussianLatent):
     outside [-1, 1] is rescaled by the detached factor 1 / |x| (dreamerv3-torch's ``absmax``): its
     value is sign(x), its gradient the reparameterised one scaled by 1 / |x|.
     ``[..., A]``; event axis is the last one.
+
+    A score-function (REINFORCE) gradient must take ``log_prob`` at the unbounded sample
+    (:meth:`sample_with_score_point`): at the bounded one, every sample past a bound has the
+    log-density of the bound, so E[grad log p] is no longer 0 and any offset of the advantage
+    pushes the std to its maximum and the mean to a bound (results/cpu/sizing.md, row s6).
     """
 
     def __init__(self, raw_mean: torch.Tensor, raw_std: torch.Tensor, min_std: float, max_std: float):
         super().__init__(torch.tanh(raw_mean.float()),
                          (max_std - min_std) * torch.sigmoid(raw_std.float() + 2.0) + min_std)
 
-    def sample(self) -> torch.Tensor:
-        x = super().sample()
+    @staticmethod
+    def bound(x: torch.Tensor) -> torch.Tensor:
         return x * (1.0 / x.abs().clamp(min=1.0)).detach()
+
+    def sample(self) -> torch.Tensor:
+        return self.bound(super().sample())
+
+    def sample_with_score_point(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(action, x)``: the bounded action and the unbounded sample x it came from, where
+        ``log_prob`` is the density of what was drawn (the same random numbers as :meth:`sample`)."""
+        x = super().sample()
+        return self.bound(x), x
 
 
 class SymlogTwoHot:

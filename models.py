@@ -252,16 +252,17 @@ class ImagBehavior(nn.Module):
     def imagine(self, rssm: networks.RSSM, start: Mapping[str, torch.Tensor], horizon: int):
         """Roll the actor through the prior from ``start [N]`` -> time-major ``[H, N, ...]``:
         features of the states visited (the start first), the actions taken from them, and the
-        actions' log-probabilities (of the detached action) and entropies."""
+        actions' log-probabilities (of the detached sample, before a bounded actor clips it to the
+        action box: the score function of what was drawn) and entropies."""
         state = dict(start)
         feats, actions, log_probs, entropies = [], [], [], []
         for _ in range(horizon):
             feat = rssm.get_feat(state)
             policy = self.actor(feat.detach())
-            action = policy.sample()
+            action, drawn = policy.sample_with_score_point()
             feats.append(feat)
             actions.append(action)
-            log_probs.append(policy.log_prob(action.detach()))
+            log_probs.append(policy.log_prob(drawn.detach()))
             entropies.append(policy.entropy())
             state = rssm.img_step(state, action)
         stack = lambda xs: torch.stack(xs, 0)

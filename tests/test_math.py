@@ -204,6 +204,64 @@ def test_bounded_normal_rescales_out_of_range_samples_like_dreamerv3_torch():
             assert grad.item() == pytest.approx(1.0 / raw.item(), rel=1e-5) and grad.item() < 0.4
 
 
+def test_a_bounded_normal_takes_its_score_at_the_unbounded_draw():
+    """The same action as sample() from the same random numbers, and a score point x with
+    E[d log N(x; 0, s) / ds] = E[x^2 - 1] = 0 at s = 1. At the bounded action the same expectation is
+    E[min(x^2, 1)] - 1 = P(|x| < 1) - 2 phi(1) + P(|x| > 1) - 1 = -0.4839 (by hand): the bias that
+    pushed the maze actor's std to its maximum under REINFORCE."""
+    dist = D.BoundedNormal(torch.zeros(400_000, 1), torch.zeros(400_000, 1), 1.0, 1.0)   # mean 0, std 1
+    torch.manual_seed(5)
+    action, drawn = dist.sample_with_score_point()
+    torch.manual_seed(5)
+    assert torch.equal(dist.sample(), action)
+    assert action.abs().max() <= 1.0 < drawn.abs().max()
+    torch.testing.assert_close(action, drawn.clamp(-1.0, 1.0))
+    assert (drawn**2 - 1).mean().item() == pytest.approx(0.0, abs=0.01)
+    inside = math.erf(1 / math.sqrt(2))
+    assert (action**2 - 1).mean().item() == pytest.approx(inside - 2 * math.exp(-0.5) / math.sqrt(2 * math.pi)
+                                                           + (1 - inside) - 1, abs=0.01)
+    onehot = D.OneHotCategorical(torch.zeros(3, 4))
+    sample, point = onehot.sample_with_score_point()
+    assert sample is point
+
+
+def test_reinforce_with_an_advantage_that_no_action_changes_moves_the_actor_by_noise_only():
+    """REINFORCE is unbiased: E[grad log pi(x)] = 0, so an advantage the actions cannot change (here a
+    reward of 1 every step, a critic of 0 and a continuation of 1, hand-set) gives the actor a
+    gradient of sampling noise only. Taken at the clipped action (the bug that pinned every maze actor
+    at its bounds), the same advantage gives a large one: the check below fails if imagine() reverts."""
+    import tools
+
+    config = tools.load_config(["tiny"], _VECTOR + ["--imag_gradient", "reinforce", "--actor.entropy", "0"])
+    wm, start = _posterior_starts(config, 2)
+    start = {k: v[:1, :1].expand(1, 4096, *v.shape[2:]).contiguous() for k, v in start.items()}
+    behavior = models.ImagBehavior(wm.rssm.feat_dim, 2, config)
+    with torch.no_grad():
+        behavior.actor.mlp.out.weight.zero_()
+        behavior.actor.mlp.out.bias.copy_(torch.tensor([0.5, -0.5, 0.0, 0.0]))   # means +-0.46, stds 0.89
+        for head in (behavior.critic.mlp.out, wm.heads["cont"].mlp.out):
+            head.weight.zero_()
+        behavior.critic.mlp.out.bias.zero_()                 # uniform bins: a value of 0
+        wm.heads["cont"].mlp.out.bias.fill_(20.0)            # continuation 1
+    reward_fn = lambda feats, actions: torch.ones(*feats.shape[:-1], 1)
+
+    def bias_gradient():
+        torch.manual_seed(11)
+        actor_loss, _, _ = behavior.loss(wm, start, reward_fn=reward_fn)
+        return torch.autograd.grad(actor_loss, behavior.actor.mlp.out.bias)[0]
+
+    unbiased = bias_gradient()
+    original = D.BoundedNormal.sample_with_score_point
+    try:
+        D.BoundedNormal.sample_with_score_point = lambda self: (original(self)[0],) * 2
+        at_the_bound = bias_gradient()
+    finally:
+        D.BoundedNormal.sample_with_score_point = original
+    # seeded: [0.022, 0.014, -0.001, 0.004] against [0.32, -0.29, 0.11, 0.12] (mean, mean, std, std)
+    assert at_the_bound.abs().min() > 0.05
+    assert unbiased.norm() < 0.15 * at_the_bound.norm(), (unbiased, at_the_bound)
+
+
 _VECTOR = ["--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^", "--decoder.mlp_keys", ".*",
            "--decoder.cnn_keys", "$^"]
 
