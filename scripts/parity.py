@@ -225,6 +225,13 @@ def final_return(returns: np.ndarray, fraction: float = 0.1) -> float:
     return float(np.mean(returns[-count:]))
 
 
+def initial_return(returns: np.ndarray, fraction: float = 0.1) -> float:
+    """The mean over a run's first ``fraction`` of episodes (at least one): its prefill's random
+    policy on the parity settings, the level a run that learns nothing stays at."""
+    count = max(1, int(math.ceil(fraction * len(returns))))
+    return float(np.mean(returns[:count]))
+
+
 def sem(values: Sequence[float]) -> float:
     """plot.sem of one seed's value per run; 0 (no spread known) for a single seed."""
     import plot
@@ -285,13 +292,13 @@ def analyse(out: pathlib.Path, tasks: Mapping[str, float], bins: int = 20) -> tu
         data = load_task(out, task)
         task_summary: dict[str, Any] = {"frames": frames}
         for code, runs in data.items():
-            finals, seconds = {}, {}
+            finals, initials, seconds = {}, {}, {}
             for seed, records in runs.items():
                 steps, returns = episodes(records, frames)
                 if len(returns):
-                    finals[seed] = final_return(returns)
+                    finals[seed], initials[seed] = final_return(returns), initial_return(returns)
                 seconds[seed] = run_time(records, frames)
-            task_summary[code] = {"final_return": finals, "seconds": seconds,
+            task_summary[code] = {"final_return": finals, "initial_return": initials, "seconds": seconds,
                                   "seconds_per_frame": float(np.mean([s / frames for s in seconds.values() if s]))
                                   if any(seconds.values()) else None}
         reference = task_summary.get(REFERENCE, {})
@@ -402,6 +409,10 @@ def report(summary: Mapping[str, Any]) -> tuple[str, int]:
             codes = [c for c in code_order(k for k in s if isinstance(s[k], dict) and "final_return" in s[k])
                      if s[c]["final_return"]]
             lines.append(f"  {task}: no gate (finished episodes from {', '.join(codes) or 'neither code'} only)")
+            for code in codes:   # did it learn at all? (the DMC task was chosen by this, results/parity)
+                first, last = (list(s[code][key].values()) for key in ("initial_return", "final_return"))
+                lines.append(f"    {code}: first 10% of episodes {np.mean(first):.1f} -> last 10% {np.mean(last):.1f}"
+                             f" ({len(last)} seed{'s' if len(last) > 1 else ''})")
             continue
         for code, g in s["gates"].items():
             ratio = g.get("wall_time_ratio")

@@ -33,6 +33,15 @@ def test_final_return_is_the_mean_of_the_last_tenth_of_episodes():
     returns = np.arange(1.0, 21.0)                       # 20 episodes: the last 2
     assert parity.final_return(returns) == pytest.approx(19.5)
     assert parity.final_return(np.array([3.0, 5.0])) == 5.0   # at least one episode
+    assert parity.initial_return(returns) == pytest.approx(1.5) and parity.initial_return(np.array([3.0, 5.0])) == 3.0
+
+
+def test_a_task_without_the_reference_reports_where_each_code_started_and_ended():
+    summary = {"walker_stand": {"frames": 40.0, "dreamer": {"final_return": {0: 500.0, 1: 300.0},
+                                                            "initial_return": {0: 150.0, 1: 160.0}}}}
+    text, status = parity.report(summary)
+    assert status == 0 and "walker_stand: no gate (finished episodes from dreamer only)" in text
+    assert "dreamer: first 10% of episodes 155.0 -> last 10% 400.0 (2 seeds)" in text
 
 
 def test_reference_metrics_take_this_librarys_names():
