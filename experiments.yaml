@@ -157,10 +157,9 @@ experiments:
         tasks:
           # Pendulum-v1: 200-frame episodes (gymnasium's own limit), 20k frames
           pendulum: {task: gym_Pendulum-v1, steps: 2.0e+4, time_limit: 200}
-          # The DMC proprio candidates (issue 18 picks one from a first short run of each): 1000-frame
-          # episodes; 40k frames = 5,000 updates at train_ratio 256, ~2.5 h of the reference on one core
+          # The DMC proprio task, chosen over dmc_reacher_easy by a first 40k-frame run of each
+          # (results/parity/README.md): 1000-frame episodes; 40k frames = 4,850 updates at train_ratio 256
           walker_stand: {task: dmc_walker_stand, steps: 4.0e+4}
-          reacher_easy: {task: dmc_reacher_easy, steps: 4.0e+4}
         methods: [dreamer]
       # The same Pendulum runs in bf16 (scripts/parity.py gates them against the reference on a line
       # of their own): the same learning at a fraction of the time, on a CPU with native bf16?
