@@ -226,8 +226,8 @@ def final_return(returns: np.ndarray, fraction: float = 0.1) -> float:
 
 
 def initial_return(returns: np.ndarray, fraction: float = 0.1) -> float:
-    """The mean over a run's first ``fraction`` of episodes (at least one): its prefill's random
-    policy on the parity settings, the level a run that learns nothing stays at."""
+    """The mean over a run's first ``fraction`` of episodes (at least one): on the parity settings
+    mostly the prefill's random policy, the level a run that learns nothing stays at."""
     count = max(1, int(math.ceil(fraction * len(returns))))
     return float(np.mean(returns[:count]))
 

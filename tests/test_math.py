@@ -225,7 +225,7 @@ def test_a_bounded_normal_takes_its_score_at_the_unbounded_draw():
     assert sample is point
 
 
-def test_reinforce_with_an_advantage_that_no_action_changes_moves_the_actor_by_noise_only():
+def test_reinforce_with_an_advantage_that_no_action_changes_moves_the_actor_by_noise_only(monkeypatch):
     """REINFORCE is unbiased: E[grad log pi(x)] = 0, so an advantage the actions cannot change (here a
     reward of 1 every step, a critic of 0 and a continuation of 1, hand-set) gives the actor a
     gradient of sampling noise only. Taken at the clipped action (the bug that pinned every maze actor
@@ -252,11 +252,8 @@ def test_reinforce_with_an_advantage_that_no_action_changes_moves_the_actor_by_n
 
     unbiased = bias_gradient()
     original = D.BoundedNormal.sample_with_score_point
-    try:
-        D.BoundedNormal.sample_with_score_point = lambda self: (original(self)[0],) * 2
-        at_the_bound = bias_gradient()
-    finally:
-        D.BoundedNormal.sample_with_score_point = original
+    monkeypatch.setattr(D.BoundedNormal, "sample_with_score_point", lambda self: (original(self)[0],) * 2)
+    at_the_bound = bias_gradient()
     # seeded: [0.022, 0.014, -0.001, 0.004] against [0.32, -0.29, 0.11, 0.12] (mean, mean, std, std)
     assert at_the_bound.abs().min() > 0.05
     assert unbiased.norm() < 0.15 * at_the_bound.norm(), (unbiased, at_the_bound)

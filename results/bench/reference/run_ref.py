@@ -18,8 +18,9 @@ file). Its files are not changed; this harness only
 * skips the 64x64 render of every DMC step when no network reads ``image`` (its proprio runs:
   neither ``encoder.cnn_keys`` nor ``decoder.cnn_keys`` matches it), storing a black frame of the
   same shape instead: the same observations reach the networks, and the run's wall time measures
-  the algorithm rather than the software renderer (~60 ms a frame here, a sixth of a 40k-frame
-  run), as this library's proprio runs do not render either;
+  the algorithm rather than the software renderer (12-44 ms a walker or reacher step here, against
+  under 0.2 ms of physics: ``bench_ref_render.py``), as this library's proprio runs do not render
+  either;
 * adds ``elapsed_seconds`` (wall time since the harness started) to every line its logger writes;
 * hands freed heap memory back to the system at each of those lines (glibc's ``malloc_trim``): on
   CPU its updates free and reallocate growing buffers (``torch.cat`` in ``tools.static_scan``, new
@@ -142,7 +143,7 @@ class GymnasiumAdapter:
 def images_read(config) -> bool:
     """Whether a network of the reference reads the ``image`` key (its encoder and decoder take the
     keys that ``re.match`` their ``cnn_keys``)."""
-    return any(re.match(config.__dict__[part]["cnn_keys"], "image") for part in ("encoder", "decoder"))
+    return any(re.match(getattr(config, part)["cnn_keys"], "image") for part in ("encoder", "decoder"))
 
 
 def skip_unread_renders(dmc) -> None:
