@@ -43,6 +43,7 @@ import argparse
 import csv
 import json
 import math
+import os
 import pathlib
 import sys
 
@@ -251,8 +252,12 @@ def diagnose(logdir: pathlib.Path, args) -> dict:
 
 
 def run_name(logdir: pathlib.Path) -> str:
-    """``.../<task>/<method>/<seed>`` -> ``task/method/seed`` (the runner's layout)."""
-    return "/".join(pathlib.Path(logdir).resolve().parts[-3:])
+    """``.../<task>/<method>/<seed>`` -> ``task/method/seed`` (the runner's layout).
+
+    The name comes from the path as given, not from where a symlink points: a campaign's
+    ``dreamer/0`` linked to a sizing run's logdir is named ``dreamer/0``, not after the sizing run.
+    """
+    return "/".join(pathlib.Path(os.path.abspath(logdir)).parts[-3:])
 
 
 def flat_row(name: str, result: dict) -> dict[str, object]:

@@ -3,6 +3,7 @@
 import csv
 import json
 import math
+import pathlib
 import sys
 
 import numpy as np
@@ -88,3 +89,14 @@ def test_actor_signal_reads_a_pinned_actor_by_hand(tmp_path):
 def test_a_directory_that_is_not_a_run_is_a_clear_error(tmp_path, capsys):
     assert diagnose.main([str(tmp_path), "--out", str(tmp_path / "out")]) == 1
     assert "no config.yaml" in capsys.readouterr().err
+
+
+def test_a_run_is_named_after_the_path_given_not_where_a_symlink_points(tmp_path):
+    target = tmp_path / "sizing" / "s6_score_at_draw"
+    target.mkdir(parents=True)
+    link = tmp_path / "maze_p0.4" / "dreamer" / "0"
+    link.parent.mkdir(parents=True)
+    link.symlink_to(target, target_is_directory=True)
+    assert diagnose.run_name(link) == "maze_p0.4/dreamer/0"
+    assert diagnose.run_name(pathlib.Path(str(link) + "/")) == "maze_p0.4/dreamer/0"
+    assert diagnose.run_name(link / ".." / "0") == "maze_p0.4/dreamer/0"
