@@ -254,8 +254,7 @@ class Dreamer(nn.Module):
         """One world-model step, then one actor-critic step from its posteriors (and, for
         Plan2Explore, one ensemble and one exploration actor-critic step: ``expl_*`` metrics; for
         the planner's own disagreement ensemble, one step of it: ``novelty_*`` metrics)."""
-        data = self.world_model.preprocess(self.to_tensors(batch))
-        post, metrics = self.world_model.train_step(data, self._wm_loss, self._amp)
+        data, post, metrics = self.update_world_model(batch)
         metrics.update(self.behavior.train_step(self.world_model, post, self._ac_loss, self._amp))
         metrics.update(self.explorer.update(self.world_model, post, data, self._expl_ac_loss, self._amp))
         if self.novelty is not None:
@@ -265,6 +264,13 @@ class Dreamer(nn.Module):
         norms = [v for k, v in metrics.items() if k.endswith("grad_norm")]
         metrics["nonfinite"] = ~torch.isfinite(torch.stack(norms)).all()
         return metrics
+
+    def update_world_model(self, batch: Mapping[str, np.ndarray]):
+        """The world model's step of :meth:`update` alone -> ``(preprocessed batch, posterior
+        states [B, T] detached, metrics)`` (for scripts/offline_wm.py, which trains nothing else)."""
+        data = self.world_model.preprocess(self.to_tensors(batch))
+        post, metrics = self.world_model.train_step(data, self._wm_loss, self._amp)
+        return data, post, metrics
 
     def planner_state(self) -> dict[str, Any] | None:
         return self.planner.state_dict() if self.planner is not None else None
