@@ -447,6 +447,16 @@ def parse_args(argv):
     return parser.parse_args(argv)
 
 
+def analysed_tasks(spec, experiment: str, root: pathlib.Path, chosen: Mapping[str, float],
+                   out: pathlib.Path) -> dict[str, float]:
+    """``{task: frames}`` to analyse: the ``--tasks`` chosen, and every other task of the experiment
+    that OUT already holds runs of, in the experiment's order. summary.json and curves.csv are
+    rewritten whole, so training or collecting one task must not drop the others from them."""
+    every = {r.task: r for r in run_experiments.expand(spec, experiment, root)}
+    return {task: chosen[task] if task in chosen else float(run_experiments._resolve(r.configs, r.overrides).steps)
+            for task, r in every.items() if task in chosen or (out / "runs" / "parity" / task).is_dir()}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     spec = run_experiments.load_experiments(pathlib.Path(args.experiments))
@@ -482,7 +492,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 1
     if not args.analyse_only:
         collect(root, out, runs)
-    summary, rows = analyse(out, tasks)
+    summary, rows = analyse(out, analysed_tasks(spec, experiment, root, tasks, out))
     write_outputs(out, summary, rows)
     text, status = report(summary)
     print(text)

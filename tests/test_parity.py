@@ -269,3 +269,22 @@ def test_smoke_without_the_reference_says_so_and_runs_this_library_alone(tmp_pat
     assert "dreamerv3-torch not found" in result.stdout and "pendulum: no gate" in result.stdout
     assert (tmp_path / "runs/parity/pendulum/dreamer/0/done.json").exists()
     assert not (tmp_path / "runs/parity/pendulum/dreamerv3-torch").exists()
+
+
+def test_analysing_one_task_keeps_the_other_tasks_in_the_summary(tmp_path):
+    """``--tasks walker_stand`` trains and collects walker only; summary.json and curves.csv, which
+    are rewritten whole, still hold Pendulum's runs already in OUT."""
+    out = tmp_path / "out"
+    for task, final in (("pendulum", -170.0), ("walker_stand", 260.0)):
+        for code in ("dreamer", "dreamerv3-torch"):
+            run = out / "runs/parity" / task / code / "0"
+            run.mkdir(parents=True)
+            lines = [{"step": 100 * (i + 1), "episode_return": final - 10 * (9 - i), "elapsed_seconds": 5.0 * (i + 1)}
+                     for i in range(10)]
+            (run / "metrics.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+    code = parity.main(["--analyse-only", "--root", str(tmp_path / "runs"), "--out", str(out), "--tasks", "walker_stand"])
+    assert code == 0                        # one seed each, equal finals: the gate's ">=" holds
+    summary = json.loads((out / "summary.json").read_text())
+    assert list(summary) == ["pendulum", "walker_stand"]
+    assert summary["pendulum"]["dreamer"]["final_return"] == {"0": -170.0}
+    assert {line.split(",")[0] for line in (out / "curves.csv").read_text().splitlines()[1:]} == {"pendulum", "walker_stand"}
