@@ -265,7 +265,7 @@ class Dreamer(nn.Module):
         metrics["nonfinite"] = ~torch.isfinite(torch.stack(norms)).all()
         return metrics
 
-    def update_world_model(self, batch: Mapping[str, np.ndarray]):
+    def update_world_model(self, batch: Mapping[str, np.ndarray]) -> tuple[dict, dict, dict]:
         """The world model's step of :meth:`update` alone -> ``(preprocessed batch, posterior
         states [B, T] detached, metrics)`` (for scripts/offline_wm.py, which trains nothing else)."""
         data = self.world_model.preprocess(self.to_tensors(batch))

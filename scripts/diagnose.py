@@ -254,8 +254,10 @@ def diagnose(logdir: pathlib.Path, args) -> dict:
 def run_name(logdir: pathlib.Path) -> str:
     """``.../<task>/<method>/<seed>`` -> ``task/method/seed`` (the runner's layout).
 
-    The name comes from the path as given, not from where a symlink points: a campaign's
-    ``dreamer/0`` linked to a sizing run's logdir is named ``dreamer/0``, not after the sizing run.
+    The name comes from the path as given (made absolute against the working directory), not from
+    where a symlink in it points: a campaign's ``maze_p0.4/dreamer/0`` linked to a sizing run's logdir
+    is named ``maze_p0.4/dreamer/0``, not after the sizing run. (A relative path typed inside a linked
+    directory still names the target: the process's working directory is the resolved one.)
     """
     return "/".join(pathlib.Path(os.path.abspath(logdir)).parts[-3:])
 

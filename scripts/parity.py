@@ -400,9 +400,9 @@ def write_outputs(out: pathlib.Path, summary: Mapping[str, Any], rows: Sequence[
     draw(out, rows)
 
 
-def report(summary: Mapping[str, Any]) -> tuple[str, int]:
-    """The gate's lines, one per task and code of this library, and the exit status (1 when any
-    gated code of any task fails)."""
+def report(summary: Mapping[str, Any], status_of: Sequence[str] | None = None) -> tuple[str, int]:
+    """The gate's lines, one per task and code of this library, and the exit status: 1 when any
+    gated code of any task in ``status_of`` (default: every task) fails."""
     lines, status = ["parity gate: this library's final return within 2 combined SEM of dreamerv3-torch's, or above"], 0
     for task, s in summary.items():
         if not s.get("gates"):
@@ -423,7 +423,8 @@ def report(summary: Mapping[str, Any]) -> tuple[str, int]:
                          f"{'n/a (no SEM from one seed)' if g['difference_in_sem'] is None else format(g['difference_in_sem'], '+.2f')}"
                          f" combined SEM; wall time per frame "
                          f"{'n/a' if ratio is None else f'{ratio:.2f}x'} the reference's")
-            status = max(status, 0 if g["passed"] else 1)
+            if status_of is None or task in status_of:
+                status = max(status, 0 if g["passed"] else 1)
     return "\n".join(lines), status
 
 
@@ -494,7 +495,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         collect(root, out, runs)
     summary, rows = analyse(out, analysed_tasks(spec, experiment, root, tasks, out))
     write_outputs(out, summary, rows)
-    text, status = report(summary)
+    text, status = report(summary, status_of=list(tasks))   # the tasks asked for; the others are printed
     print(text)
     print(f"wrote {out}/summary.json, curves.csv, return_<task>.png, losses_<task>.png")
     return status

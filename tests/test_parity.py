@@ -286,5 +286,9 @@ def test_analysing_one_task_keeps_the_other_tasks_in_the_summary(tmp_path):
     assert code == 0                        # one seed each, equal finals: the gate's ">=" holds
     summary = json.loads((out / "summary.json").read_text())
     assert list(summary) == ["pendulum", "walker_stand"]
+    # the exit status is the chosen tasks': Pendulum's failing gate is printed, walker's decides
+    assert summary["pendulum"]["gate"]["passed"] and parity.report(summary, ["walker_stand"])[1] == 0
+    summary["pendulum"]["gates"]["dreamer"]["passed"] = False
+    assert parity.report(summary, ["walker_stand"])[1] == 0 and parity.report(summary)[1] == 1
     assert summary["pendulum"]["dreamer"]["final_return"] == {"0": -170.0}
     assert {line.split(",")[0] for line in (out / "curves.csv").read_text().splitlines()[1:]} == {"pendulum", "walker_stand"}

@@ -3,9 +3,10 @@ prediction, beside the truth (the picture behind diagnose.py's map errors).
 
     python results/cpu/map_frames.py /work/runs/sizing/s6_score_at_draw --out results/cpu/sizing/s6_score_at_draw/map_frames.png
 
-Windows of 64 steps from the newest 5 episodes (diagnose.py's defaults): the first 5 steps observed,
-the rest imagined from the recorded actions. Each row is one window: the truth and the model's frame
-at steps 0 and 4 (observed: reconstruction from the posterior) and 5, 15, 35 and 63 (imagined).
+Windows of 64 steps from the newest 5 episodes (diagnose.py's defaults): the first ``--context`` (5)
+steps observed, the rest imagined from the recorded actions. Each pair of rows is one window: the
+truth, and the model's frame at steps 0, 4, 5, 15, 35 and 63 (each titled observed, a reconstruction
+from the posterior, or imagined). ``--seed`` picks the windows and seeds the latent samples.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ REPO = pathlib.Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 import dreamer  # noqa: E402
 import replay as replay_lib  # noqa: E402
+import tools  # noqa: E402
 
 STEPS = (0, 4, 5, 15, 35, 63)
 
@@ -41,12 +43,19 @@ def main(argv=None) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    _, agent, episodes = dreamer.load_run(args.logdir)
+    try:
+        _, agent, episodes = dreamer.load_run(args.logdir)
+    except tools.ConfigError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 1
     length = max(STEPS) + 1
     batch = replay_lib.sample_windows(episodes[-args.episodes:], args.windows, length, np.random.default_rng(args.seed))
-    if batch is None or args.key not in batch:
-        print(f"error: {args.logdir} has no {args.key} windows of {length} steps", file=sys.stderr)
+    decoded = agent.world_model.heads["decoder"].cnn_shapes
+    if batch is None or args.key not in decoded:
+        print(f"error: {args.logdir} has no {length}-step windows of a decoded image key {args.key!r} "
+              f"(decoded: {', '.join(decoded) or 'none'})", file=sys.stderr)
         return 1
+    torch.manual_seed(args.seed)
     with torch.no_grad():
         data = agent.world_model.preprocess(agent.to_tensors(batch))
         predicted = agent.world_model.open_loop(data, args.context)[args.key].clamp(0, 1).numpy()
