@@ -182,7 +182,8 @@ defaults:
   buffer_size: 32768         # meta-transition FIFO capacity
   buffer_minimum: 512        # no PPO update before this many transitions have a meta reward
   plan_train_every: 32       # [steps] one PPO update every this many policy steps
-  plan_update_size: 32       # transitions per PPO update: the newest with a meta reward (0 = all stored)
+  plan_update_size: 32       # transitions per PPO update: the newest with a meta reward, and any older one
+                             # no update has trained on (an episode end readies its last L at once; 0 = all stored)
   num_epochs: 30             # PPO epochs per update
   sub_batch_size: 64         # PPO minibatch size
   clip_epsilon: 0.2

@@ -191,6 +191,7 @@ class Planner:
         self._pending: dict[str, Any] | None = None   # the transition act() opened, waiting for record()
         # training schedule
         self._last_train: int | None = None
+        self._trained_until: int | None = None   # the last PPO update's window stop (a global buffer index)
         self.updates = 0
         # metrics
         self._episode = self._new_episode()
@@ -336,11 +337,12 @@ class Planner:
         if self.buffer.num_ready < max(1, c["buffer_minimum"]):
             return {}
         start = time.perf_counter()
-        metrics = meta.train_meta_head(self.head, self.buffer, c["plan_update_size"], c["gamma"], c["lmbda"],
+        window = self.buffer.update_window(c["plan_update_size"], self._trained_until)
+        metrics = meta.train_meta_head(self.head, self.buffer, window, c["gamma"], c["lmbda"],
                                        c["num_epochs"], c["sub_batch_size"], c["clip_epsilon"], c["entropy_eps"],
                                        should_stop=should_stop)
         seconds = time.perf_counter() - start   # ppo_update ends with a host sync
-        self._last_train = env_steps
+        self._last_train, self._trained_until = env_steps, window[1]
         self.updates += 1
         self._ppo_seconds.append(seconds)
         self._ppo_metrics.append(metrics)
@@ -386,7 +388,8 @@ class Planner:
         """Meta-head, its optimisers, its buffer, the current plan, counters and episode stats.
 
         The buffer part holds the transitions later PPO updates can still read: the newest
-        max(plan_update_size, buffer_minimum) + seq_length + 1 (all stored ones when
+        max(plan_update_size, plan_train_every + seq_length, buffer_minimum) + seq_length + 1 (the
+        next update's window reaches back to the last one's stop; all stored ones when
         plan_update_size is 0 or ``full_buffer``), so that a dmc_vision checkpoint carries ~25 MB
         instead of up to 1.5 GB. Resuming from it trains exactly as the uninterrupted run would.
         """
@@ -395,7 +398,7 @@ class Planner:
                       "plan_max_horizon": self.horizon, "plan_mpc": self.mpc},
             "plan": {"actions": self.plan_actions.cpu().clone(), "final_feat": self.plan_final_feat.cpu().clone(),
                      "pos": self.plan_pos, "active": self.plan_active},
-            "counters": {"last_train": self._last_train, "updates": self.updates},
+            "counters": {"last_train": self._last_train, "updates": self.updates, "trained_until": self._trained_until},
             "episode": {k: (list(v) if isinstance(v, list) else v) for k, v in self._episode.items()},
         }
         if self.head is not None:
@@ -403,7 +406,8 @@ class Planner:
             state["meta_optimizers"] = self.head.optimizer_state()
             c = self.cfg
             keep = None if full_buffer or c["plan_update_size"] == 0 else (
-                max(c["plan_update_size"], c["buffer_minimum"]) + c["seq_length"] + 1)
+                max(c["plan_update_size"], c["plan_train_every"] + c["seq_length"], c["buffer_minimum"])
+                + c["seq_length"] + 1)
             state["buffer"] = self.buffer.state_dict(keep)
         return state
 
@@ -419,6 +423,8 @@ class Planner:
         self.plan_final_feat.copy_(plan["final_feat"].to(self.device))
         self.plan_pos, self.plan_active = int(plan["pos"]), bool(plan["active"])
         self._last_train = state["counters"]["last_train"]
+        # checkpoints from before the key: the next update takes the newest plan_update_size, as then
+        self._trained_until = state["counters"].get("trained_until")
         self.updates = int(state["counters"]["updates"])
         self._episode = {k: (list(v) if isinstance(v, list) else v) for k, v in state["episode"].items()}
         self._pending = None

@@ -314,6 +314,20 @@ class MetaBuffer:
         start = self.oldest if count <= 0 else max(self.oldest, stop - count)
         return start, stop
 
+    def update_window(self, count: int, trained_until: int | None) -> tuple[int, int]:
+        """Global range ``[start, stop)`` a PPO update trains on: the newest ``count`` ready
+        transitions (0 = all), reaching back to ``trained_until`` (the previous update's stop; None
+        before the first update) when older ones no update has seen are still waiting.
+
+        Why: an episode end gives its last L transitions their meta rewards at once, so between two
+        updates ``plan_train_every`` + L may become ready; a fixed window of the newest ``count``
+        would skip L of them at every episode end (and train on the next episode's first L twice).
+        """
+        start, stop = self.newest_ready(count)
+        if count > 0 and trained_until is not None:
+            start = max(self.oldest, min(start, trained_until))
+        return start, stop
+
     # ------------------------------------------------------------------ state
 
     def state_dict(self, keep: int | None = None) -> dict[str, Any]:
@@ -350,10 +364,11 @@ class MetaBuffer:
 # --------------------------------------------------------------------------- training
 
 
-def train_meta_head(head: MetaHead, buffer: MetaBuffer, update_size: int, gamma: float, lmbda: float,
+def train_meta_head(head: MetaHead, buffer: MetaBuffer, window: tuple[int, int], gamma: float, lmbda: float,
                     num_epochs: int, sub_batch_size: int, clip_epsilon: float, entropy_eps: float,
                     should_stop=None) -> dict[str, float]:
-    """One PPO update of ``head`` on the newest ``update_size`` ready transitions (0 = all ready).
+    """One PPO update of ``head`` on the ready transitions of ``window``, a global range
+    ``[start, stop)`` (:meth:`MetaBuffer.update_window`).
 
     GAE(gamma, lmbda) runs over them in time order with the stored ``done`` flags; the value of
     the step after the last one bootstraps it (that step is always recorded: a meta reward needs
@@ -363,7 +378,10 @@ def train_meta_head(head: MetaHead, buffer: MetaBuffer, update_size: int, gamma:
     statistics: the critic's explained variance of the returns (before the update), the mean
     and std of the value targets (meta-reward units), the share of policy steps.
     """
-    start, stop = buffer.newest_ready(update_size)
+    start, stop = window
+    if not buffer.oldest <= start <= stop <= buffer.ready_until:
+        raise ValueError(f"window [{start}, {stop}) is not within the ready transitions "
+                         f"[{buffer.oldest}, {buffer.ready_until})")
     if stop <= start:
         return {}
     rows = buffer.rows(start, stop)

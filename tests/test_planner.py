@@ -549,7 +549,8 @@ def test_state_dict_round_trip_gives_the_same_next_actions():
     q = planner.Planner(SMALL, model[0].feat_dim, E, A)
     q.load_state_dict(torch.load(buffer, weights_only=False))
     assert q.buffer.total == p.buffer.total and q.plan_pos == p.plan_pos
-    keep = SMALL["plan_update_size"] + SMALL["seq_length"] + 1      # what later updates can read
+    keep = max(SMALL["plan_update_size"], SMALL["plan_train_every"] + SMALL["seq_length"]) + SMALL["seq_length"] + 1
+    assert keep == 35                                               # what later updates can read
     assert len(p.buffer) == 45 and len(q.buffer) == keep
     for name, value in p.head.state_dict().items():
         assert torch.equal(value, q.head.state_dict()[name]), name
@@ -720,3 +721,32 @@ def test_buffer_restores_a_checkpoint_from_before_the_forced_column():
     restored = meta.MetaBuffer(8, 2, 1, 1.0, 1.0)
     restored.load_state_dict(state)
     assert restored.total == 3 and restored.forced[:3].tolist() == [0.0, 0.0, 0.0]
+
+
+def test_every_ready_meta_transition_is_trained_even_when_an_episode_end_readies_l_at_once(monkeypatch):
+    """plan_update_size = plan_train_every = 4 and L = 3: an episode end gives its last 3 steps their
+    meta rewards at once, so up to 4 + 3 become ready between two updates. The windows reach back to
+    the previous update's stop, so together they cover every transition from the first window on;
+    the newest 4 alone skipped up to 3 at every episode end."""
+    cfg = dict(SMALL, plan_update_size=4, plan_train_every=4, seq_length=3, buffer_minimum=8)
+    model = tiny_model()
+    p = planner.Planner(cfg, model[0].feat_dim, E, A)
+    windows, fixed = [], []
+    train = planner.meta.train_meta_head
+
+    def record(head, buffer, window, *args, **kwargs):
+        windows.append(window)
+        fixed.append(buffer.newest_ready(cfg["plan_update_size"]))
+        return train(head, buffer, window, *args, **kwargs)
+
+    monkeypatch.setattr(planner.meta, "train_meta_head", record)
+    drive = Driver(p, model, episode_length=10)
+    for step in range(1, 80):
+        drive.step(train_step=step)
+    assert len(windows) > 10
+    for previous, window in zip(windows, windows[1:]):
+        assert window[0] == min(previous[1], window[1] - 4)       # no gap after the previous window
+    sizes = [w[1] - w[0] for w in windows]
+    assert min(sizes) == 4 and max(sizes) == 4 + 3                  # up to 4 + L after an episode end
+    skipped = [f[0] - w[1] for w, f in zip(windows, fixed[1:]) if f[0] > w[1]]
+    assert len(skipped) >= 6 and max(skipped) == 3                  # the fixed window: up to L skipped per episode end
