@@ -78,7 +78,9 @@ SHARED_KEYS = ("task", "steps", "action_repeat", "time_limit", "prefill", "train
 # The reference's metric names -> this library's (the rest keep their names).
 REFERENCE_NAMES = {"train_return": "episode_return", "train_length": "episode_length", "value_loss": "critic_loss",
                    "train_episodes": "episodes"}
-LOSSES = ("world_model_loss", "reward_loss", "vector_loss", "kl")
+LOSSES = ("world_model_loss", "reward_loss", "kl")    # and each decoder key's loss, see loss_names
+NOT_DECODER = {"model_loss", "world_model_loss", "reward_loss", "cont_loss", "kl_loss", "actor_loss", "critic_loss",
+               "value_loss", "entropy_loss"}
 
 
 # --------------------------------------------------------------------------- runs
@@ -285,6 +287,15 @@ def binned(x: np.ndarray, y: np.ndarray, edges: np.ndarray) -> np.ndarray:
     return np.array([y[index == i].mean() if (index == i).any() else np.nan for i in range(len(edges) - 1)])
 
 
+def loss_names(data: Mapping[str, Mapping[int, Sequence[Mapping[str, Any]]]]) -> list[str]:
+    """The losses drawn side by side: :data:`LOSSES` with, before ``kl``, the decoder's per-key losses
+    (``<key>_loss``: Pendulum's ``vector_loss``, walker's ``height_loss``, ...) that every code logs."""
+    logged = [{k for records in runs.values() for r in records for k in r if k.endswith("_loss")}
+              for runs in data.values()]
+    common = set.intersection(*logged) - NOT_DECODER if logged else set()
+    return [*LOSSES[:-1], *sorted(common), LOSSES[-1]]
+
+
 def analyse(out: pathlib.Path, tasks: Mapping[str, float], bins: int = 20) -> tuple[dict, list[dict]]:
     """Per task: final returns, the gate, wall time per frame, and the curves' numbers (CSV rows)."""
     summary, rows = {}, []
@@ -317,6 +328,7 @@ def analyse(out: pathlib.Path, tasks: Mapping[str, float], bins: int = 20) -> tu
         edges = np.linspace(0.0, frames, bins + 1)
         longest = max((run_time(rec, frames) or 0.0 for runs in data.values() for rec in runs.values()), default=0.0)
         time_edges = np.linspace(0.0, max(longest, 1.0) / 60.0, bins + 1)
+        losses = loss_names(data)
         for code, runs in data.items():
             curves = {}
             for seed, records in runs.items():
@@ -324,7 +336,7 @@ def analyse(out: pathlib.Path, tasks: Mapping[str, float], bins: int = 20) -> tu
                 curves.setdefault(("episode_return", "frames"), []).append(binned(steps, returns, edges))
                 minutes = wall_clock(records, steps) / 60.0
                 curves.setdefault(("episode_return", "minutes"), []).append(binned(minutes, returns, time_edges))
-                for loss in LOSSES:
+                for loss in losses:
                     points = [(r["step"], r[loss]) for r in records if loss in r and r["step"] <= frames]
                     if points:
                         x, y = (np.array(v, float) for v in zip(*points))
@@ -359,7 +371,10 @@ def draw(out: pathlib.Path, rows: Sequence[Mapping[str, Any]]) -> list[pathlib.P
     written = []
     for task in dict.fromkeys(r["task"] for r in rows):
         for name, panels in ((f"return_{task}", [("episode_return", "frames"), ("episode_return", "minutes")]),
-                             (f"losses_{task}", [(loss, "frames") for loss in LOSSES])):
+                             (f"losses_{task}", [(loss, "frames") for loss in dict.fromkeys(
+                                 r["metric"] for r in rows if r["task"] == task and r["metric"] != "episode_return")])):
+            if not panels:                # no loss logged by any code of this task
+                continue
             fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 3.4), squeeze=False)
             for ax, (metric, axis) in zip(axes[0], panels):
                 for code in code_order({r["code"] for r in rows if r["task"] == task}):

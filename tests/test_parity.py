@@ -292,3 +292,12 @@ def test_analysing_one_task_keeps_the_other_tasks_in_the_summary(tmp_path):
     assert parity.report(summary, ["walker_stand"])[1] == 0 and parity.report(summary)[1] == 1
     assert summary["pendulum"]["dreamer"]["final_return"] == {"0": -170.0}
     assert {line.split(",")[0] for line in (out / "curves.csv").read_text().splitlines()[1:]} == {"pendulum", "walker_stand"}
+
+
+def test_the_decoder_losses_drawn_are_the_ones_every_code_logs():
+    ours = {0: [{"step": 1, "model_loss": 1.0, "height_loss": 0.1, "velocity_loss": 0.2, "entropy_loss": 0.3}]}
+    reference = {0: [{"step": 1, "model_loss": 1.0, "height_loss": 0.1, "velocity_loss": 0.2, "value_loss": 0.4}],
+                 1: [{"step": 1, "orientations_loss": 0.5}]}
+    assert parity.loss_names({"dreamer": ours, "dreamerv3-torch": reference}) == [
+        "world_model_loss", "reward_loss", "height_loss", "velocity_loss", "kl"]
+    assert parity.loss_names({}) == ["world_model_loss", "reward_loss", "kl"]
