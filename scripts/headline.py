@@ -5,8 +5,9 @@
 ``ROOT`` holds ``<experiment>/<task>/<method>/<seed>/metrics.jsonl`` (the experiment runner's
 layout; ``results/cpu/runs``, ``results/small/runs``). Per task and method, mean +- SEM over seeds:
 
-- the final episode length, map coverage, visited fraction, boxes found and return: each seed's
-  mean over its last 10% of training episodes (as ``scripts/plot.py``'s final table);
+- the final episode length, success (the share of episodes that found every box: finished
+  mazes), map coverage, visited fraction, boxes found and return: each seed's mean over its last
+  10% of training episodes (as ``scripts/plot.py``'s final table);
 - ``x <baseline>``: the method's mean final coverage and episode length over the baseline
   method's (base Dreamer) on the same task;
 - a random policy's values: each base-Dreamer seed's prefill episodes (the episodes that end
@@ -32,7 +33,7 @@ import pathlib
 import statistics
 import sys
 
-FINAL_KEYS = ("episode_length", "map_coverage", "visited_fraction", "boxes_found", "episode_return")
+FINAL_KEYS = ("episode_length", "success", "map_coverage", "visited_fraction", "boxes_found", "episode_return")
 PLANNER_KEYS = ("replan_rate_start", "replan_rate_end", "plan_length_start", "plan_length_end",
                 "meta_ev_start", "meta_ev_end", "planner_share")
 RATIO_KEYS = ("map_coverage", "episode_length")

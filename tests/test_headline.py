@@ -48,9 +48,18 @@ def test_final_window_ratios_random_rows_and_planner_metrics_by_hand(tmp_path):
     assert plan["meta_ev_start"] == -1.0 and plan["meta_ev_end"] == 0.5
     assert plan["planner_share"] == pytest.approx(0.2)
     assert headline.ratio(groups, "maze_p0.4", "plan", "map_coverage", "dreamer") == pytest.approx(0.45 / 0.3)
+    assert "success" not in plan   # these rows log no success: the column stays n/a, not 0
     text = headline.table(groups, ["map_coverage", "planner_share"], "dreamer")
     assert "| maze_p0.4 | dreamer | 2 | 0.3 +- 0.1 | n/a | 1.00 | 1.00 |" in text
     assert "| maze_p0.4 | plan | 1 | 0.45 (1 seed) | 0.2 (1 seed) | 1.50 | 1.00 |" in text
+
+
+def test_success_is_the_share_of_finished_mazes_in_the_final_window(tmp_path):
+    # 30 episodes: the last 10% is the last three, of which two finished the maze -> 2/3
+    flags = [0.0] * 27 + [1.0, 0.0, 1.0]
+    write_run(tmp_path, "dreamer", 0, [episode(100 + 50 * i, 0.3, success=f) for i, f in enumerate(flags)])
+    seed = headline.collect(tmp_path)[("maze_p0.4", "dreamer")][0]
+    assert seed["success"] == pytest.approx(2 / 3)
 
 
 def test_common_steps_cuts_every_final_window_at_the_shortest_run(tmp_path):
