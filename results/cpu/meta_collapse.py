@@ -1,0 +1,188 @@
+"""Why the maze planner's meta-head collapses onto one replan probability: two probes of its PPO.
+
+    python results/cpu/meta_collapse.py bandit --checkpoint RUN/checkpoint.pt [--updates 40] [--seeds 2] \\
+        [--effects 0 1] [--obs-scales 1 10] [--out results/cpu/meta_collapse_bandit.md]
+    python results/cpu/meta_collapse.py windows --checkpoint RUN/checkpoint.pt [--out results/cpu/meta_collapse_windows.md]
+
+Both use the meta-head code as the planner runs it (``planner.meta``: networks, buffer, meta rewards,
+``train_meta_head``) with the settings of ``configs.yaml``'s ``maze maze_cpu``, and a plan run's
+checkpoint (its stored meta-transitions: PPO observations, prior entropies, rewards, done flags).
+
+``bandit``: a fresh meta-head trained as the planner trains it (one PPO update every
+``plan_train_every`` steps on ``MetaBuffer.update_window``'s window) on a stream made from the
+stored transitions, cycled in time order, an episode ending every ``time_limit`` steps. Only the
+action's effect is synthetic: a step's entropy gets ``effect * p^2`` nats (p^2 the chosen replan
+probability; the planner picks the candidate of highest entropy, so effect > 0 is a world where
+replanning pays, effect 0 one where the choice changes nothing). ``--obs-scales`` multiplies the
+observations (the input scale Adam's steps act on). Each row runs with the paper's PPO settings (lr,
+num_epochs of the config) and gentler ones (lr / 10, 10 epochs): the policy's entropy on the
+windows after 1, 10, 30 and the last update, the approx KL of the first, and the value it ends on.
+
+``windows``: the checkpoint's own meta-head and optimiser state, trained from that same state on each
+stored window of ``plan_update_size`` transitions in turn (a fresh copy per window), with both
+settings: per window, whether it holds an episode end, the value targets' std, the approx KL, the
+policy entropy before and after. Which windows move the policy most.
+
+Pure CPU: a few minutes on one loaded core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+
+import numpy as np
+import torch
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))
+
+import tools  # noqa: E402
+from planner import meta, resolve_config  # noqa: E402
+
+
+def policy_entropy(head: meta.MetaHead, obs: torch.Tensor) -> float:
+    """Mean entropy (nats) of the meta policy over ``obs [B, D]``."""
+    with torch.no_grad():
+        probs = head.actor(obs).probs
+    return float((-(probs * probs.clamp_min(1e-12).log()).sum(-1)).mean())
+
+
+def settings(cfg: dict) -> list[tuple[str, float, int]]:
+    return [("paper", cfg["lr"], cfg["num_epochs"]), ("gentle", cfg["lr"] / 10, 10)]
+
+
+def bandit_run(stream: dict, cfg: dict, lr: float, epochs: int, effect: float, updates: int, time_limit: int,
+               seed: int) -> dict:
+    """A fresh meta-head trained on ``updates`` PPO updates of the stream -> its per-update record."""
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    obs_all, entropy_all, reward_all = stream["obs"], stream["entropy"], stream["reward"]
+    quant = cfg["meta_action_quant"]
+    head = meta.MetaHead(obs_all.shape[1], quant, cfg["num_cells"], lr)
+    buffer = meta.MetaBuffer(cfg["buffer_size"], obs_all.shape[1], cfg["seq_length"], cfg["rew_multiplier"],
+                             cfg["ent_multiplier"])
+    record = {"entropy": [], "approx_kl": [], "probs": []}
+    trained_until, last_train, step = None, None, 0
+    offset = int(rng.integers(len(obs_all)))
+    while len(record["entropy"]) < updates:
+        row = (offset + step) % len(obs_all)
+        obs = obs_all[row:row + 1]
+        with torch.no_grad():
+            policy = head.actor(obs)
+            action = int(policy.sample())
+            log_prob = float(policy.log_prob(torch.tensor(action)))
+        entropy = float(entropy_all[row]) + effect * float(meta.replan_probability(action, quant))
+        buffer.add(obs, action, log_prob, implemented=False, forced=False, entropy=entropy,
+                   reward=float(reward_all[row]), done=(step + 1) % time_limit == 0)
+        step += 1
+        if last_train is not None and step - last_train < cfg["plan_train_every"]:
+            continue
+        if buffer.num_ready < max(1, cfg["buffer_minimum"]):
+            continue
+        window = buffer.update_window(cfg["plan_update_size"], trained_until)
+        metrics = meta.train_meta_head(head, buffer, window, cfg["gamma"], cfg["lmbda"], epochs,
+                                       cfg["sub_batch_size"], cfg["clip_epsilon"], cfg["entropy_eps"])
+        last_train, trained_until = step, window[1]
+        obs_window = buffer.obs[torch.as_tensor(buffer.rows(*window))]
+        record["entropy"].append(policy_entropy(head, obs_window))
+        record["approx_kl"].append(metrics["approx_kl"])
+        with torch.no_grad():
+            record["probs"].append(head.actor(obs_window).probs.mean(0).numpy())
+    return record
+
+
+def bandit(args, state: dict, cfg: dict, config) -> list[str]:
+    stored = state["buffer"]
+    obs = stored["obs"].float()
+    values = meta.meta_values(cfg["meta_action_quant"]).tolist()
+    lines = [f"Stream: the {len(obs)} stored transitions of `{args.checkpoint}` (obs dim {obs.shape[1]}, norm "
+             f"{float(obs.norm(dim=1).mean()):.1f}; prior entropy {np.mean(stored['entropy']):.2f} +- "
+             f"{np.std(stored['entropy']):.2f} nats a step), cycled; window {cfg['plan_update_size']}, an update "
+             f"every {cfg['plan_train_every']} steps, L = {cfg['seq_length']}, entropy bonus {cfg['entropy_eps']}.",
+             "", "| effect (nats x p^2) | obs scale | PPO | seed | entropy after 1 / 10 / 30 / last update "
+             "| approx KL, update 1 | ends on p (its probability) |", "|---|---|---|---|---|---|---|"]
+    print("\n".join(lines), flush=True)
+    for effect in args.effects:
+        for scale in args.obs_scales:
+            stream = {"obs": obs * scale, "entropy": np.asarray(stored["entropy"]),
+                      "reward": np.asarray(stored["reward"])}
+            for name, lr, epochs in settings(cfg):
+                for seed in range(args.seeds):
+                    rec = bandit_run(stream, cfg, lr, epochs, effect, args.updates, int(config.time_limit), seed)
+                    ent = rec["entropy"]
+                    at = [ent[min(i, len(ent)) - 1] for i in (1, 10, 30, len(ent))]
+                    final = rec["probs"][-1]
+                    line = (f"| {effect:g} | {scale:g} | {name} (lr {lr:g}, {epochs} epochs) | {seed} | "
+                            f"{' / '.join(f'{e:.2f}' for e in at)} | {rec['approx_kl'][0]:.3f} | "
+                            f"{values[int(final.argmax())]:.2f} ({final.max():.2f}) |")
+                    print(line, flush=True)
+                    lines.append(line)
+    lines.append(f"\nMaximum entropy over {len(values)} values: {np.log(len(values)):.2f} nats.")
+    return lines
+
+
+def windows(args, state: dict, cfg: dict) -> list[str]:
+    stored = state["buffer"]
+    dim = stored["obs"].shape[1]
+    buffer = meta.MetaBuffer(cfg["buffer_size"], dim, cfg["seq_length"], cfg["rew_multiplier"], cfg["ent_multiplier"])
+    buffer.load_state_dict(stored)
+    size = cfg["plan_update_size"]
+    ends = [g for g in range(buffer.oldest, buffer.total) if buffer.done[g % buffer.capacity]]
+    lines = [f"The meta-head of `{args.checkpoint}` ({state['counters']['updates']} PPO updates) from its own state, "
+             f"on each stored window of {size} transitions (global indices; episode ends at {ends}).", "",
+             "| PPO | window | holds an episode end | value target std | approx KL | entropy before -> after |",
+             "|---|---|---|---|---|---|"]
+    print("\n".join(lines), flush=True)
+    for name, lr, epochs in settings(cfg):
+        for start in range(buffer.oldest, buffer.ready_until - size + 1, size):
+            torch.manual_seed(start)
+            head = meta.MetaHead(dim, cfg["meta_action_quant"], cfg["num_cells"], lr)
+            head.load_state_dict(state["meta_head"])
+            head.load_optimizer_state(state["meta_optimizers"])
+            for opt in (head.actor_opt, head.critic_opt):
+                for group in opt.param_groups:
+                    group["lr"] = lr
+            window = (start, start + size)
+            obs = buffer.obs[torch.as_tensor(buffer.rows(*window))]
+            before = policy_entropy(head, obs)
+            metrics = meta.train_meta_head(head, buffer, window, cfg["gamma"], cfg["lmbda"], epochs,
+                                           cfg["sub_batch_size"], cfg["clip_epsilon"], cfg["entropy_eps"])
+            end = any(start <= g < start + size for g in ends)
+            line = (f"| {name} (lr {lr:g}, {epochs} epochs) | {start}-{start + size - 1} | {'yes' if end else ''} | "
+                    f"{metrics['value_target_std']:.0f} | {metrics['approx_kl']:.3f} | "
+                    f"{before:.2f} -> {policy_entropy(head, obs):.2f} |")
+            print(line, flush=True)
+            lines.append(line)
+    return lines
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("mode", choices=("bandit", "windows"))
+    parser.add_argument("--checkpoint", type=pathlib.Path, required=True, help="a plan run's checkpoint.pt")
+    parser.add_argument("--updates", type=int, default=40, help="bandit: PPO updates per row")
+    parser.add_argument("--seeds", type=int, default=2, help="bandit: seeds per row")
+    parser.add_argument("--effects", type=float, nargs="+", default=[0.0, 1.0],
+                        help="bandit: nats added to a step's entropy times its replan probability p^2")
+    parser.add_argument("--obs-scales", type=float, nargs="+", default=[1.0], help="bandit: observation multipliers")
+    parser.add_argument("--out", type=pathlib.Path, default=None, help="also write the table here (markdown)")
+    args = parser.parse_args(argv)
+    if not args.checkpoint.is_file():
+        sys.exit(f"error: no checkpoint {args.checkpoint} (a plan run's logdir holds checkpoint.pt)")
+    torch.set_num_threads(1)
+    torch.set_flush_denormal(True)
+    state = torch.load(args.checkpoint, map_location="cpu", weights_only=False).get("planner", {})
+    if "buffer" not in state:
+        sys.exit(f"error: {args.checkpoint} holds no meta-head buffer (a no_plan or plan_mpc run?)")
+    config = tools.load_config(["maze", "maze_cpu"], [])
+    cfg = resolve_config(config)
+    lines = bandit(args, state, cfg, config) if args.mode == "bandit" else windows(args, state, cfg)
+    if args.out:
+        args.out.write_text("\n".join(lines) + "\n")
+        print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
