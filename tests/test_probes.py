@@ -71,3 +71,61 @@ def test_same_run_finds_equal_trainings_and_names_what_differs(tmp_path):
     count, differ, last = same_run.compare(same_run.values(tmp_path / "a"), same_run.values(pathlib.Path(write("b", b))))
     assert (count, differ, last) == (3, [(200.0, "kl")], 200.0)
     assert same_run.main([str(tmp_path / "a"), str(tmp_path / "b")]) == 1
+
+
+def _meta_checkpoint(path, collapsed: bool, transitions: int = 600, dim: int = 12):
+    """A plan run's planner state in miniature: a meta-head (deterministic on p = 0 when ``collapsed``)
+    and a buffer of ``transitions`` steps that all chose p = 0, episodes of 300 steps."""
+    import torch
+
+    from planner import meta
+
+    torch.manual_seed(0)
+    head = meta.MetaHead(dim, 5, 256, 3e-3)       # the config's num_cells: the tool builds that size
+    if collapsed:
+        with torch.no_grad():
+            head.actor.net[-1].weight.zero_()
+            head.actor.net[-1].bias.copy_(torch.tensor([100.0, 0.0, 0.0, 0.0, 0.0]))
+    buffer = meta.MetaBuffer(32768, dim, 8, 1.0, 1.0)
+    rng = np.random.default_rng(0)
+    for t in range(transitions):
+        buffer.add(torch.as_tensor(rng.standard_normal(dim), dtype=torch.float32), 0, 0.0, False, False,
+                   float(66 + rng.standard_normal()), -1.0, (t + 1) % 300 == 0)
+    torch.save({"planner": {"buffer": buffer.state_dict(), "meta_head": head.state_dict(),
+                            "meta_optimizers": head.optimizer_state(), "counters": {"updates": 3}}}, path)
+
+
+def test_meta_collapse_windows_shows_a_collapsed_meta_head_cannot_move(tmp_path):
+    import meta_collapse
+
+    _meta_checkpoint(tmp_path / "c.pt", collapsed=True)
+    out = tmp_path / "w.md"
+    meta_collapse.main(["windows", "--checkpoint", str(tmp_path / "c.pt"), "--out", str(out)])
+    rows = [line for line in out.read_text().splitlines() if line.startswith("| paper") or line.startswith("| gentle")]
+    assert len(rows) == 2 * (592 // 32)          # every full window of the 592 ready ones, both settings
+    assert any("| yes |" in row for row in rows)  # the episode end at 299 is marked
+    # probability 1 - e^-100 on the stored action: zero gradients, so no update moves it
+    assert all(row.endswith("| 0.000 | 0.00 -> 0.00 |") for row in rows)
+
+
+def test_meta_collapse_bandit_trains_a_fresh_head_on_the_stored_stream(tmp_path, capsys):
+    import meta_collapse
+
+    _meta_checkpoint(tmp_path / "c.pt", collapsed=False)
+    meta_collapse.main(["bandit", "--checkpoint", str(tmp_path / "c.pt"), "--updates", "2", "--seeds", "1",
+                        "--effects", "0"])
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| 0 | 1 |")]
+    assert len(rows) == 2                          # the paper's settings and the gentle ones
+    for row in rows:
+        entropies = [float(x) for x in row.split("|")[5].split("/")]
+        assert all(0.0 <= e <= np.log(5) + 1e-6 for e in entropies)
+
+
+def test_meta_collapse_refuses_a_checkpoint_without_a_meta_buffer(tmp_path):
+    import torch
+
+    import meta_collapse
+
+    torch.save({"planner": {}}, tmp_path / "c.pt")
+    with pytest.raises(SystemExit, match="no meta-head buffer"):
+        meta_collapse.main(["windows", "--checkpoint", str(tmp_path / "c.pt")])
