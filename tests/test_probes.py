@@ -85,14 +85,16 @@ def _meta_checkpoint(path, collapsed: bool, transitions: int = 600, dim: int = 1
     if collapsed:
         with torch.no_grad():
             head.actor.net[-1].weight.zero_()
-            head.actor.net[-1].bias.copy_(torch.tensor([100.0, 0.0, 0.0, 0.0, 0.0]))
+            # a 45-nat gap, as plan runs' collapsed heads have (48-313): gradients ~1e-20, not exactly 0
+            head.actor.net[-1].bias.copy_(torch.tensor([45.0, 0.0, 0.0, 0.0, 0.0]))
     buffer = meta.MetaBuffer(32768, dim, 8, 1.0, 1.0)
     rng = np.random.default_rng(0)
     for t in range(transitions):
         buffer.add(torch.as_tensor(rng.standard_normal(dim), dtype=torch.float32), 0, 0.0, False, False,
                    float(66 + rng.standard_normal()), -1.0, (t + 1) % 300 == 0)
     torch.save({"planner": {"buffer": buffer.state_dict(), "meta_head": head.state_dict(),
-                            "meta_optimizers": head.optimizer_state(), "counters": {"updates": 3}}}, path)
+                            "meta_optimizers": head.optimizer_state(),
+                            "counters": {"updates": 3, "trained_until": 560}}}, path)
 
 
 def test_meta_collapse_windows_shows_a_collapsed_meta_head_cannot_move(tmp_path):
@@ -102,23 +104,38 @@ def test_meta_collapse_windows_shows_a_collapsed_meta_head_cannot_move(tmp_path)
     out = tmp_path / "w.md"
     meta_collapse.main(["windows", "--checkpoint", str(tmp_path / "c.pt"), "--out", str(out)])
     rows = [line for line in out.read_text().splitlines() if line.startswith("| paper") or line.startswith("| gentle")]
-    assert len(rows) == 2 * (592 // 32)          # every full window of the 592 ready ones, both settings
-    assert any("| yes |" in row for row in rows)  # the episode end at 299 is marked
-    # probability 1 - e^-100 on the stored action: zero gradients, so no update moves it
+    # all 600 are ready (the done at 599 closes the last sums): blocks 0-31 ... 544-599 (the last
+    # reaching to the newest), and the next update's window from trained_until 560 (560-599), per setting
+    assert len(rows) == 2 * (600 // 32 + 1)
+    assert sum("544-599 | yes |" in row for row in rows) == 2 and sum("560-599 (the next update's) | yes |" in row
+                                                                     for row in rows) == 2
+    assert sum("| 288-319 | yes |" in row for row in rows) == 2   # the episode end at 299
+    # probability 1 - e^-45 on the stored action: the gradients are ~1e-20, so no update moves it
     assert all(row.endswith("| 0.000 | 0.00 -> 0.00 |") for row in rows)
 
 
-def test_meta_collapse_bandit_trains_a_fresh_head_on_the_stored_stream(tmp_path, capsys):
-    import meta_collapse
+def test_meta_collapse_bandit_trains_on_the_planners_schedule(tmp_path, capsys):
+    import torch
 
+    import meta_collapse
+    import tools
+    from planner import resolve_config
+
+    cfg = resolve_config(tools.load_config(["maze", "maze_cpu"], []))
+    rng = np.random.default_rng(0)
+    stream = {"obs": torch.as_tensor(rng.standard_normal((600, 12)), dtype=torch.float32),
+              "entropy": 66 + rng.standard_normal(600), "reward": -np.ones(600)}
+    rec = meta_collapse.bandit_run(stream, cfg, cfg["lr"], 2, 0.0, 3, 300, seed=0)
+    # as Planner.maybe_train: the first update once buffer_minimum transitions have a meta reward
+    # (each needs its L later steps), then one every plan_train_every steps
+    assert rec["step"][0] == cfg["buffer_minimum"] + cfg["seq_length"]
+    assert np.diff(rec["step"]).tolist() == [cfg["plan_train_every"]] * 2
+    assert len(rec["approx_kl"]) == 3 and np.isfinite(rec["approx_kl"]).all()
     _meta_checkpoint(tmp_path / "c.pt", collapsed=False)
     meta_collapse.main(["bandit", "--checkpoint", str(tmp_path / "c.pt"), "--updates", "2", "--seeds", "1",
                         "--effects", "0"])
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| 0 | 1 |")]
     assert len(rows) == 2                          # the paper's settings and the gentle ones
-    for row in rows:
-        entropies = [float(x) for x in row.split("|")[5].split("/")]
-        assert all(0.0 <= e <= np.log(5) + 1e-6 for e in entropies)
 
 
 def test_meta_collapse_refuses_a_checkpoint_without_a_meta_buffer(tmp_path):

@@ -1,8 +1,8 @@
 """Why the maze planner's meta-head collapses onto one replan probability: two probes of its PPO.
 
     python results/cpu/meta_collapse.py bandit --checkpoint RUN/checkpoint.pt [--updates 40] [--seeds 2] \\
-        [--effects 0 1] [--obs-scales 1 10] [--out results/cpu/meta_collapse_bandit.md]
-    python results/cpu/meta_collapse.py windows --checkpoint RUN/checkpoint.pt [--out results/cpu/meta_collapse_windows.md]
+        [--effects 0 1] [--obs-scales 1 10] [--out results/cpu/meta_collapse/bandit_NAME.md]
+    python results/cpu/meta_collapse.py windows --checkpoint RUN/checkpoint.pt [--out results/cpu/meta_collapse/windows_NAME.md]
 
 Both use the meta-head code as the planner runs it (``planner.meta``: networks, buffer, meta rewards,
 ``train_meta_head``) with the settings of ``configs.yaml``'s ``maze maze_cpu``, and a plan run's
@@ -10,7 +10,8 @@ checkpoint (its stored meta-transitions: PPO observations, prior entropies, rewa
 
 ``bandit``: a fresh meta-head trained as the planner trains it (one PPO update every
 ``plan_train_every`` steps on ``MetaBuffer.update_window``'s window) on a stream made from the
-stored transitions, cycled in time order, an episode ending every ``time_limit`` steps. Only the
+stored transitions, cycled in time order, an episode ending every ``time_limit`` policy steps (the
+stored done flags are not used; the stored observations keep their own step fraction). Only the
 action's effect is synthetic: a step's entropy gets ``effect * p^2`` nats (p^2 the chosen replan
 probability; the planner picks the candidate of highest entropy, so effect > 0 is a world where
 replanning pays, effect 0 one where the choice changes nothing). ``--obs-scales`` multiplies the
@@ -19,9 +20,12 @@ num_epochs of the config) and gentler ones (lr / 10, 10 epochs): the policy's en
 windows after 1, 10, 30 and the last update, the approx KL of the first, and the value it ends on.
 
 ``windows``: the checkpoint's own meta-head and optimiser state, trained from that same state on each
-stored window of ``plan_update_size`` transitions in turn (a fresh copy per window), with both
-settings: per window, whether it holds an episode end, the value targets' std, the approx KL, the
-policy entropy before and after. Which windows move the policy most.
+stored block of ``plan_update_size`` ready transitions in turn (a fresh copy per block; the last block
+runs to the newest ready one, as an update's window reaches back), and on the window the run's next
+update would take (``update_window`` from the checkpoint's ``trained_until``), with both settings:
+per window, whether it holds an episode end, the value targets' std, the approx KL, the policy
+entropy before and after. Which windows move the policy most. The blocks are not exactly the run's
+past windows (those were cut where each update happened to run); they cover the same transitions.
 
 Pure CPU: a few minutes on one loaded core.
 """
@@ -55,7 +59,8 @@ def settings(cfg: dict) -> list[tuple[str, float, int]]:
 
 def bandit_run(stream: dict, cfg: dict, lr: float, epochs: int, effect: float, updates: int, time_limit: int,
                seed: int) -> dict:
-    """A fresh meta-head trained on ``updates`` PPO updates of the stream -> its per-update record."""
+    """A fresh meta-head trained on ``updates`` PPO updates of the stream -> its per-update record
+    (``entropy``, ``approx_kl``, ``probs``, and ``step``: the stream step at which each update ran)."""
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     obs_all, entropy_all, reward_all = stream["obs"], stream["entropy"], stream["reward"]
@@ -63,7 +68,7 @@ def bandit_run(stream: dict, cfg: dict, lr: float, epochs: int, effect: float, u
     head = meta.MetaHead(obs_all.shape[1], quant, cfg["num_cells"], lr)
     buffer = meta.MetaBuffer(cfg["buffer_size"], obs_all.shape[1], cfg["seq_length"], cfg["rew_multiplier"],
                              cfg["ent_multiplier"])
-    record = {"entropy": [], "approx_kl": [], "probs": []}
+    record = {"entropy": [], "approx_kl": [], "probs": [], "step": []}
     trained_until, last_train, step = None, None, 0
     offset = int(rng.integers(len(obs_all)))
     while len(record["entropy"]) < updates:
@@ -88,6 +93,7 @@ def bandit_run(stream: dict, cfg: dict, lr: float, epochs: int, effect: float, u
         obs_window = buffer.obs[torch.as_tensor(buffer.rows(*window))]
         record["entropy"].append(policy_entropy(head, obs_window))
         record["approx_kl"].append(metrics["approx_kl"])
+        record["step"].append(step)
         with torch.no_grad():
             record["probs"].append(head.actor(obs_window).probs.mean(0).numpy())
     return record
@@ -110,7 +116,8 @@ def bandit(args, state: dict, cfg: dict, config) -> list[str]:
                       "reward": np.asarray(stored["reward"])}
             for name, lr, epochs in settings(cfg):
                 for seed in range(args.seeds):
-                    rec = bandit_run(stream, cfg, lr, epochs, effect, args.updates, int(config.time_limit), seed)
+                    rec = bandit_run(stream, cfg, lr, epochs, effect, args.updates,
+                                     int(config.time_limit) // int(config.action_repeat), seed)
                     ent = rec["entropy"]
                     at = [ent[min(i, len(ent)) - 1] for i in (1, 10, 30, len(ent))]
                     final = rec["probs"][-1]
@@ -135,8 +142,14 @@ def windows(args, state: dict, cfg: dict) -> list[str]:
              "| PPO | window | holds an episode end | value target std | approx KL | entropy before -> after |",
              "|---|---|---|---|---|---|"]
     print("\n".join(lines), flush=True)
+    starts = list(range(buffer.oldest, buffer.ready_until - size + 1, size))
+    blocks = [(a, b) for a, b in zip(starts, starts[1:] + [buffer.ready_until])]
+    trained_until = state["counters"].get("trained_until")
+    upcoming = buffer.update_window(size, trained_until)
+    if upcoming[1] > upcoming[0] and upcoming not in blocks:
+        blocks.append(upcoming)
     for name, lr, epochs in settings(cfg):
-        for start in range(buffer.oldest, buffer.ready_until - size + 1, size):
+        for start, stop in blocks:
             torch.manual_seed(start)
             head = meta.MetaHead(dim, cfg["meta_action_quant"], cfg["num_cells"], lr)
             head.load_state_dict(state["meta_head"])
@@ -144,13 +157,14 @@ def windows(args, state: dict, cfg: dict) -> list[str]:
             for opt in (head.actor_opt, head.critic_opt):
                 for group in opt.param_groups:
                     group["lr"] = lr
-            window = (start, start + size)
+            window = (start, stop)
             obs = buffer.obs[torch.as_tensor(buffer.rows(*window))]
             before = policy_entropy(head, obs)
             metrics = meta.train_meta_head(head, buffer, window, cfg["gamma"], cfg["lmbda"], epochs,
                                            cfg["sub_batch_size"], cfg["clip_epsilon"], cfg["entropy_eps"])
-            end = any(start <= g < start + size for g in ends)
-            line = (f"| {name} (lr {lr:g}, {epochs} epochs) | {start}-{start + size - 1} | {'yes' if end else ''} | "
+            end = any(start <= g < stop for g in ends)
+            label = f"{start}-{stop - 1}" + (" (the next update's)" if (start, stop) == upcoming else "")
+            line = (f"| {name} (lr {lr:g}, {epochs} epochs) | {label} | {'yes' if end else ''} | "
                     f"{metrics['value_target_std']:.0f} | {metrics['approx_kl']:.3f} | "
                     f"{before:.2f} -> {policy_entropy(head, obs):.2f} |")
             print(line, flush=True)
@@ -171,8 +185,6 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     if not args.checkpoint.is_file():
         sys.exit(f"error: no checkpoint {args.checkpoint} (a plan run's logdir holds checkpoint.pt)")
-    torch.set_num_threads(1)
-    torch.set_flush_denormal(True)
     state = torch.load(args.checkpoint, map_location="cpu", weights_only=False).get("planner", {})
     if "buffer" not in state:
         sys.exit(f"error: {args.checkpoint} holds no meta-head buffer (a no_plan or plan_mpc run?)")
@@ -185,4 +197,6 @@ def main(argv=None) -> None:
 
 
 if __name__ == "__main__":
+    torch.set_num_threads(1)       # set here, not in main(): a test calling main() keeps its process's settings
+    torch.set_flush_denormal(True)
     main()
