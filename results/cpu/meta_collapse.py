@@ -49,8 +49,7 @@ from planner import meta, resolve_config  # noqa: E402
 def policy_entropy(head: meta.MetaHead, obs: torch.Tensor) -> float:
     """Mean entropy (nats) of the meta policy over ``obs [B, D]``."""
     with torch.no_grad():
-        probs = head.actor(obs).probs
-    return float((-(probs * probs.clamp_min(1e-12).log()).sum(-1)).mean())
+        return float(head.actor(obs).entropy().mean())
 
 
 def settings(cfg: dict) -> list[tuple[str, float, int]]:
@@ -91,11 +90,12 @@ def bandit_run(stream: dict, cfg: dict, lr: float, epochs: int, effect: float, u
                                        cfg["sub_batch_size"], cfg["clip_epsilon"], cfg["entropy_eps"])
         last_train, trained_until = step, window[1]
         obs_window = buffer.obs[torch.as_tensor(buffer.rows(*window))]
-        record["entropy"].append(policy_entropy(head, obs_window))
+        with torch.no_grad():
+            policy = head.actor(obs_window)
+        record["entropy"].append(float(policy.entropy().mean()))
+        record["probs"].append(policy.probs.mean(0).numpy())
         record["approx_kl"].append(metrics["approx_kl"])
         record["step"].append(step)
-        with torch.no_grad():
-            record["probs"].append(head.actor(obs_window).probs.mean(0).numpy())
     return record
 
 
@@ -137,7 +137,18 @@ def windows(args, state: dict, cfg: dict) -> list[str]:
     buffer.load_state_dict(stored)
     size = cfg["plan_update_size"]
     ends = [g for g in range(buffer.oldest, buffer.total) if buffer.done[g % buffer.capacity]]
-    lines = [f"The meta-head of `{args.checkpoint}` ({state['counters']['updates']} PPO updates) from its own state, "
+    head = meta.MetaHead(dim, cfg["meta_action_quant"], cfg["num_cells"], cfg["lr"])
+    head.load_state_dict(state["meta_head"])
+    with torch.no_grad():
+        logits = head.actor.logits(buffer.obs[torch.as_tensor(buffer.rows(buffer.oldest, buffer.total))])
+    top2 = logits.topk(2, -1).values
+    gap = (top2[:, 0] - top2[:, 1]).numpy()
+    probs = logits.softmax(-1).mean(0).tolist()
+    argmax = np.bincount(logits.argmax(-1).numpy(), minlength=cfg["meta_action_quant"]).tolist()
+    lines = [f"Its policy on the stored transitions: mean probability per value {[round(q, 3) for q in probs]}, "
+             f"most probable value counts {argmax}, gap from the top logit to the second {gap.min():.1f} / "
+             f"{np.median(gap):.1f} / {gap.max():.1f} nats (min / median / max).",
+             f"The meta-head of `{args.checkpoint}` ({state['counters']['updates']} PPO updates) from its own state, "
              f"on each stored window of {size} transitions (global indices; episode ends at {ends}).", "",
              "| PPO | window | holds an episode end | value target std | approx KL | entropy before -> after |",
              "|---|---|---|---|---|---|"]
