@@ -133,9 +133,11 @@ def test_meta_collapse_bandit_trains_on_the_planners_schedule(tmp_path, capsys):
     assert len(rec["approx_kl"]) == 3 and np.isfinite(rec["approx_kl"]).all()
     _meta_checkpoint(tmp_path / "c.pt", collapsed=False)
     meta_collapse.main(["bandit", "--checkpoint", str(tmp_path / "c.pt"), "--updates", "2", "--seeds", "1",
-                        "--effects", "0"])
+                        "--effects", "0", "--return-norm", "off", "on"])
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| 0 | 1 |")]
-    assert len(rows) == 2                          # the paper's settings and the gentle ones
+    # the paper's settings and the gentle ones, each with the raw and the standardised critic
+    assert len(rows) == 4
+    assert [row.split(" | ")[2] for row in rows] == ["raw returns"] * 2 + ["standardised returns"] * 2
 
 
 def test_meta_collapse_refuses_a_checkpoint_without_a_meta_buffer(tmp_path):

@@ -1,7 +1,7 @@
 """Why the maze planner's meta-head collapses onto one replan probability: two probes of its PPO.
 
     python results/cpu/meta_collapse.py bandit --checkpoint RUN/checkpoint.pt [--updates 40] [--seeds 2] \\
-        [--effects 0 1] [--obs-scales 1 10] [--out results/cpu/meta_collapse/bandit_NAME.md]
+        [--effects 0 1] [--obs-scales 1 10] [--return-norm off on] [--out results/cpu/meta_collapse/bandit_NAME.md]
     python results/cpu/meta_collapse.py windows --checkpoint RUN/checkpoint.pt [--out results/cpu/meta_collapse/windows_NAME.md]
 
 Both use the meta-head code as the planner runs it (``planner.meta``: networks, buffer, meta rewards,
@@ -15,7 +15,8 @@ stored done flags are not used; the stored observations keep their own step frac
 action's effect is synthetic: a step's entropy gets ``effect * p^2`` nats (p^2 the chosen replan
 probability; the planner picks the candidate of highest entropy, so effect > 0 is a world where
 replanning pays, effect 0 one where the choice changes nothing). ``--obs-scales`` multiplies the
-observations (the input scale Adam's steps act on). Each row runs with the paper's PPO settings (lr,
+observations (the input scale Adam's steps act on); ``--return-norm on`` gives the fresh head the
+critic on standardised returns (``meta_return_norm``, the campaign's ``plan_norm``). Each row runs with the paper's PPO settings (lr,
 num_epochs of the config) and gentler ones (lr / 10, 10 epochs): the policy's entropy on the
 windows after 1, 10, 30 and the last update, the approx KL of the first, and the value it ends on.
 
@@ -57,14 +58,14 @@ def settings(cfg: dict) -> list[tuple[str, float, int]]:
 
 
 def bandit_run(stream: dict, cfg: dict, lr: float, epochs: int, effect: float, updates: int, time_limit: int,
-               seed: int) -> dict:
+               seed: int, return_norm: bool = False) -> dict:
     """A fresh meta-head trained on ``updates`` PPO updates of the stream -> its per-update record
     (``entropy``, ``approx_kl``, ``probs``, and ``step``: the stream step at which each update ran)."""
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     obs_all, entropy_all, reward_all = stream["obs"], stream["entropy"], stream["reward"]
     quant = cfg["meta_action_quant"]
-    head = meta.MetaHead(obs_all.shape[1], quant, cfg["num_cells"], lr)
+    head = meta.MetaHead(obs_all.shape[1], quant, cfg["num_cells"], lr, return_norm=return_norm)
     buffer = meta.MetaBuffer(cfg["buffer_size"], obs_all.shape[1], cfg["seq_length"], cfg["rew_multiplier"],
                              cfg["ent_multiplier"])
     record = {"entropy": [], "approx_kl": [], "probs": [], "step": []}
@@ -107,25 +108,28 @@ def bandit(args, state: dict, cfg: dict, config) -> list[str]:
              f"{float(obs.norm(dim=1).mean()):.1f}; prior entropy {np.mean(stored['entropy']):.2f} +- "
              f"{np.std(stored['entropy']):.2f} nats a step), cycled; window {cfg['plan_update_size']}, an update "
              f"every {cfg['plan_train_every']} steps, L = {cfg['seq_length']}, entropy bonus {cfg['entropy_eps']}.",
-             "", "| effect (nats x p^2) | obs scale | PPO | seed | entropy after 1 / 10 / 30 / last update "
-             "| approx KL, update 1 | ends on p (its probability) |", "|---|---|---|---|---|---|---|"]
+             "", "| effect (nats x p^2) | obs scale | critic | PPO | seed | entropy after 1 / 10 / 30 / last update "
+             "| approx KL, update 1 | ends on p (its probability) |", "|---|---|---|---|---|---|---|---|"]
     print("\n".join(lines), flush=True)
     for effect in args.effects:
         for scale in args.obs_scales:
             stream = {"obs": obs * scale, "entropy": np.asarray(stored["entropy"]),
                       "reward": np.asarray(stored["reward"])}
-            for name, lr, epochs in settings(cfg):
-                for seed in range(args.seeds):
-                    rec = bandit_run(stream, cfg, lr, epochs, effect, args.updates,
-                                     int(config.time_limit) // int(config.action_repeat), seed)
-                    ent = rec["entropy"]
-                    at = [ent[min(i, len(ent)) - 1] for i in (1, 10, 30, len(ent))]
-                    final = rec["probs"][-1]
-                    line = (f"| {effect:g} | {scale:g} | {name} (lr {lr:g}, {epochs} epochs) | {seed} | "
-                            f"{' / '.join(f'{e:.2f}' for e in at)} | {rec['approx_kl'][0]:.3f} | "
-                            f"{values[int(final.argmax())]:.2f} ({final.max():.2f}) |")
-                    print(line, flush=True)
-                    lines.append(line)
+            for norm in args.return_norm:
+                for name, lr, epochs in settings(cfg):
+                    for seed in range(args.seeds):
+                        rec = bandit_run(stream, cfg, lr, epochs, effect, args.updates,
+                                         int(config.time_limit) // int(config.action_repeat), seed,
+                                         return_norm=norm == "on")
+                        ent = rec["entropy"]
+                        at = [ent[min(i, len(ent)) - 1] for i in (1, 10, 30, len(ent))]
+                        final = rec["probs"][-1]
+                        critic = "standardised returns" if norm == "on" else "raw returns"
+                        line = (f"| {effect:g} | {scale:g} | {critic} | {name} (lr {lr:g}, {epochs} epochs) | {seed} | "
+                                f"{' / '.join(f'{e:.2f}' for e in at)} | {rec['approx_kl'][0]:.3f} | "
+                                f"{values[int(final.argmax())]:.2f} ({final.max():.2f}) |")
+                        print(line, flush=True)
+                        lines.append(line)
     lines.append(f"\nMaximum entropy over {len(values)} values: {np.log(len(values)):.2f} nats.")
     return lines
 
@@ -192,6 +196,8 @@ def main(argv=None) -> None:
     parser.add_argument("--effects", type=float, nargs="+", default=[0.0, 1.0],
                         help="bandit: nats added to a step's entropy times its replan probability p^2")
     parser.add_argument("--obs-scales", type=float, nargs="+", default=[1.0], help="bandit: observation multipliers")
+    parser.add_argument("--return-norm", nargs="+", choices=("off", "on"), default=["off"],
+                        help="bandit: the critic on raw returns (the paper's), on standardised ones, or both")
     parser.add_argument("--out", type=pathlib.Path, default=None, help="also write the table here (markdown)")
     args = parser.parse_args(argv)
     if not args.checkpoint.is_file():
