@@ -1,6 +1,6 @@
 """The maze campaigns' headline table, from committed ``metrics.jsonl`` files alone.
 
-    python scripts/headline.py ROOT [--common_steps] [--baseline dreamer]
+    python scripts/headline.py ROOT [--common_steps | --until STEP] [--baseline dreamer]
 
 ``ROOT`` holds ``<experiment>/<task>/<method>/<seed>/metrics.jsonl`` (the experiment runner's
 layout; ``results/cpu/runs``, ``results/small/runs``). Per task and method, mean +- SEM over seeds:
@@ -22,6 +22,10 @@ layout; ``results/cpu/runs``, ``results/small/runs``). Per task and method, mean
 ``--common_steps``: every run's final window ends at the last episode step that the task's
 shortest run reached, so runs that a ``time_budget`` stopped at different steps are compared at
 equal experience (the column ``until_step`` says where).
+
+``--until STEP``: every run's final window ends at its last episode up to ``STEP``; runs whose
+last episode ends before ``STEP`` are left out of the table and named under it (for a comparison at
+more experience than the shortest run has, beside the ``--common_steps`` one over every run).
 """
 
 from __future__ import annotations
@@ -94,9 +98,11 @@ def config_value(run_dir: pathlib.Path, key: str) -> float | None:
     return None
 
 
-def collect(root: pathlib.Path, common_steps: bool = False, baseline: str = "dreamer") -> dict:
+def collect(root: pathlib.Path, common_steps: bool = False, baseline: str = "dreamer",
+            until_step: float | None = None, left_out: list | None = None) -> dict:
     """``{(task, method): [seed summary, ...]}``, with the baseline's random prefill rows under
-    ``(task, "random (prefill episodes)")``."""
+    ``(task, "random (prefill episodes)")``. With ``until_step``, runs that stopped before it are
+    skipped and their ``<task>/<method>/<seed>`` appended to ``left_out``."""
     runs = {}
     for path in sorted(pathlib.Path(root).glob("*/*/*/*/metrics.jsonl")):
         _, task, method, _ = path.parent.relative_to(root).parts
@@ -106,7 +112,13 @@ def collect(root: pathlib.Path, common_steps: bool = False, baseline: str = "dre
         loaded = [(method, path, read_rows(path)) for method, path in task_runs]
         last = [max((r["step"] for r in rows if "episode_length" in r), default=0) for _, _, rows in loaded]
         until = min(last) if common_steps and last else math.inf
-        for method, path, rows in loaded:
+        if until_step is not None:
+            until = until_step
+        for (method, path, rows), run_last in zip(loaded, last):
+            if until_step is not None and run_last < until_step:
+                if left_out is not None:
+                    left_out.append(f"{task}/{method}/{path.parent.name} (last episode at step {run_last:g})")
+                continue
             groups.setdefault((task, method), []).append(seed_summary(rows, until))
             prefill = int(config_value(path.parent, "prefill") or 0)
             random_rows = [r for r in rows if "episode_length" in r and r["step"] <= prefill]
@@ -144,14 +156,21 @@ def main(argv=None) -> int:
     parser.add_argument("root", help="folder of <experiment>/<task>/<method>/<seed>/metrics.jsonl")
     parser.add_argument("--common_steps", action="store_true",
                         help="final windows end where the task's shortest run ends (runs a time budget cut)")
+    parser.add_argument("--until", type=float, default=None, metavar="STEP",
+                        help="final windows end at STEP; runs that stopped before it are left out, and named")
     parser.add_argument("--baseline", default="dreamer", help="the method the ratios and the random rows come from")
     args = parser.parse_args(argv)
     root = pathlib.Path(args.root)
     if not any(root.glob("*/*/*/*/metrics.jsonl")):
         print(f"headline.py: error: no <experiment>/<task>/<method>/<seed>/metrics.jsonl under {root}", file=sys.stderr)
         return 2
-    groups = collect(root, args.common_steps, args.baseline)
+    if args.common_steps and args.until is not None:
+        parser.error("--common_steps and --until both set where the final windows end: give one")
+    left_out = []
+    groups = collect(root, args.common_steps, args.baseline, args.until, left_out)
     print(table(groups, [*FINAL_KEYS, *PLANNER_KEYS, "until_step"], args.baseline))
+    if left_out:
+        print(f"\nLeft out (stopped before step {args.until:g}): " + ", ".join(left_out) + ".")
     return 0
 
 

@@ -72,6 +72,22 @@ def test_common_steps_cuts_every_final_window_at_the_shortest_run(tmp_path):
     assert common["map_coverage"] == pytest.approx(0.2) and common["until_step"] == 500
 
 
+def test_until_cuts_at_a_step_and_names_the_runs_that_stopped_before_it(tmp_path, capsys):
+    # dreamer 0 and plan 0 ran to 1000 (coverage 0.2 until step 700, then 0.6 / 0.9); plan 1 stopped at 500
+    write_run(tmp_path, "dreamer", 0, [episode(s, 0.2 if s <= 700 else 0.6) for s in range(100, 1001, 50)])
+    write_run(tmp_path, "plan", 0, [episode(s, 0.2 if s <= 700 else 0.9) for s in range(100, 1001, 50)])
+    write_run(tmp_path, "plan", 1, [episode(s, 0.3) for s in range(100, 501, 50)])
+    left_out = []
+    groups = headline.collect(tmp_path, until_step=700, left_out=left_out)
+    assert [s["until_step"] for s in groups[("maze_p0.4", "plan")]] == [700]   # plan/1 is not in it
+    assert groups[("maze_p0.4", "plan")][0]["map_coverage"] == pytest.approx(0.2)
+    assert left_out == ["maze_p0.4/plan/1 (last episode at step 500)"]
+    assert headline.main([str(tmp_path), "--until", "700"]) == 0
+    assert "Left out (stopped before step 700): maze_p0.4/plan/1 (last episode at step 500)." in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        headline.main([str(tmp_path), "--until", "700", "--common_steps"])
+
+
 def test_a_root_without_runs_is_a_one_line_error(tmp_path, capsys):
     assert headline.main([str(tmp_path)]) == 2
     assert "no <experiment>/<task>/<method>/<seed>/metrics.jsonl" in capsys.readouterr().err
