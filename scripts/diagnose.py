@@ -33,8 +33,14 @@ For each run directory (config.yaml, checkpoint.pt, train_eps/), with the final 
 * **Training curves**: the first and last values (mean of ``--curve-points`` logs) of the world
   model's, the meta-head's and the planner's metrics in metrics.jsonl.
 
-Writes ``<out>/diagnosis.json`` (everything, per run), ``<out>/diagnosis.csv`` (one row per run,
-the headline numbers) and ``<out>/open_loop_error.png``, ``<out>/entropy_new_vs_seen.png``.
+Writes ``<out>/diagnosis.json`` (everything, per run, with the per-step prior entropies the box
+plot draws, rounded to 1e-4 nats), ``<out>/diagnosis.csv`` (one row per run, the headline numbers)
+and ``<out>/open_loop_error.png``, ``<out>/entropy_new_vs_seen.png``.
+
+``--merge``: keep the runs already in ``<out>/diagnosis.json`` that are not diagnosed again, and
+write the table and the figures over the union. A diagnosis needs the run's checkpoint and replay,
+which stay out of git, so a run collected on another machine can only be kept, not redone (an
+entry saved without its per-step entropies is drawn as its mean +- SEM).
 """
 
 from __future__ import annotations
@@ -304,17 +310,25 @@ def plot(results: dict[str, dict], out: pathlib.Path) -> None:
 
     signal = {n: r["entropy_signal"] for n, r in results.items() if r["entropy_signal"]}
     if signal:
-        fig, ax = plt.subplots(figsize=(max(5, 0.9 * len(signal)), 3.5))
+        fig, ax = plt.subplots(figsize=(max(6, 0.9 * len(signal)), 4))
         positions = np.arange(len(signal))
-        data_new = [s["_entropy_new"] or [np.nan] for s in signal.values()]
-        data_seen = [s["_entropy_seen"] or [np.nan] for s in signal.values()]
-        ax.boxplot(data_seen, positions=positions - 0.18, widths=0.3, showfliers=False)
-        parts = ax.boxplot(data_new, positions=positions + 0.18, widths=0.3, showfliers=False, patch_artist=True)
-        for patch in parts["boxes"]:
-            patch.set_facecolor("tab:orange")
+        for side, offset, color in (("seen", -0.18, "white"), ("new", 0.18, "tab:orange")):
+            sampled = [(x, s[f"_entropy_{side}"] or [np.nan]) for x, s in zip(positions, signal.values())
+                       if f"_entropy_{side}" in s]
+            if sampled:
+                parts = ax.boxplot([d for _, d in sampled], positions=[x + offset for x, _ in sampled], widths=0.3,
+                                   showfliers=False, patch_artist=True)
+                for patch in parts["boxes"]:
+                    patch.set_facecolor(color)
+            # entries kept from a diagnosis.json saved without the samples: mean +- SEM
+            for x, s in zip(positions, signal.values()):
+                if f"_entropy_{side}" not in s:
+                    ax.errorbar(x + offset, s[f"prior_entropy_{side}"], yerr=s[f"prior_entropy_{side}_sem"],
+                                fmt="s", color="black", mfc=color, capsize=3)
         ax.set_xticks(positions, list(signal), rotation=45, ha="right", fontsize=6)
         ax.set(ylabel="prior entropy H(p(z|h)) [nats]",
-               title="prior entropy on covered ground (white) vs new ground (orange)")
+               title="prior entropy, covered (white) vs new ground (orange)\n"
+                     "boxes: per-step quartiles; squares: mean +- SEM")
         fig.tight_layout()
         fig.savefig(out / "entropy_new_vs_seen.png", dpi=120)
         plt.close(fig)
@@ -331,10 +345,17 @@ def main(argv=None) -> int:
     parser.add_argument("--states", type=int, default=32, help="planning calls for the candidate statistics")
     parser.add_argument("--curve-points", type=int, default=3, help="logs averaged at each end of a curve")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--merge", action="store_true",
+                        help="keep the runs of an existing <out>/diagnosis.json that are not diagnosed again")
     args = parser.parse_args(argv)
     torch.set_flush_denormal(True)
     args.out.mkdir(parents=True, exist_ok=True)
     results = {}
+    saved = args.out / "diagnosis.json"
+    if args.merge and saved.exists():
+        results = json.loads(saved.read_text())
+        kept = sorted(set(results) - {run_name(logdir) for logdir in args.logdirs})
+        print(f"kept from {saved}: {', '.join(kept) or 'none'}", file=sys.stderr)
     for logdir in args.logdirs:
         try:
             results[run_name(logdir)] = diagnose(logdir, args)
@@ -343,10 +364,10 @@ def main(argv=None) -> int:
             return 1
         print(f"diagnosed {run_name(logdir)}", file=sys.stderr)
     plot(results, args.out)
-    for r in results.values():               # the per-step samples are for the box plot only
+    for r in results.values():   # the box plot's per-step samples, kept so that a --merge can redraw them
         for key in [k for k in (r["entropy_signal"] or {}) if k.startswith("_")]:
-            del r["entropy_signal"][key]
-    (args.out / "diagnosis.json").write_text(json.dumps(results, indent=1))
+            r["entropy_signal"][key] = [round(float(x), 4) for x in r["entropy_signal"][key]]
+    saved.write_text(json.dumps(results, indent=1))
     rows = [flat_row(name, r) for name, r in results.items()]
     columns = list(dict.fromkeys(k for row in rows for k in row))
     with open(args.out / "diagnosis.csv", "w", newline="") as f:

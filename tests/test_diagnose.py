@@ -63,6 +63,25 @@ def test_diagnosis_of_a_tiny_maze_run(tmp_path):
     result = json.loads((out / "diagnosis.json").read_text())["maze_p0.4/plan/0"]
     assert len(result["open_loop"]["image"]["model"]) == 20 - 5      # one error per imagined step
     assert (out / "open_loop_error.png").stat().st_size > 0 and (out / "entropy_new_vs_seen.png").exists()
+    # the per-step entropies behind the box plot are saved, so a later --merge can redraw them
+    signal = result["entropy_signal"]
+    assert len(signal["_entropy_new"]) == int(row["signal_steps_new"])
+    assert np.mean(signal["_entropy_new"]) == pytest.approx(signal["prior_entropy_new"], abs=1e-4)
+
+    # --merge on another machine: a committed run whose logdir is gone (saved before the samples
+    # were kept) stays in the table and the figures beside the one diagnosed again; without
+    # --merge it is dropped
+    saved = json.loads((out / "diagnosis.json").read_text())
+    gone = json.loads(json.dumps(saved["maze_p0.4/plan/0"]))
+    del gone["entropy_signal"]["_entropy_new"], gone["entropy_signal"]["_entropy_seen"]
+    saved["maze_p0.4/dreamer/9"] = gone
+    (out / "diagnosis.json").write_text(json.dumps(saved))
+    args = [str(logdir), "--out", str(out), "--episodes", "2", "--sequences", "3", "--length", "20", "--states", "3"]
+    assert diagnose.main([*args, "--merge"]) == 0
+    assert [r["run"] for r in csv.DictReader(open(out / "diagnosis.csv"))] == ["maze_p0.4/plan/0", "maze_p0.4/dreamer/9"]
+    assert json.loads((out / "diagnosis.json").read_text())["maze_p0.4/dreamer/9"] == gone
+    assert diagnose.main(args) == 0
+    assert [r["run"] for r in csv.DictReader(open(out / "diagnosis.csv"))] == ["maze_p0.4/plan/0"]
 
 
 def test_actor_signal_reads_a_pinned_actor_by_hand(tmp_path):

@@ -5,7 +5,7 @@
 #    sizing/<name>/, diagnoses the final weights (sizing/<name>/diagnosis/) and prints sizing.py's table;
 # 2. campaign runs (RUNS_ROOT/maze_porosity_cpu/<task>/<method>/<seed>/): copies the same to
 #    runs/maze_porosity_cpu/..., draws the figures (figures/), writes the headline (headline.md, from
-#    scripts/headline.py) and diagnoses every run (diagnosis/).
+#    scripts/headline.py) and diagnoses every run whose logdir is here (diagnosis/, keeping the others).
 # Logdirs, checkpoints and replay stay out of git; a diagnosis needs the logdir, so it is redone only
 # where the logdir is here.
 set -euo pipefail
@@ -51,5 +51,6 @@ for m in $METRICS; do FLAGS+=(--metric "$m"); done
 "$PY" "$REPO/scripts/plot.py" "$HERE/runs" --out "$HERE/figures" --common_steps "${FLAGS[@]}"
 "$PY" "$REPO/scripts/headline.py" "$HERE/runs" --common_steps > "$HERE/headline.md"
 if [ ${#finished[@]} -gt 0 ]; then
-  "$PY" "$REPO/scripts/diagnose.py" "${finished[@]}" --out "$HERE/diagnosis"
+  # --merge: the committed diagnoses of runs whose logdirs are not on this machine are kept
+  "$PY" "$REPO/scripts/diagnose.py" "${finished[@]}" --out "$HERE/diagnosis" --merge
 fi
