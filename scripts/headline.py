@@ -111,9 +111,10 @@ def collect(root: pathlib.Path, common_steps: bool = False, baseline: str = "dre
     for task, task_runs in runs.items():
         loaded = [(method, path, read_rows(path)) for method, path in task_runs]
         last = [max((r["step"] for r in rows if "episode_length" in r), default=0) for _, _, rows in loaded]
-        until = min(last) if common_steps and last else math.inf
         if until_step is not None:
             until = until_step
+        else:
+            until = min(last) if common_steps and last else math.inf
         for (method, path, rows), run_last in zip(loaded, last):
             if until_step is not None and run_last < until_step:
                 if left_out is not None:

@@ -34,6 +34,7 @@ Pure CPU: a few minutes on one loaded core.
 from __future__ import annotations
 
 import argparse
+import itertools
 import pathlib
 import sys
 
@@ -111,25 +112,20 @@ def bandit(args, state: dict, cfg: dict, config) -> list[str]:
              "", "| effect (nats x p^2) | obs scale | critic | PPO | seed | entropy after 1 / 10 / 30 / last update "
              "| approx KL, update 1 | ends on p (its probability) |", "|---|---|---|---|---|---|---|---|"]
     print("\n".join(lines), flush=True)
-    for effect in args.effects:
-        for scale in args.obs_scales:
-            stream = {"obs": obs * scale, "entropy": np.asarray(stored["entropy"]),
-                      "reward": np.asarray(stored["reward"])}
-            for norm in args.return_norm:
-                for name, lr, epochs in settings(cfg):
-                    for seed in range(args.seeds):
-                        rec = bandit_run(stream, cfg, lr, epochs, effect, args.updates,
-                                         int(config.time_limit) // int(config.action_repeat), seed,
-                                         return_norm=norm == "on")
-                        ent = rec["entropy"]
-                        at = [ent[min(i, len(ent)) - 1] for i in (1, 10, 30, len(ent))]
-                        final = rec["probs"][-1]
-                        critic = "standardised returns" if norm == "on" else "raw returns"
-                        line = (f"| {effect:g} | {scale:g} | {critic} | {name} (lr {lr:g}, {epochs} epochs) | {seed} | "
-                                f"{' / '.join(f'{e:.2f}' for e in at)} | {rec['approx_kl'][0]:.3f} | "
-                                f"{values[int(final.argmax())]:.2f} ({final.max():.2f}) |")
-                        print(line, flush=True)
-                        lines.append(line)
+    time_limit = int(config.time_limit) // int(config.action_repeat)
+    rows = itertools.product(args.effects, args.obs_scales, args.return_norm, settings(cfg), range(args.seeds))
+    for effect, scale, norm, (name, lr, epochs), seed in rows:
+        stream = {"obs": obs * scale, "entropy": np.asarray(stored["entropy"]), "reward": np.asarray(stored["reward"])}
+        rec = bandit_run(stream, cfg, lr, epochs, effect, args.updates, time_limit, seed, return_norm=norm == "on")
+        ent = rec["entropy"]
+        at = [ent[min(i, len(ent)) - 1] for i in (1, 10, 30, len(ent))]
+        final = rec["probs"][-1]
+        critic = "standardised returns" if norm == "on" else "raw returns"
+        line = (f"| {effect:g} | {scale:g} | {critic} | {name} (lr {lr:g}, {epochs} epochs) | {seed} | "
+                f"{' / '.join(f'{e:.2f}' for e in at)} | {rec['approx_kl'][0]:.3f} | "
+                f"{values[int(final.argmax())]:.2f} ({final.max():.2f}) |")
+        print(line, flush=True)
+        lines.append(line)
     lines.append(f"\nMaximum entropy over {len(values)} values: {np.log(len(values)):.2f} nats.")
     return lines
 
