@@ -595,6 +595,9 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
             print(f"warning: {used.name} is at step {counters['step']} but {episode_dir} holds no episodes (the "
                   f"replay was removed or moved): training goes on from new episodes alone, without a prefill. "
                   f"To start over, delete {checkpoint_path} too, or use a new --logdir", file=sys.stderr)
+    # The machine of this start, beside the run's clock: the wall time of each start is read against it.
+    tools.append_machine_record(logdir, device, step=counters["step"] * config.action_repeat,   # frames, as metrics
+                                elapsed_seconds=round(counters["elapsed"], 1))
     # TensorBoard drops events at and after purge_step: those a crash logged past the checkpoint.
     logger = tools.Logger(logdir, purge_step=counters["step"] * config.action_repeat + 1 if counters["step"] else None)
     if agent.plan_precision is not None:   # plan_precision auto: say what it chose, once, and log it

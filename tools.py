@@ -471,6 +471,80 @@ def read_done_marker(logdir: pathlib.Path) -> dict[str, Any] | None:
     return info if isinstance(info, dict) else None
 
 
+# Each start of a run appends one line to this file in its logdir: the machine its wall-clock figures
+# come from. The VMs here differ by up to 4x under one CPU name, and runs resume across them, so a
+# time per frame means something only beside the matmul rate and the boot it was measured on.
+MACHINE_RECORD = "machine.jsonl"
+_ISA_FLAGS = ("avx2", "avx512f", "avx512_bf16", "amx_bf16")
+
+
+def matmul_gflops(device: torch.device, size: int = 1024, repeats: int = 5) -> float:
+    """The best of ``repeats`` fp32 ``size x size`` matrix products, in GFLOP/s, at this process's thread
+    count (~0.15 s at 1024 on one core here; scripts/bench_update.py's 2048 figure is the floor's)."""
+    generator = torch.Generator(device).manual_seed(0)   # its own: a run's random stream stays as seeded
+    a, b = (torch.randn(size, size, generator=generator, device=device) for _ in range(2))
+    a @ b   # warms the kernels up; not counted
+    seconds = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        a @ b
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+        seconds.append(time.perf_counter() - start)
+    return 2 * size**3 / min(seconds) / 1e9
+
+
+def machine_record(device: torch.device) -> dict[str, Any]:
+    """This machine as a run's wall time depends on it: CPU model, vector extensions, cores, threads,
+    torch, the boot (runs with the same ``boot_id`` ran on one VM between two reboots) and the fp32
+    matmul rate now (:func:`matmul_gflops`)."""
+    def read(path: str) -> str:
+        try:
+            return pathlib.Path(path).read_text()
+        except OSError:
+            return ""
+
+    cpuinfo = read("/proc/cpuinfo")
+    model = re.search(r"^model name\s*:\s*(.+)$", cpuinfo, re.M)
+    flags = re.search(r"^flags\s*:\s*(.+)$", cpuinfo, re.M)
+    flags = set(flags.group(1).split()) if flags else set()
+    record = {"time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "boot_id": read(
+                  "/proc/sys/kernel/random/boot_id").strip() or None,
+              "cpu": model.group(1).strip() if model else None, "isa": [f for f in _ISA_FLAGS if f in flags],
+              "cores": os.cpu_count(), "threads": torch.get_num_threads(), "torch": torch.__version__,
+              "device": str(device), "matmul_gflops": round(matmul_gflops(device), 2)}
+    if device.type == "cuda":
+        record["gpu"] = torch.cuda.get_device_name(device)
+    return record
+
+
+def append_machine_record(logdir: pathlib.Path, device: torch.device, **info: Any) -> dict[str, Any]:
+    """Append :func:`machine_record` (with ``info``, e.g. the step this start resumes at) to the
+    logdir's :data:`MACHINE_RECORD`; returns the record."""
+    record = {**machine_record(device), **info}
+    path = pathlib.Path(logdir) / MACHINE_RECORD
+    line = (json.dumps(record, sort_keys=True) + "\n").encode()
+    with open(path, "a+b") as f:
+        if f.seek(0, os.SEEK_END) > 0:
+            f.seek(-1, os.SEEK_END)
+            if f.read(1) != b"\n":   # the last line was cut short by a kill: start a line of our own
+                line = b"\n" + line
+        f.write(line)
+    return record
+
+
+def read_machine_records(logdir: pathlib.Path) -> list[dict[str, Any]]:
+    """The logdir's machine records, oldest first ([] when it has none: runs from before the file)."""
+    path = pathlib.Path(logdir) / MACHINE_RECORD
+    if not path.exists():
+        return []
+    records = []
+    for line in path.read_text().splitlines():
+        with contextlib.suppress(ValueError):   # a line a kill cut short
+            records.append(json.loads(line))
+    return [r for r in records if isinstance(r, dict)]
+
+
 # --------------------------------------------------------------------------- seeding, devices
 
 

@@ -116,6 +116,21 @@ def collected(out: pathlib.Path, run: run_experiments.Run, code: str) -> bool:
     return (run_experiments.collected_dir(dataclasses.replace(run, method=code), out / "runs") / "done.json").exists()
 
 
+def record_machine(logdir: pathlib.Path, threads: int) -> None:
+    """Append the machine record (``tools.append_machine_record``) that this library's runs write at
+    each start to a reference run's logdir, measured here at the run's thread count just before its
+    launch (the reference's code stays as published)."""
+    import torch
+
+    logdir.mkdir(parents=True, exist_ok=True)
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        tools.append_machine_record(logdir, torch.device("cpu"), measured_by="parity.py, before the launch")
+    finally:
+        torch.set_num_threads(previous)
+
+
 def run_pair(ours: run_experiments.Run, config, threads: int, ref_dir: pathlib.Path | None,
              out: pathlib.Path, codes: Sequence[str] = (OURS, REFERENCE)) -> list[tuple[str, int]]:
     """Train one seed of this library's ``ours.method`` and, where that is :data:`OURS`, the
@@ -131,6 +146,9 @@ def run_pair(ours: run_experiments.Run, config, threads: int, ref_dir: pathlib.P
                                                            collected(out, ours, REFERENCE)):
         command = [sys.executable, str(REF_SCRIPT), *reference_args(config, ours.seed, ref_log, threads)]
         jobs.append((REFERENCE, command, ref_log / "train.log", ref_log))
+
+    if any(job[0] == REFERENCE for job in jobs):   # its machine, as this library's runs record their own
+        record_machine(ref_log, threads)
 
     def go(job):
         name, command, log_path, done_dir = job
@@ -197,7 +215,7 @@ def collect(root: pathlib.Path, out: pathlib.Path, runs: Sequence[run_experiment
             records = convert_reference(records, repeat) if code == REFERENCE else with_world_model_loss(records)
             tools.atomic_write_bytes(target / "metrics.jsonl",
                                      "".join(json.dumps(r) + "\n" for r in records).encode())
-            for name in ("config.yaml", "done.json"):
+            for name in ("config.yaml", "done.json", tools.MACHINE_RECORD):
                 if (source / name).exists():
                     shutil.copyfile(source / name, target / name)
             if code == REFERENCE:
@@ -262,6 +280,29 @@ def run_time(records: Sequence[Mapping[str, Any]], frames: float) -> float | Non
     return float(past[0] if past else pairs[-1][1])
 
 
+def machines(out: pathlib.Path, task: str, code: str, seed: int) -> list[dict]:
+    """A collected run's machine records, one per start, cut to what tells VMs apart."""
+    keep = ("boot_id", "cpu", "isa", "threads", "matmul_gflops", "time")
+    return [{k: r.get(k) for k in keep} for r in
+            tools.read_machine_records(out / "runs" / "parity" / task / code / str(seed))]
+
+
+def same_vm_ratio(ours: Mapping[str, Any], reference: Mapping[str, Any]) -> dict[str, Any]:
+    """Wall time per frame, this library / the reference, over the seeds whose two runs each ran in one
+    start on the same VM boot (their machine records' ``boot_id``): the like-for-like figure, where
+    the pooled ratio mixes VMs up to 4x apart. ``None`` with no such seed (runs from before the
+    records)."""
+    seeds = []
+    for seed, records in ours["machines"].items():
+        theirs = reference["machines"].get(seed, [])
+        if (len(records) == len(theirs) == 1 and records[0]["boot_id"] and records[0]["boot_id"] ==
+                theirs[0]["boot_id"] and ours["seconds"].get(seed) and reference["seconds"].get(seed)):
+            seeds.append(seed)
+    ratio = (float(np.mean([ours["seconds"][s] for s in seeds]) / np.mean([reference["seconds"][s] for s in seeds]))
+             if seeds else None)
+    return {"same_vm_wall_time_ratio": ratio, "same_vm_seeds": seeds}
+
+
 # --------------------------------------------------------------------------- analysis
 def code_order(codes) -> list[str]:
     """:data:`OURS` first, its variants by name, the reference last."""
@@ -311,7 +352,8 @@ def analyse(out: pathlib.Path, tasks: Mapping[str, float], bins: int = 20) -> tu
                 seconds[seed] = run_time(records, frames)
             task_summary[code] = {"final_return": finals, "initial_return": initials, "seconds": seconds,
                                   "seconds_per_frame": float(np.mean([s / frames for s in seconds.values() if s]))
-                                  if any(seconds.values()) else None}
+                                  if any(seconds.values()) else None,
+                                  "machines": {seed: machines(out, task, code, seed) for seed in runs}}
         reference = task_summary.get(REFERENCE, {})
         for code in data:
             if code == REFERENCE or not (task_summary[code]["final_return"] and reference.get("final_return")):
@@ -319,7 +361,7 @@ def analyse(out: pathlib.Path, tasks: Mapping[str, float], bins: int = 20) -> tu
             o, r = task_summary[code]["seconds_per_frame"], reference["seconds_per_frame"]
             task_summary.setdefault("gates", {})[code] = dict(
                 gate(list(task_summary[code]["final_return"].values()), list(reference["final_return"].values())),
-                wall_time_ratio=o / r if o and r else None)
+                wall_time_ratio=o / r if o and r else None, **same_vm_ratio(task_summary[code], reference))
         if OURS in task_summary.get("gates", {}):   # base DreamerV3's gate under its own keys, as before variants
             task_summary["gate"] = task_summary["gates"][OURS]
             task_summary["wall_time_ratio"] = task_summary["gates"][OURS]["wall_time_ratio"]
@@ -415,6 +457,13 @@ def write_outputs(out: pathlib.Path, summary: Mapping[str, Any], rows: Sequence[
     draw(out, rows)
 
 
+def same_vm_text(g: Mapping[str, Any]) -> str:
+    seeds, ratio = g.get("same_vm_seeds") or [], g.get("same_vm_wall_time_ratio")
+    if ratio is None:
+        return "n/a on one VM (no seed whose two runs' machine records share a boot)"
+    return f"{ratio:.2f}x on one VM (seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))})"
+
+
 def report(summary: Mapping[str, Any], status_of: Sequence[str] | None = None) -> tuple[str, int]:
     """The gate's lines, one per task and code of this library, and the exit status: 1 when any
     gated code of any task in ``status_of`` (default: every task) fails."""
@@ -437,7 +486,8 @@ def report(summary: Mapping[str, Any], status_of: Sequence[str] | None = None) -
                          f"{g['reference_sem']:.1f} ({g['seeds'][1]} seeds): difference {g['difference']:+.1f} = "
                          f"{'n/a (no SEM from one seed)' if g['difference_in_sem'] is None else format(g['difference_in_sem'], '+.2f')}"
                          f" combined SEM; wall time per frame "
-                         f"{'n/a' if ratio is None else f'{ratio:.2f}x'} the reference's")
+                         f"{'n/a' if ratio is None else f'{ratio:.2f}x'} the reference's over all seeds, "
+                         f"{same_vm_text(g)}")
             if status_of is None or task in status_of:
                 status = max(status, 0 if g["passed"] else 1)
     return "\n".join(lines), status

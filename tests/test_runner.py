@@ -319,6 +319,34 @@ def test_time_budget_stops_early_and_a_resumed_run_counts_the_time_spent(tmp_pat
     assert time.monotonic() - started < second["elapsed"]  # this start trained ~3 s, not ~6
     again = dreamer.train(config("6s"))  # spent: nothing more to do
     assert again["step"] == second["step"]
+    # one machine record per start, at the frame and training seconds it began from
+    records = tools.read_machine_records(tmp_path)
+    repeat = config("6s").action_repeat
+    assert [r["step"] for r in records] == [0, first["step"] * repeat, second["step"] * repeat]
+    assert records[1]["elapsed_seconds"] == pytest.approx(first["elapsed"], abs=0.1)
+    assert len({r["boot_id"] for r in records}) == 1 and all(r["matmul_gflops"] > 0 for r in records)
+
+
+def test_a_machine_record_names_the_machine_and_leaves_the_random_stream_alone(tmp_path):
+    import torch
+
+    torch.manual_seed(5)
+    expected = torch.rand(3)
+    torch.manual_seed(5)
+    record = tools.append_machine_record(tmp_path, torch.device("cpu"), step=40)
+    assert torch.equal(torch.rand(3), expected)          # the matmul probe drew from its own generator
+    assert record["step"] == 40 and record["threads"] == torch.get_num_threads() and record["matmul_gflops"] > 0
+    assert record["cores"] == os.cpu_count() and record["torch"] == torch.__version__
+    if pathlib.Path("/proc/cpuinfo").exists():           # Linux: the CPU's name and the boot it ran in
+        assert record["cpu"] and record["boot_id"] == pathlib.Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+    with open(tmp_path / tools.MACHINE_RECORD, "a") as f:
+        f.write('{"step": 80, "cpu": "cut sho')          # a line a kill cut short is skipped
+    assert tools.read_machine_records(tmp_path) == [json.loads(json.dumps(record))]
+    tools.append_machine_record(tmp_path, torch.device("cpu"), step=80)   # starts a line of its own
+    tools.append_machine_record(tmp_path, torch.device("cpu"), step=120)
+    assert [r["step"] for r in tools.read_machine_records(tmp_path)] == [40, 80, 120]
+    assert (tmp_path / tools.MACHINE_RECORD).read_text().count("\n") == 4    # no blank lines
+    assert tools.read_machine_records(tmp_path / "elsewhere") == []
 
 
 # --------------------------------------------------------------------------- real runs

@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Rebuild results/cpu from the logdirs (see README.md here):
 #   results/cpu/collect.sh [RUNS_ROOT]        # default /work/runs
-# 1. sizing runs (RUNS_ROOT/sizing/<name>/): copies metrics.jsonl, config.yaml, done.json, time.txt to
-#    sizing/<name>/, diagnoses the final weights (sizing/<name>/diagnosis/) and prints sizing.py's table;
+# 1. sizing runs (RUNS_ROOT/sizing/<name>/): copies metrics.jsonl, config.yaml, done.json, time.txt and
+#    machine.jsonl (the machine of each start) to sizing/<name>/, diagnoses the final weights
+#    (sizing/<name>/diagnosis/) and prints sizing.py's table;
 # 2. campaign runs (RUNS_ROOT/maze_porosity_cpu/<task>/<method>/<seed>/): copies the same to
 #    runs/maze_porosity_cpu/..., draws the figures (figures/), writes the headline (headline.md, from
 #    scripts/headline.py) and diagnoses every run whose logdir is here (diagnosis/, keeping the others).
@@ -18,7 +19,7 @@ export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 copy_run() {   # copy_run LOGDIR DEST
   mkdir -p "$2"
   cp "$1/metrics.jsonl" "$1/config.yaml" "$2/"
-  for f in done.json time.txt; do if [ -f "$1/$f" ]; then cp "$1/$f" "$2/"; fi; done
+  for f in done.json time.txt machine.jsonl; do if [ -f "$1/$f" ]; then cp "$1/$f" "$2/"; fi; done
 }
 
 for run in "$ROOT"/sizing/*/; do
