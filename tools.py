@@ -478,9 +478,9 @@ MACHINE_RECORD = "machine.jsonl"
 _ISA_FLAGS = ("avx2", "avx512f", "avx512_bf16", "amx_bf16")
 
 
-def matmul_gflops(device: torch.device, size: int = 1024, repeats: int = 5) -> float:
+def matmul_gflops(device: torch.device, size: int = 1024, repeats: int = 3) -> float:
     """The best of ``repeats`` fp32 ``size x size`` matrix products, in GFLOP/s, at this process's thread
-    count (~0.15 s at 1024 on one core here; scripts/bench_update.py's 2048 figure is the floor's)."""
+    count (~0.1 s at 1024 on one core here; scripts/bench_update.py's 2048 figure is the floor's)."""
     generator = torch.Generator(device).manual_seed(0)   # its own: a run's random stream stays as seeded
     a, b = (torch.randn(size, size, generator=generator, device=device) for _ in range(2))
     a @ b   # warms the kernels up; not counted
@@ -494,10 +494,27 @@ def matmul_gflops(device: torch.device, size: int = 1024, repeats: int = 5) -> f
     return 2 * size**3 / min(seconds) / 1e9
 
 
+def copy_gbs(device: torch.device, megabytes: int = 64, repeats: int = 3) -> float:
+    """The best of ``repeats`` copies of a ``megabytes`` fp32 tensor (larger than the caches), in GB/s
+    read plus written: the speed of the elementwise, memory-bound part of an update, which the
+    matmul rate does not show (small models' updates are half elementwise)."""
+    source = torch.ones(megabytes * 2**20 // 4, device=device)
+    target = torch.empty_like(source)
+    target.copy_(source)   # faults the pages in; not counted
+    seconds = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        target.copy_(source)
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+        seconds.append(time.perf_counter() - start)
+    return 2 * source.numel() * 4 / min(seconds) / 1e9
+
+
 def machine_record(device: torch.device) -> dict[str, Any]:
     """This machine as a run's wall time depends on it: CPU model, vector extensions, cores, threads,
-    torch, the boot (runs with the same ``boot_id`` ran on one VM between two reboots) and the fp32
-    matmul rate now (:func:`matmul_gflops`)."""
+    torch, the boot (runs with the same ``boot_id`` ran on one VM between two reboots), the fp32
+    matmul rate now (:func:`matmul_gflops`) and the memory bandwidth (:func:`copy_gbs`)."""
     def read(path: str) -> str:
         try:
             return pathlib.Path(path).read_text()
@@ -512,7 +529,8 @@ def machine_record(device: torch.device) -> dict[str, Any]:
                   "/proc/sys/kernel/random/boot_id").strip() or None,
               "cpu": model.group(1).strip() if model else None, "isa": [f for f in _ISA_FLAGS if f in flags],
               "cores": os.cpu_count(), "threads": torch.get_num_threads(), "torch": torch.__version__,
-              "device": str(device), "matmul_gflops": round(matmul_gflops(device), 2)}
+              "device": str(device), "matmul_gflops": round(matmul_gflops(device), 2),
+              "copy_gbs": round(copy_gbs(device), 2)}
     if device.type == "cuda":
         record["gpu"] = torch.cuda.get_device_name(device)
     return record

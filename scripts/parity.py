@@ -282,7 +282,7 @@ def run_time(records: Sequence[Mapping[str, Any]], frames: float) -> float | Non
 
 def machines(out: pathlib.Path, task: str, code: str, seed: int) -> list[dict]:
     """A collected run's machine records, one per start, cut to what tells VMs apart."""
-    keep = ("boot_id", "cpu", "isa", "threads", "matmul_gflops", "time")
+    keep = ("boot_id", "cpu", "isa", "threads", "matmul_gflops", "copy_gbs", "time")
     return [{k: r.get(k) for k in keep} for r in
             tools.read_machine_records(out / "runs" / "parity" / task / code / str(seed))]
 

@@ -335,7 +335,8 @@ def test_a_machine_record_names_the_machine_and_leaves_the_random_stream_alone(t
     torch.manual_seed(5)
     record = tools.append_machine_record(tmp_path, torch.device("cpu"), step=40)
     assert torch.equal(torch.rand(3), expected)          # the matmul probe drew from its own generator
-    assert record["step"] == 40 and record["threads"] == torch.get_num_threads() and record["matmul_gflops"] > 0
+    assert record["step"] == 40 and record["threads"] == torch.get_num_threads()
+    assert record["matmul_gflops"] > 0 and record["copy_gbs"] > 0
     assert record["cores"] == os.cpu_count() and record["torch"] == torch.__version__
     if pathlib.Path("/proc/cpuinfo").exists():           # Linux: the CPU's name and the boot it ran in
         assert record["cpu"] and record["boot_id"] == pathlib.Path("/proc/sys/kernel/random/boot_id").read_text().strip()
