@@ -13,6 +13,7 @@ import json
 import math
 import os
 import pathlib
+import platform
 import random
 import re
 import shutil
@@ -478,37 +479,42 @@ MACHINE_RECORD = "machine.jsonl"
 _ISA_FLAGS = ("avx2", "avx512f", "avx512_bf16", "amx_bf16")
 
 
+def _synchronize(device: torch.device) -> None:
+    """Wait for ``device``'s queued work (a no-op on the CPU, whose ops return when done)."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+    elif device.type == "mps":
+        torch.mps.synchronize()
+
+
+def _best_seconds(op, device: torch.device, repeats: int) -> float:
+    """The fastest of ``repeats`` timed calls of ``op`` after one untimed warm-up."""
+    op()
+    _synchronize(device)
+    seconds = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        op()
+        _synchronize(device)
+        seconds.append(time.perf_counter() - start)
+    return min(seconds)
+
+
 def matmul_gflops(device: torch.device, size: int = 1024, repeats: int = 3) -> float:
     """The best of ``repeats`` fp32 ``size x size`` matrix products, in GFLOP/s, at this process's thread
     count (~0.1 s at 1024 on one core here; scripts/bench_update.py's 2048 figure is the floor's)."""
     generator = torch.Generator(device).manual_seed(0)   # its own: a run's random stream stays as seeded
     a, b = (torch.randn(size, size, generator=generator, device=device) for _ in range(2))
-    a @ b   # warms the kernels up; not counted
-    seconds = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        a @ b
-        if device.type == "cuda":
-            torch.cuda.synchronize()
-        seconds.append(time.perf_counter() - start)
-    return 2 * size**3 / min(seconds) / 1e9
+    return 2 * size**3 / _best_seconds(lambda: a @ b, device, repeats) / 1e9
 
 
-def copy_gbs(device: torch.device, megabytes: int = 64, repeats: int = 3) -> float:
-    """The best of ``repeats`` copies of a ``megabytes`` fp32 tensor (larger than the caches), in GB/s
-    read plus written: the speed of the elementwise, memory-bound part of an update, which the
-    matmul rate does not show (small models' updates are half elementwise)."""
+def copy_gbs(device: torch.device, megabytes: int = 32, repeats: int = 3) -> float:
+    """The best of ``repeats`` copies of a ``megabytes`` fp32 tensor, in GB/s read plus written (64 MB
+    of traffic: more than a core's caches here): the speed of the elementwise, memory-bound part of an
+    update, which the matmul rate does not show (small models' updates are half elementwise)."""
     source = torch.ones(megabytes * 2**20 // 4, device=device)
-    target = torch.empty_like(source)
-    target.copy_(source)   # faults the pages in; not counted
-    seconds = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        target.copy_(source)
-        if device.type == "cuda":
-            torch.cuda.synchronize()
-        seconds.append(time.perf_counter() - start)
-    return 2 * source.numel() * 4 / min(seconds) / 1e9
+    target = torch.empty_like(source)   # the warm-up copy faults its pages in
+    return 2 * source.numel() * 4 / _best_seconds(lambda: target.copy_(source), device, repeats) / 1e9
 
 
 def machine_record(device: torch.device) -> dict[str, Any]:
@@ -522,13 +528,15 @@ def machine_record(device: torch.device) -> dict[str, Any]:
             return ""
 
     cpuinfo = read("/proc/cpuinfo")
-    model = re.search(r"^model name\s*:\s*(.+)$", cpuinfo, re.M)
-    flags = re.search(r"^flags\s*:\s*(.+)$", cpuinfo, re.M)
+    model = re.search(r"^model name\s*:\s*(.+)$", cpuinfo, re.M)   # x86 Linux; others: platform's name
+    flags = re.search(r"^(?:flags|Features)\s*:\s*(.+)$", cpuinfo, re.M)
     flags = set(flags.group(1).split()) if flags else set()
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     record = {"time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "boot_id": read(
                   "/proc/sys/kernel/random/boot_id").strip() or None,
-              "cpu": model.group(1).strip() if model else None, "isa": [f for f in _ISA_FLAGS if f in flags],
-              "cores": os.cpu_count(), "threads": torch.get_num_threads(), "torch": torch.__version__,
+              "cpu": model.group(1).strip() if model else (platform.processor() or platform.machine() or None),
+              "isa": [f for f in _ISA_FLAGS if f in flags],
+              "cores": cores, "threads": torch.get_num_threads(), "torch": torch.__version__,
               "device": str(device), "matmul_gflops": round(matmul_gflops(device), 2),
               "copy_gbs": round(copy_gbs(device), 2)}
     if device.type == "cuda":
@@ -557,9 +565,9 @@ def read_machine_records(logdir: pathlib.Path) -> list[dict[str, Any]]:
     if not path.exists():
         return []
     records = []
-    for line in path.read_text().splitlines():
-        with contextlib.suppress(ValueError):   # a line a kill cut short
-            records.append(json.loads(line))
+    for line in path.read_bytes().splitlines():
+        with contextlib.suppress(ValueError):   # a line a kill cut short (UnicodeDecodeError is one too)
+            records.append(json.loads(line.decode()))
     return [r for r in records if isinstance(r, dict)]
 
 

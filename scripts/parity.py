@@ -37,6 +37,7 @@ says so and runs this library alone (no gate).
 from __future__ import annotations
 
 import argparse
+import calendar
 import concurrent.futures
 import dataclasses
 import json
@@ -46,6 +47,8 @@ import pathlib
 import shutil
 import subprocess
 import sys
+import threading
+import time
 import warnings
 from typing import Any, Mapping, Sequence
 
@@ -116,19 +119,26 @@ def collected(out: pathlib.Path, run: run_experiments.Run, code: str) -> bool:
     return (run_experiments.collected_dir(dataclasses.replace(run, method=code), out / "runs") / "done.json").exists()
 
 
+_PROBE_LOCK = threading.Lock()   # pairs run in threads; the thread count below is the process's
+
+
 def record_machine(logdir: pathlib.Path, threads: int) -> None:
     """Append the machine record (``tools.append_machine_record``) that this library's runs write at
     each start to a reference run's logdir, measured here at the run's thread count just before its
-    launch (the reference's code stays as published)."""
+    launch (the reference's code stays as published). The two codes' rates are not measured at the
+    same moment (this library's after building its agent, beside the reference's start), so they
+    describe the machine, not a comparison; the boot and the time are what :func:`side_by_side_ratio`
+    reads."""
     import torch
 
     logdir.mkdir(parents=True, exist_ok=True)
-    previous = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
-        tools.append_machine_record(logdir, torch.device("cpu"), measured_by="parity.py, before the launch")
-    finally:
-        torch.set_num_threads(previous)
+    with _PROBE_LOCK:
+        previous = torch.get_num_threads()
+        torch.set_num_threads(threads)
+        try:
+            tools.append_machine_record(logdir, torch.device("cpu"), measured_by="parity.py, before the launch")
+        finally:
+            torch.set_num_threads(previous)
 
 
 def run_pair(ours: run_experiments.Run, config, threads: int, ref_dir: pathlib.Path | None,
@@ -287,20 +297,37 @@ def machines(out: pathlib.Path, task: str, code: str, seed: int) -> list[dict]:
             tools.read_machine_records(out / "runs" / "parity" / task / code / str(seed))]
 
 
-def same_vm_ratio(ours: Mapping[str, Any], reference: Mapping[str, Any]) -> dict[str, Any]:
-    """Wall time per frame, this library / the reference, over the seeds whose two runs each ran in one
-    start on the same VM boot (their machine records' ``boot_id``): the like-for-like figure, where
-    the pooled ratio mixes VMs up to 4x apart. ``None`` with no such seed (runs from before the
-    records)."""
+# Two runs ran side by side when their only starts were on one VM boot within this many seconds.
+SIDE_BY_SIDE_S = 600.0
+
+
+def _started(record: Mapping[str, Any]) -> float | None:
+    try:
+        return calendar.timegm(time.strptime(record["time"], "%Y-%m-%dT%H:%M:%SZ"))
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def side_by_side_ratio(ours: Mapping[str, Any], reference: Mapping[str, Any]) -> dict[str, Any]:
+    """Wall time per frame, this library / the reference, over the seeds whose two runs ran side by
+    side: each in one start, on the same VM boot (the machine records' ``boot_id``), started within
+    :data:`SIDE_BY_SIDE_S` of each other. That is the like-for-like figure: the pooled ratio mixes VMs
+    up to 4x apart, and one boot alone can hold a run beside an idle core and one beside a busy one.
+    ``None`` with no such seed (runs from before the records)."""
     seeds = []
     for seed, records in ours["machines"].items():
         theirs = reference["machines"].get(seed, [])
-        if (len(records) == len(theirs) == 1 and records[0]["boot_id"] and records[0]["boot_id"] ==
-                theirs[0]["boot_id"] and ours["seconds"].get(seed) and reference["seconds"].get(seed)):
+        if not (len(records) == len(theirs) == 1 and ours["seconds"].get(seed) and reference["seconds"].get(seed)):
+            continue
+        a, b = records[0], theirs[0]
+        times = _started(a), _started(b)
+        if (a.get("boot_id") and a.get("boot_id") == b.get("boot_id") and None not in times
+                and abs(times[0] - times[1]) <= SIDE_BY_SIDE_S):
             seeds.append(seed)
+    seeds.sort()
     ratio = (float(np.mean([ours["seconds"][s] for s in seeds]) / np.mean([reference["seconds"][s] for s in seeds]))
              if seeds else None)
-    return {"same_vm_wall_time_ratio": ratio, "same_vm_seeds": seeds}
+    return {"side_by_side_wall_time_ratio": ratio, "side_by_side_seeds": seeds}
 
 
 # --------------------------------------------------------------------------- analysis
@@ -361,7 +388,7 @@ def analyse(out: pathlib.Path, tasks: Mapping[str, float], bins: int = 20) -> tu
             o, r = task_summary[code]["seconds_per_frame"], reference["seconds_per_frame"]
             task_summary.setdefault("gates", {})[code] = dict(
                 gate(list(task_summary[code]["final_return"].values()), list(reference["final_return"].values())),
-                wall_time_ratio=o / r if o and r else None, **same_vm_ratio(task_summary[code], reference))
+                wall_time_ratio=o / r if o and r else None, **side_by_side_ratio(task_summary[code], reference))
         if OURS in task_summary.get("gates", {}):   # base DreamerV3's gate under its own keys, as before variants
             task_summary["gate"] = task_summary["gates"][OURS]
             task_summary["wall_time_ratio"] = task_summary["gates"][OURS]["wall_time_ratio"]
@@ -457,11 +484,11 @@ def write_outputs(out: pathlib.Path, summary: Mapping[str, Any], rows: Sequence[
     draw(out, rows)
 
 
-def same_vm_text(g: Mapping[str, Any]) -> str:
-    seeds, ratio = g.get("same_vm_seeds") or [], g.get("same_vm_wall_time_ratio")
+def side_by_side_text(g: Mapping[str, Any]) -> str:
+    seeds, ratio = g.get("side_by_side_seeds") or [], g.get("side_by_side_wall_time_ratio")
     if ratio is None:
-        return "n/a on one VM (no seed whose two runs' machine records share a boot)"
-    return f"{ratio:.2f}x on one VM (seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))})"
+        return "n/a side by side (no seed whose two runs' machine records show one VM boot, started together)"
+    return f"{ratio:.2f}x side by side (seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))})"
 
 
 def report(summary: Mapping[str, Any], status_of: Sequence[str] | None = None) -> tuple[str, int]:
@@ -487,7 +514,7 @@ def report(summary: Mapping[str, Any], status_of: Sequence[str] | None = None) -
                          f"{'n/a (no SEM from one seed)' if g['difference_in_sem'] is None else format(g['difference_in_sem'], '+.2f')}"
                          f" combined SEM; wall time per frame "
                          f"{'n/a' if ratio is None else f'{ratio:.2f}x'} the reference's over all seeds, "
-                         f"{same_vm_text(g)}")
+                         f"{side_by_side_text(g)}")
             if status_of is None or task in status_of:
                 status = max(status, 0 if g["passed"] else 1)
     return "\n".join(lines), status

@@ -126,13 +126,15 @@ def test_every_code_of_this_library_gets_its_own_gate_line(tmp_path):
             lines.append({"step": 2000, "episode_return": final, "elapsed_seconds": 100.0
                           * (0.5 if code != "dreamerv3-torch" else 1.0)})
             (run / "metrics.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
-            if seed == 0 and code != "dreamer_bf16":   # dreamer and the reference ran seed 0 on one VM boot
-                (run / "machine.jsonl").write_text(json.dumps({"boot_id": "boot-a", "matmul_gflops": 70.0}) + "\n")
+            if seed == 0:   # dreamer and the reference ran seed 0 side by side; bf16 later on the same boot
+                started = "2026-12-20T10:00:00Z" if code != "dreamer_bf16" else "2026-12-20T12:00:00Z"
+                (run / "machine.jsonl").write_text(json.dumps({"boot_id": "boot-a", "time": started}) + "\n")
     summary, rows = parity.analyse(tmp_path, {"pendulum": 2000.0})
     gates = summary["pendulum"]["gates"]
     assert summary["pendulum"]["dreamer"]["machines"][0][0]["boot_id"] == "boot-a"
-    assert gates["dreamer"]["same_vm_seeds"] == [0] and gates["dreamer"]["same_vm_wall_time_ratio"] == pytest.approx(0.5)
-    assert gates["dreamer_bf16"]["same_vm_wall_time_ratio"] is None
+    assert gates["dreamer"]["side_by_side_seeds"] == [0]
+    assert gates["dreamer"]["side_by_side_wall_time_ratio"] == pytest.approx(0.5)
+    assert gates["dreamer_bf16"]["side_by_side_wall_time_ratio"] is None    # one boot, two hours apart
     assert list(gates) == ["dreamer", "dreamer_bf16"]
     # dreamer: -165 +- 5 against -157.5 +- 7.5: -7.5 / sqrt(25 + 56.25) = -0.83 combined SEM
     assert gates["dreamer"]["difference_in_sem"] == pytest.approx(-7.5 / math.sqrt(81.25)) and gates["dreamer"]["passed"]
@@ -141,28 +143,32 @@ def test_every_code_of_this_library_gets_its_own_gate_line(tmp_path):
     text, status = parity.report(summary)
     assert status == 1
     assert "pendulum: PASS  this library -165.0" in text and "pendulum: FAIL  this library (dreamer_bf16) -405.0" in text
-    assert "0.50x on one VM (seed 0)" in text and "n/a on one VM" in text
+    assert "0.50x side by side (seed 0)" in text and "n/a side by side" in text
     parity.write_outputs(tmp_path, summary, rows)
     codes = {line.split(",")[1] for line in (tmp_path / "curves.csv").read_text().splitlines()[1:]}
     assert codes == set(finals)
     assert (tmp_path / "return_pendulum.png").stat().st_size > 0
 
 
-def test_the_like_for_like_wall_ratio_takes_only_seeds_whose_runs_shared_one_vm_boot():
-    """Seed 0: one start each on boot a (0.6x). Seed 1: two VMs (left out, though its 3x would
-    dominate a pooled ratio). Seed 2: this library's run resumed once (two starts: left out). Seed 3:
-    no records (runs from before them)."""
-    ours = {"machines": {0: [{"boot_id": "a"}], 1: [{"boot_id": "b"}], 2: [{"boot_id": "c"}, {"boot_id": "c"}], 3: []},
-            "seconds": {0: 60.0, 1: 300.0, 2: 50.0, 3: 10.0}}
-    reference = {"machines": {0: [{"boot_id": "a"}], 1: [{"boot_id": "x"}], 2: [{"boot_id": "c"}], 3: []},
-                 "seconds": {0: 100.0, 1: 100.0, 2: 100.0, 3: 100.0}}
-    got = parity.same_vm_ratio(ours, reference)
-    assert got["same_vm_seeds"] == [0] and got["same_vm_wall_time_ratio"] == pytest.approx(0.6)
-    ours["machines"][2] = [{"boot_id": "c"}]                       # one start: seed 2 counts too
-    got = parity.same_vm_ratio(ours, reference)
-    assert got["same_vm_seeds"] == [0, 2] and got["same_vm_wall_time_ratio"] == pytest.approx(110.0 / 200.0)
+def test_the_like_for_like_wall_ratio_takes_only_seeds_whose_runs_ran_side_by_side():
+    """Seed 0: one start each on boot a, 2 minutes apart (0.6x). Seed 1: two VMs (left out, though
+    its 3x would dominate a pooled ratio). Seed 2: this library's run resumed once (two starts). Seed
+    3: no records (runs from before them). Seed 4: one boot, 3 hours apart. Seed 5: no boot known."""
+    at = lambda boot, clock: {"boot_id": boot, "time": f"2026-12-20T{clock}:00Z"}
+    ours = {"machines": {0: [at("a", "10:00")], 1: [at("b", "10:00")], 2: [at("c", "10:00"), at("c", "11:00")],
+                         3: [], 4: [at("d", "10:00")], 5: [at(None, "10:00")]},
+            "seconds": {0: 60.0, 1: 300.0, 2: 50.0, 3: 10.0, 4: 10.0, 5: 10.0}}
+    reference = {"machines": {0: [at("a", "10:02")], 1: [at("x", "10:00")], 2: [at("c", "10:00")], 3: [],
+                              4: [at("d", "13:00")], 5: [at(None, "10:00")]},
+                 "seconds": {seed: 100.0 for seed in range(6)}}
+    got = parity.side_by_side_ratio(ours, reference)
+    assert got["side_by_side_seeds"] == [0] and got["side_by_side_wall_time_ratio"] == pytest.approx(0.6)
+    ours["machines"][2] = [at("c", "10:09")]                       # one start, 9 minutes apart: seed 2 counts too
+    got = parity.side_by_side_ratio(ours, reference)
+    assert got["side_by_side_seeds"] == [0, 2] and got["side_by_side_wall_time_ratio"] == pytest.approx(110.0 / 200.0)
     ours["machines"] = {seed: [] for seed in ours["machines"]}
-    assert parity.same_vm_ratio(ours, reference) == {"same_vm_wall_time_ratio": None, "same_vm_seeds": []}
+    assert parity.side_by_side_ratio(ours, reference) == {"side_by_side_wall_time_ratio": None,
+                                                          "side_by_side_seeds": []}
 
 
 def test_an_unknown_code_is_named_with_the_known_ones(capsys):
@@ -279,8 +285,8 @@ def test_smoke_runs_both_codes_and_the_gate_matches_the_metrics(tmp_path):
     assert summary["gate"]["passed"] is passed and result.returncode == (0 if passed else 1)
     assert ("PASS" if passed else "FAIL") in result.stdout
     # both ran side by side on this machine, and each code's run recorded it: a like-for-like ratio
-    assert summary["gate"]["same_vm_seeds"] == [0]
-    assert "on one VM (seed 0)" in result.stdout
+    assert summary["gate"]["side_by_side_seeds"] == [0]
+    assert "side by side (seed 0)" in result.stdout
     for name in ("return_pendulum.png", "losses_pendulum.png", "curves.csv",
                  "runs/parity/pendulum/dreamerv3-torch/0/metrics.jsonl"):
         assert (tmp_path / "out" / name).stat().st_size > 0

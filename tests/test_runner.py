@@ -337,16 +337,16 @@ def test_a_machine_record_names_the_machine_and_leaves_the_random_stream_alone(t
     assert torch.equal(torch.rand(3), expected)          # the matmul probe drew from its own generator
     assert record["step"] == 40 and record["threads"] == torch.get_num_threads()
     assert record["matmul_gflops"] > 0 and record["copy_gbs"] > 0
-    assert record["cores"] == os.cpu_count() and record["torch"] == torch.__version__
-    if pathlib.Path("/proc/cpuinfo").exists():           # Linux: the CPU's name and the boot it ran in
-        assert record["cpu"] and record["boot_id"] == pathlib.Path("/proc/sys/kernel/random/boot_id").read_text().strip()
-    with open(tmp_path / tools.MACHINE_RECORD, "a") as f:
-        f.write('{"step": 80, "cpu": "cut sho')          # a line a kill cut short is skipped
+    assert 1 <= record["cores"] <= os.cpu_count() and record["torch"] == torch.__version__ and record["cpu"]
+    if pathlib.Path("/proc/sys/kernel/random/boot_id").exists():   # Linux: the boot it ran in
+        assert record["boot_id"] == pathlib.Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+    with open(tmp_path / tools.MACHINE_RECORD, "ab") as f:
+        f.write(b'{"step": 80, "cpu": "cut sho\xc3')    # a line a kill cut short, mid-character, is skipped
     assert tools.read_machine_records(tmp_path) == [json.loads(json.dumps(record))]
     tools.append_machine_record(tmp_path, torch.device("cpu"), step=80)   # starts a line of its own
     tools.append_machine_record(tmp_path, torch.device("cpu"), step=120)
     assert [r["step"] for r in tools.read_machine_records(tmp_path)] == [40, 80, 120]
-    assert (tmp_path / tools.MACHINE_RECORD).read_text().count("\n") == 4    # no blank lines
+    assert (tmp_path / tools.MACHINE_RECORD).read_bytes().count(b"\n") == 4    # no blank lines
     assert tools.read_machine_records(tmp_path / "elsewhere") == []
 
 
