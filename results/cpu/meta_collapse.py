@@ -113,10 +113,12 @@ def bandit(args, state: dict, cfg: dict, config) -> list[str]:
              "| approx KL, update 1 | ends on p (its probability) |", "|---|---|---|---|---|---|---|---|"]
     print("\n".join(lines), flush=True)
     time_limit = int(config.time_limit) // int(config.action_repeat)
+    entropy, reward = np.asarray(stored["entropy"]), np.asarray(stored["reward"])
+    streams = {scale: {"obs": obs * scale, "entropy": entropy, "reward": reward} for scale in args.obs_scales}
     rows = itertools.product(args.effects, args.obs_scales, args.return_norm, settings(cfg), range(args.seeds))
     for effect, scale, norm, (name, lr, epochs), seed in rows:
-        stream = {"obs": obs * scale, "entropy": np.asarray(stored["entropy"]), "reward": np.asarray(stored["reward"])}
-        rec = bandit_run(stream, cfg, lr, epochs, effect, args.updates, time_limit, seed, return_norm=norm == "on")
+        rec = bandit_run(streams[scale], cfg, lr, epochs, effect, args.updates, time_limit, seed,
+                         return_norm=norm == "on")
         ent = rec["entropy"]
         at = [ent[min(i, len(ent)) - 1] for i in (1, 10, 30, len(ent))]
         final = rec["probs"][-1]
