@@ -17,7 +17,11 @@ layout; ``results/cpu/runs``, ``results/small/runs``). Per task and method, mean
 - the meta-critic's explained variance of its returns, mean over the first and the last 10% of
   the logs that report it (``meta_explained_variance``);
 - the planner's share of the wall-clock time per env step: each log's planning calls x median
-  call latency over the log interval's wall-clock time (frames / fps).
+  call latency over the log interval's wall-clock time (frames / fps);
+- ``eval_map_coverage`` and ``eval_success``: the mean over the last four training-time
+  evaluations (``eval_every``; the actor's mode, without the planner unless ``eval_plan``). They
+  ask whether a run's weights, not its training policy, explore: the same actor with and
+  without the planner's data behind it.
 
 ``--common_steps``: every run's final window ends at the last episode step that the task's
 shortest run reached, so runs that a ``time_budget`` stopped at different steps are compared at
@@ -40,7 +44,9 @@ import sys
 FINAL_KEYS = ("episode_length", "success", "map_coverage", "visited_fraction", "boxes_found", "episode_return")
 PLANNER_KEYS = ("replan_rate_start", "replan_rate_end", "plan_length_start", "plan_length_end",
                 "meta_ev_start", "meta_ev_end", "planner_share")
-RATIO_KEYS = ("map_coverage", "episode_length")
+EVAL_KEYS = ("eval_map_coverage", "eval_success")
+EVAL_LOGS = 4   # evaluations averaged; on maze_cpu (every 5k steps, 3 episodes) 12 episodes over 20k steps
+RATIO_KEYS = ("map_coverage", "episode_length", "eval_map_coverage")
 
 
 def mean_sem(values) -> str:
@@ -83,6 +89,10 @@ def seed_summary(rows: list[dict], until: float = math.inf) -> dict[str, float]:
             last_step = r["step"]
     if shares:
         out["planner_share"] = statistics.fmean(shares)
+    evals = [r for r in rows if "eval_map_coverage" in r and r["step"] <= until][-EVAL_LOGS:]
+    for key in EVAL_KEYS:
+        if evals and all(key in r for r in evals):
+            out[key] = statistics.fmean(r[key] for r in evals)
     out["until_step"] = float(episodes[-1]["step"]) if episodes else math.nan
     return out
 
@@ -169,7 +179,7 @@ def main(argv=None) -> int:
         parser.error("--common_steps and --until both set where the final windows end: give one")
     left_out = []
     groups = collect(root, args.common_steps, args.baseline, args.until, left_out)
-    print(table(groups, [*FINAL_KEYS, *PLANNER_KEYS, "until_step"], args.baseline))
+    print(table(groups, [*FINAL_KEYS, *PLANNER_KEYS, *EVAL_KEYS, "until_step"], args.baseline))
     if left_out:
         print(f"\nLeft out (stopped before step {args.until:g}): " + ", ".join(left_out) + ".")
     return 0

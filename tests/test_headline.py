@@ -50,8 +50,8 @@ def test_final_window_ratios_random_rows_and_planner_metrics_by_hand(tmp_path):
     assert headline.ratio(groups, "maze_p0.4", "plan", "map_coverage", "dreamer") == pytest.approx(0.45 / 0.3)
     assert "success" not in plan   # these rows log no success: the column stays n/a, not 0
     text = headline.table(groups, ["map_coverage", "planner_share"], "dreamer")
-    assert "| maze_p0.4 | dreamer | 2 | 0.3 +- 0.1 | n/a | 1.00 | 1.00 |" in text
-    assert "| maze_p0.4 | plan | 1 | 0.45 (1 seed) | 0.2 (1 seed) | 1.50 | 1.00 |" in text
+    assert "| maze_p0.4 | dreamer | 2 | 0.3 +- 0.1 | n/a | 1.00 | 1.00 | n/a |" in text
+    assert "| maze_p0.4 | plan | 1 | 0.45 (1 seed) | 0.2 (1 seed) | 1.50 | 1.00 | n/a |" in text
 
 
 def test_success_is_the_share_of_finished_mazes_in_the_final_window(tmp_path):
@@ -86,6 +86,24 @@ def test_until_cuts_at_a_step_and_names_the_runs_that_stopped_before_it(tmp_path
     assert "Left out (stopped before step 700): maze_p0.4/plan/1 (last episode at step 500)." in capsys.readouterr().out
     with pytest.raises(SystemExit):
         headline.main([str(tmp_path), "--until", "700", "--common_steps"])
+
+
+def test_eval_columns_average_the_last_four_evaluations_up_to_the_window_end(tmp_path):
+    # evaluations every 100 steps at coverage step / 1000 (0.1 ... 1.0); success 1 at step 700 only.
+    # Up to step 800 the last four are 500-800: coverage 0.65, success 0.25. The other seed's
+    # evaluations lack eval_success, so that column stays n/a for it, not 0
+    evals = [dict(step=s, eval_map_coverage=s / 1000, eval_success=float(s == 700)) for s in range(100, 1001, 100)]
+    rows = sorted([episode(s, 0.3) for s in range(50, 1001, 50)] + evals, key=lambda r: r["step"])
+    write_run(tmp_path, "plan", 0, rows)
+    write_run(tmp_path, "dreamer", 0, [episode(s, 0.3) for s in range(50, 1001, 50)]
+              + [dict(step=s, eval_map_coverage=0.5) for s in range(100, 1001, 100)])
+    groups = headline.collect(tmp_path, until_step=800)
+    plan, dreamer = groups[("maze_p0.4", "plan")][0], groups[("maze_p0.4", "dreamer")][0]
+    assert plan["eval_map_coverage"] == pytest.approx(0.65) and plan["eval_success"] == pytest.approx(0.25)
+    assert dreamer["eval_map_coverage"] == 0.5 and "eval_success" not in dreamer
+    assert headline.ratio(groups, "maze_p0.4", "plan", "eval_map_coverage", "dreamer") == pytest.approx(1.3)
+    full = headline.collect(tmp_path)[("maze_p0.4", "plan")][0]
+    assert full["eval_map_coverage"] == pytest.approx(0.85)   # 700-1000
 
 
 def test_a_root_without_runs_is_a_one_line_error(tmp_path, capsys):
