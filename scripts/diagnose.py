@@ -28,7 +28,10 @@ For each run directory (config.yaml, checkpoint.pt, train_eps/), with the final 
   :class:`planner.candidates.CandidateRollout` (the run's N, H and score weights, the task actor,
   prior entropy): the spread of the candidates' scores, entropies and rewards, how far the best
   candidate's score lies above the mean in units of the spread, and ``chosen_mode_rank`` (0: the
-  chosen first action is the one nearest the actor's mode; ~0.5: unrelated). For a run without the
+  chosen first action is the one nearest the actor's mode; ~0.5: unrelated). Per action dimension,
+  what the candidates do and what the choice changes (:func:`action_preference`): the candidates'
+  mean action, the chosen plan's mean action minus theirs, and the correlation across candidates
+  between a plan's mean action and its score (which way the score pulls). For a run without the
   planner this asks what the planner *would* choose with that run's model and actor.
 * **Training curves**: the first and last values (mean of ``--curve-points`` logs) of the world
   model's, the meta-head's and the planner's metrics in metrics.jsonl.
@@ -201,6 +204,26 @@ def actor_signal(agent, filtered: list[dict], saturated: float = 0.95) -> dict[s
             "entropy": float(policy.entropy().mean())}
 
 
+def action_preference(actions: torch.Tensor, scores: torch.Tensor, best: int) -> dict[str, float]:
+    """Which way one planning call's choice moves the executed actions, per action dimension ``i``.
+
+    ``actions [H, N, A]`` (the candidates' imagined actions), ``scores [N]``, ``best`` the chosen
+    index. Each candidate's action is averaged over its H steps, then: ``candidate_action_i`` (the
+    mean over candidates: what the actor's samples do), ``chosen_action_shift_i`` (the chosen plan's
+    minus that mean: what the choice adds) and ``score_action_corr_i`` (the Pearson correlation
+    across candidates between the plan's mean action and its score; 0 where either is constant)."""
+    plan_mean = actions.double().mean(0)                              # [N, A]
+    centred, score = plan_mean - plan_mean.mean(0), scores.double() - scores.double().mean()
+    norm = centred.norm(dim=0) * score.norm()
+    corr = torch.where(norm > 0, (centred * score[:, None]).sum(0) / norm.clamp_min(1e-300), torch.zeros_like(norm))
+    out = {}
+    for i in range(plan_mean.shape[1]):
+        out[f"candidate_action_{i}"] = float(plan_mean[:, i].mean())
+        out[f"chosen_action_shift_{i}"] = float(centred[best, i])
+        out[f"score_action_corr_{i}"] = float(corr[i])
+    return out
+
+
 @torch.no_grad()
 def candidate_spread(agent, config, filtered: list[dict], states: int, rng: np.random.Generator) -> dict[str, float]:
     """The planner's candidate statistics from ``states`` posterior states of ``filter_episodes``'s episodes."""
@@ -215,10 +238,11 @@ def candidate_spread(agent, config, filtered: list[dict], states: int, rng: np.r
         start = {k: v[:, t] for k, v in post.items()}
         result = rollout(wm.rssm, wm.heads["reward"], agent.behavior.actor, start)
         summary = result.summary_dict()
+        summary.update(action_preference(result.actions, result.scores, int(result.best)))
         summaries.append(summary)
         spread = summary["candidate_score_std"]
         margins.append((summary["chosen_score"] - summary["candidate_score"]) / spread if spread > 0 else 0.0)
-    out = {name: float(np.mean([s[name] for s in summaries])) for name in candidates.SUMMARY_NAMES}
+    out = {name: float(np.mean([s[name] for s in summaries])) for name in (summaries[0] if summaries else ())}
     out["chosen_score_margin_in_std"] = float(np.mean(margins))
     return out
 

@@ -49,6 +49,10 @@ def test_diagnosis_of_a_tiny_maze_run(tmp_path):
     # the candidates differ (in score and from the actor's mode), so the best one is above their mean
     assert float(row["cand_candidate_score_std"]) > 0 and float(row["cand_candidate_mode_distance"]) > 0
     assert float(row["cand_chosen_score"]) > float(row["cand_candidate_score"])
+    for i in range(3):   # the actor's samples are bounded; a correlation is a correlation
+        assert -1.0 <= float(row[f"cand_candidate_action_{i}"]) <= 1.0
+        assert -2.0 <= float(row[f"cand_chosen_action_shift_{i}"]) <= 2.0
+        assert -1.0 <= float(row[f"cand_score_action_corr_{i}"]) <= 1.0
     # the reward head's view of exploration: the recorded rewards of new-ground steps, from the
     # episodes on disk (each new-ground step marked map cells, so it earned exploration reward)
     _, _, episodes = dreamer.load_run(logdir)
@@ -103,6 +107,19 @@ def test_actor_signal_reads_a_pinned_actor_by_hand(tmp_path):
         assert signal[f"mode_spread_{i}"] == pytest.approx(0.0, abs=1e-6)
         assert signal[f"saturated_{i}"] == (1.0 if abs(raw) > 1 else 0.0)
         assert signal[f"std_{i}"] == pytest.approx(std, abs=1e-6)
+
+
+def test_action_preference_by_hand():
+    # three candidates, two steps, two action dims. Dim 0's plan means are 0.5, 0.2, -0.1 (mean 0.2,
+    # centred 0.3, 0, -0.3); the scores 1, 3, 2 (centred -1, 1, 0): correlation -0.3 / (sqrt(0.18)
+    # sqrt(2)) = -0.5. Choosing candidate 0 shifts dim 0 by +0.3. Dim 1 is 0.7 everywhere: shift 0
+    # and, being constant, correlation 0 (not nan)
+    dim0 = torch.tensor([[1.0, 0.4, -0.2], [0.0, 0.0, 0.0]])           # [H, N]
+    actions = torch.stack([dim0, torch.full((2, 3), 0.7)], -1)         # [H, N, A]
+    out = diagnose.action_preference(actions, torch.tensor([1.0, 3.0, 2.0]), best=0)
+    assert out["candidate_action_0"] == pytest.approx(0.2) and out["candidate_action_1"] == pytest.approx(0.7)
+    assert out["chosen_action_shift_0"] == pytest.approx(0.3) and out["chosen_action_shift_1"] == pytest.approx(0.0)
+    assert out["score_action_corr_0"] == pytest.approx(-0.5) and out["score_action_corr_1"] == 0.0
 
 
 def test_a_directory_that_is_not_a_run_is_a_clear_error(tmp_path, capsys):
