@@ -330,8 +330,10 @@ def stack_episode(steps: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
 
 
 def run_episodes(env, agent: Dreamer, episodes: int, seed: int, time_limit: int,
-                 should_stop=lambda: False, frames: list | None = None) -> list[dict[str, float]] | None:
-    """Evaluation: the actor's mode (or, with ``eval_plan``, the planner with the training meta-head's
+                 should_stop=lambda: False, frames: list | None = None,
+                 actor_mode: str = "greedy") -> list[dict[str, float]] | None:
+    """Evaluation: the actor's mode (``actor_mode`` "sample": its samples, base Dreamer's training
+    policy; or, with ``eval_plan``, the planner with the training meta-head's
     weights on a planner of its own), no exploration, no training -> one summary per episode (return,
     length, the suite's own ``episode_log`` and the planner's episode metrics, each ``eval_``-prefixed),
     or None when ``should_stop()`` turned true (checked every step: the evaluation is abandoned).
@@ -354,7 +356,7 @@ def run_episodes(env, agent: Dreamer, episodes: int, seed: int, time_limit: int,
                 if planner is not None:
                     action = agent.plan(planner, post, prior, embed, length, time_limit)
                 else:
-                    action = agent.act(post, "greedy")
+                    action = agent.act(post, actor_mode)
                 obs, reward, terminated, truncated, info = env.step(action[0].cpu().numpy())
                 done = terminated or truncated
                 if planner is not None:

@@ -1,16 +1,19 @@
-"""Play a trained agent: N episodes with the greedy policy (or the planner), their returns and lengths.
+"""Play a trained agent: N episodes with the greedy policy (or the planner, or the actor's samples), their returns and lengths.
 
-  python scripts/evaluate.py --logdir runs/walker [--episodes 10] [--plan] [--seed S]
+  python scripts/evaluate.py --logdir runs/walker [--episodes 10] [--plan | --sample] [--seed S]
                              [--video first_episode.gif] [--out eval.json] [--device cpu]
 
 Loads the run's config.yaml and checkpoint (``dreamer.load_run``), plays ``--episodes`` episodes on
 a fresh env of the run's task with the actor's mode (``--plan``: the entropy-seeking planner with the
-run's trained meta-head, as ``eval_plan`` does during training), and prints the mean, std, min and max
+run's trained meta-head, as ``eval_plan`` does during training; ``--sample``: the actor's samples,
+the policy base Dreamer trains with), and prints the mean, std, min and max
 of the return and the length, and the mean of each of the suite's own episode metrics (the maze's
 coverage and boxes, Crafter's achievements). ``--out`` writes all of it, per episode too, as JSON;
 ``--video`` writes the first episode's image observations (with the maze's map beside them) as a GIF.
 Episode i uses env seed ``S + i`` (default S: the run's seed + 10**6, the seeds of its training-time
-evaluations). Nothing in the logdir is changed.
+evaluations), and torch's generator is seeded with S, so a sampling policy (``--sample``, the
+planner) draws the same numbers on every call. Nothing in the logdir is changed. The three policies
+on one run's weights and the same env seeds ask what the planner adds at inference alone.
 """
 from __future__ import annotations
 
@@ -54,8 +57,11 @@ def statistics(summaries: list[dict[str, float]]) -> dict[str, dict[str, float]]
     return out
 
 
+POLICY_NAMES = {"greedy": "greedy actor", "sample": "sampled actor", "plan": "planner"}
+
+
 def evaluate(logdir: pathlib.Path, episodes: int, plan: bool, seed: int | None, video: pathlib.Path | None,
-             device: str) -> dict:
+             device: str, sample: bool = False) -> dict:
     import envs
 
     config, agent, _ = dreamer.load_run(logdir, device=device, overrides={"eval_plan": plan}, need_episodes=False)
@@ -67,12 +73,14 @@ def evaluate(logdir: pathlib.Path, episodes: int, plan: bool, seed: int | None, 
     env = envs.make_env(config.task, dreamer.env_config(config, schedule, render_image=True if video else None),
                         seed=seed)
     observations = [] if video else None
+    policy = "plan" if plan else ("sample" if sample else "greedy")
+    torch.manual_seed(seed)
     try:
         summaries = dreamer.run_episodes(env, agent, episodes, seed=seed, time_limit=schedule.time_limit,
-                                         frames=observations)
+                                         frames=observations, actor_mode="sample" if sample else "greedy")
     finally:
         env.close()
-    result = {"logdir": str(logdir), "task": config.task, "policy": "planner" if plan else "greedy actor",
+    result = {"logdir": str(logdir), "task": config.task, "policy": POLICY_NAMES[policy],
               "episodes": episodes, "seed": seed, "summary": statistics(summaries),
               "per_episode": [{k.removeprefix("eval_"): v for k, v in s.items()} for s in summaries]}
     if video:
@@ -98,7 +106,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--logdir", type=pathlib.Path, required=True, help="a run directory (config.yaml, checkpoint)")
     parser.add_argument("--episodes", type=int, default=10)
-    parser.add_argument("--plan", action="store_true", help="act with the planner and the run's meta-head")
+    policy = parser.add_mutually_exclusive_group()
+    policy.add_argument("--plan", action="store_true", help="act with the planner and the run's meta-head")
+    policy.add_argument("--sample", action="store_true", help="act with the actor's samples, not its mode")
     parser.add_argument("--seed", type=int, default=None, help="env seed of the first episode")
     parser.add_argument("--video", type=pathlib.Path, default=None, help="GIF of the first episode")
     parser.add_argument("--out", type=pathlib.Path, default=None, help="write the results as JSON")
@@ -111,7 +121,7 @@ def main(argv=None) -> int:
 
     torch.set_flush_denormal(True)
     try:
-        result = evaluate(args.logdir, args.episodes, args.plan, args.seed, args.video, args.device)
+        result = evaluate(args.logdir, args.episodes, args.plan, args.seed, args.video, args.device, args.sample)
     except (tools.ConfigError, envs.UnknownTaskError, gl.HeadlessGLError, ImportError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

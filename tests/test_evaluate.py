@@ -57,6 +57,20 @@ def test_plan_uses_the_planner_and_a_no_plan_run_says_it_cannot(run, tmp_path, c
     assert len(err.splitlines()) == 1 and "trained without the planner" in err
 
 
+def test_sample_draws_from_the_actor_reproducibly_and_excludes_plan(run, tmp_path):
+    def per_episode(*flags):
+        out = tmp_path / "e.json"
+        assert evaluate.main(["--logdir", str(run), "--episodes", "10", "--seed", "3", "--out", str(out), *flags]) == 0
+        result = json.loads(out.read_text())
+        return result["policy"], [e["return"] for e in result["per_episode"]]
+    policy, sampled = per_episode("--sample")
+    assert policy == "sampled actor" and per_episode("--sample")[1] == sampled   # the same draws again
+    # a 60-step actor is far from deterministic: 50 draws that all equal its mode would be ~2^-50
+    assert per_episode()[1] != sampled
+    with pytest.raises(SystemExit):
+        evaluate.main(["--logdir", str(run), "--sample", "--plan"])
+
+
 def test_a_missing_or_damaged_checkpoint_gets_one_line(run, tmp_path, capsys):
     assert evaluate.main(["--logdir", str(tmp_path)]) == 2
     assert capsys.readouterr().err.strip() == f"error: {tmp_path} has no config.yaml: is it a run directory (runs/.../<seed>)?"
