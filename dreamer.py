@@ -504,11 +504,13 @@ def _merge_defaults(base: dict, override: Mapping[str, Any]) -> dict:
 
 
 def load_run(logdir: pathlib.Path, device: str = "cpu", overrides: Mapping[str, Any] | None = None,
-             need_episodes: bool = True):
+             need_episodes: bool = True, planner_state: bool = True):
     """A run directory, for analysis -> ``(config, agent with the checkpoint's weights in eval
     mode, episodes oldest first)``. Keys the run's config.yaml predates take today's defaults;
     ``overrides`` (top-level keys, e.g. ``{"eval_plan": True}``) replace the run's own; nothing is
-    trained or written. ``need_episodes=False``: the episodes may be missing (an empty list)."""
+    trained or written. ``need_episodes=False``: the episodes may be missing (an empty list).
+    ``planner_state=False``: the checkpoint's meta-head is not loaded (for a planner of another kind
+    than the run trained, e.g. ``plan_mpc``, which has none)."""
     logdir = pathlib.Path(logdir)
     for needed in ("config.yaml", CHECKPOINT):
         if not (logdir / needed).exists():
@@ -529,7 +531,8 @@ def load_run(logdir: pathlib.Path, device: str = "cpu", overrides: Mapping[str, 
         raise tools.ConfigError(f"{found[0]} does not fit the run's config.yaml ({type(error).__name__}: "
                                 f"{str(error).splitlines()[0]})") from None
     checkpoint = found[1]
-    agent.load_planner_state(checkpoint.get("planner"))
+    if planner_state:
+        agent.load_planner_state(checkpoint.get("planner"))
     agent.eval()
     episodes = replay_lib.load_episodes(logdir / "train_eps") if need_episodes else []
     if need_episodes and not episodes:

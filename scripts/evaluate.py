@@ -1,12 +1,13 @@
-"""Play a trained agent: N episodes with the greedy policy (or the planner, or the actor's samples), their returns and lengths.
+"""Play a trained agent: N episodes with the greedy policy (or a planner, or the actor's samples), their returns and lengths.
 
-  python scripts/evaluate.py --logdir runs/walker [--episodes 10] [--plan | --sample] [--seed S]
+  python scripts/evaluate.py --logdir runs/walker [--episodes 10] [--plan | --mpc | --sample] [--seed S]
                              [--video first_episode.gif] [--out eval.json] [--device cpu]
 
 Loads the run's config.yaml and checkpoint (``dreamer.load_run``), plays ``--episodes`` episodes on
 a fresh env of the run's task with the actor's mode (``--plan``: the entropy-seeking planner with the
-run's trained meta-head, as ``eval_plan`` does during training; ``--sample``: the actor's samples,
-the policy base Dreamer trains with), and prints the mean, std, min and max
+run's trained meta-head, as ``eval_plan`` does during training; ``--mpc``: the same planner replanning
+at every step, with no meta-head, on any run's weights, base Dreamer's too; ``--sample``: the actor's
+samples, the policy base Dreamer trains with), and prints the mean, std, min and max
 of the return and the length, and the mean of each of the suite's own episode metrics (the maze's
 coverage and boxes, Crafter's achievements). ``--out`` writes all of it, per episode too, as JSON;
 ``--video`` writes the first episode's image observations (with the maze's map beside them) as a GIF.
@@ -57,15 +58,20 @@ def statistics(summaries: list[dict[str, float]]) -> dict[str, dict[str, float]]
     return out
 
 
-POLICY_NAMES = {"greedy": "greedy actor", "sample": "sampled actor", "plan": "planner"}
+POLICY_NAMES = {"greedy": "greedy actor", "sample": "sampled actor", "plan": "planner",
+                "mpc": "planner replanning every step"}
 
 
-def evaluate(logdir: pathlib.Path, episodes: int, plan: bool, seed: int | None, video: pathlib.Path | None,
-             device: str, sample: bool = False) -> dict:
+def evaluate(logdir: pathlib.Path, episodes: int, policy: str, seed: int | None, video: pathlib.Path | None,
+             device: str) -> dict:
+    """``policy``: a key of :data:`POLICY_NAMES`."""
     import envs
 
-    config, agent, _ = dreamer.load_run(logdir, device=device, overrides={"eval_plan": plan}, need_episodes=False)
-    if plan and agent.eval_planner is None:
+    plan = policy in ("plan", "mpc")
+    overrides = {"eval_plan": plan, **({"use_plan": True, "plan_mpc": True} if policy == "mpc" else {})}
+    config, agent, _ = dreamer.load_run(logdir, device=device, overrides=overrides, need_episodes=False,
+                                        planner_state=policy != "mpc")
+    if policy == "plan" and agent.eval_planner is None:
         raise tools.ConfigError(f"--plan: the run in {logdir} trained without the planner (use_plan False), so "
                                 f"it has no meta-head; evaluate it without --plan")
     schedule = dreamer.Schedule.from_config(config)
@@ -73,11 +79,10 @@ def evaluate(logdir: pathlib.Path, episodes: int, plan: bool, seed: int | None, 
     env = envs.make_env(config.task, dreamer.env_config(config, schedule, render_image=True if video else None),
                         seed=seed)
     observations = [] if video else None
-    policy = "plan" if plan else ("sample" if sample else "greedy")
     torch.manual_seed(seed)
     try:
         summaries = dreamer.run_episodes(env, agent, episodes, seed=seed, time_limit=schedule.time_limit,
-                                         frames=observations, actor_mode="sample" if sample else "greedy")
+                                         frames=observations, actor_mode="sample" if policy == "sample" else "greedy")
     finally:
         env.close()
     result = {"logdir": str(logdir), "task": config.task, "policy": POLICY_NAMES[policy],
@@ -108,6 +113,7 @@ def main(argv=None) -> int:
     parser.add_argument("--episodes", type=int, default=10)
     policy = parser.add_mutually_exclusive_group()
     policy.add_argument("--plan", action="store_true", help="act with the planner and the run's meta-head")
+    policy.add_argument("--mpc", action="store_true", help="act with the planner replanning every step (no meta-head)")
     policy.add_argument("--sample", action="store_true", help="act with the actor's samples, not its mode")
     parser.add_argument("--seed", type=int, default=None, help="env seed of the first episode")
     parser.add_argument("--video", type=pathlib.Path, default=None, help="GIF of the first episode")
@@ -121,7 +127,8 @@ def main(argv=None) -> int:
 
     torch.set_flush_denormal(True)
     try:
-        result = evaluate(args.logdir, args.episodes, args.plan, args.seed, args.video, args.device, args.sample)
+        policy = next((name for name in ("plan", "mpc", "sample") if getattr(args, name)), "greedy")
+        result = evaluate(args.logdir, args.episodes, policy, args.seed, args.video, args.device)
     except (tools.ConfigError, envs.UnknownTaskError, gl.HeadlessGLError, ImportError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -55,6 +55,12 @@ def test_plan_uses_the_planner_and_a_no_plan_run_says_it_cannot(run, tmp_path, c
     assert evaluate.main(["--logdir", str(no_plan), "--plan"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "trained without the planner" in err
+    # --mpc needs no meta-head: on base Dreamer's weights and on a planner run's, a plan at every step
+    for logdir in (no_plan, run):
+        assert evaluate.main(["--logdir", str(logdir), "--episodes", "2", "--mpc", "--out", str(tmp_path / "m.json")]) == 0
+        result = json.loads((tmp_path / "m.json").read_text())
+        assert result["policy"] == "planner replanning every step"
+        assert [e["plan_replans"] for e in result["per_episode"]] == [5.0, 5.0]   # TinyCamera: 5 steps
 
 
 def test_sample_draws_from_the_actor_reproducibly_and_excludes_plan(run, tmp_path):
