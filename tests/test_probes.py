@@ -148,3 +148,26 @@ def test_meta_collapse_refuses_a_checkpoint_without_a_meta_buffer(tmp_path):
     torch.save({"planner": {}}, tmp_path / "c.pt")
     with pytest.raises(SystemExit, match="no meta-head buffer"):
         meta_collapse.main(["windows", "--checkpoint", str(tmp_path / "c.pt")])
+
+
+def test_evaluation_table_pairs_each_policy_with_the_sampled_actor_by_episode(tmp_path):
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "results" / "cpu" / "evaluation"))
+    import table
+    import json
+
+    def write(name, policy, coverage, seed=1000409):
+        episodes = [{"map_coverage": c, "boxes_found": 1.0, "success": 0.0} for c in coverage]
+        result = {"logdir": "/runs/maze_porosity_cpu/maze_p0.4/plan/409", "policy": policy, "seed": seed,
+                  "episodes": len(episodes), "per_episode": episodes}
+        (tmp_path / name).write_text(json.dumps(result))
+        return str(tmp_path / name)
+
+    # per episode the planner covers 0.1 and 0.3 more than the sampled actor on the same maze:
+    # paired mean 0.2, SEM stdev(0.1, 0.3) / sqrt(2) = 0.1414 / 1.414 = 0.1
+    paths = [write("s.json", "sampled actor", [0.2, 0.4]), write("p.json", "planner", [0.3, 0.7])]
+    text = table.table(table.load(paths))
+    assert "| plan/409 | sampled actor | 2 | 0.300 +- 0.100 | 1.000 +- 0.000 | 0.000 +- 0.000 | 0 |" in text
+    assert "| plan/409 | planner | 2 | 0.500 +- 0.200 | 1.000 +- 0.000 | 0.000 +- 0.000 | 0.200 +- 0.100 |" in text
+    assert text.index("sampled actor") < text.index("| planner")
+    with pytest.raises(SystemExit, match="different env seeds"):   # other mazes cannot pair
+        table.load([*paths, write("g.json", "greedy actor", [0.1, 0.1], seed=7)])
