@@ -63,12 +63,16 @@ POLICY_NAMES = {"greedy": "greedy actor", "sample": "sampled actor", "plan": "pl
 
 
 def evaluate(logdir: pathlib.Path, episodes: int, policy: str, seed: int | None, video: pathlib.Path | None,
-             device: str) -> dict:
-    """``policy``: a key of :data:`POLICY_NAMES`."""
+             device: str, plan_precision: int = 32) -> dict:
+    """``policy``: a key of :data:`POLICY_NAMES`; ``plan_precision``: the planner's (32 or 16, never
+    the run's ``auto``, which chooses by timing)."""
     import envs
 
     plan = policy in ("plan", "mpc")
-    overrides = {"eval_plan": plan, **({"use_plan": True, "plan_mpc": True} if policy == "mpc" else {})}
+    # plan_precision auto times both precisions at the first planning call and keeps the faster, so
+    # under another load the same seeds could plan in another precision: pinned, the call reproduces
+    overrides = {"eval_plan": plan, "plan_precision": plan_precision,
+                 **({"use_plan": True, "plan_mpc": True} if policy == "mpc" else {})}
     config, agent, _ = dreamer.load_run(logdir, device=device, overrides=overrides, need_episodes=False,
                                         planner_state=policy != "mpc")
     if policy == "plan" and agent.eval_planner is None:
@@ -86,7 +90,8 @@ def evaluate(logdir: pathlib.Path, episodes: int, policy: str, seed: int | None,
     finally:
         env.close()
     result = {"logdir": str(logdir), "task": config.task, "policy": POLICY_NAMES[policy],
-              "episodes": episodes, "seed": seed, "summary": statistics(summaries),
+              "episodes": episodes, "seed": seed, "plan_precision": plan_precision if plan else None,
+              "summary": statistics(summaries),
               "per_episode": [{k.removeprefix("eval_"): v for k, v in s.items()} for s in summaries]}
     if video:
         frames = video_frames(observations)
@@ -115,6 +120,8 @@ def main(argv=None) -> int:
     policy.add_argument("--plan", action="store_true", help="act with the planner and the run's meta-head")
     policy.add_argument("--mpc", action="store_true", help="act with the planner replanning every step (no meta-head)")
     policy.add_argument("--sample", action="store_true", help="act with the actor's samples, not its mode")
+    parser.add_argument("--plan_precision", type=int, choices=(32, 16), default=32,
+                        help="the planner's precision (default 32; a run's 'auto' chooses by timing, so it is pinned)")
     parser.add_argument("--seed", type=int, default=None, help="env seed of the first episode")
     parser.add_argument("--video", type=pathlib.Path, default=None, help="GIF of the first episode")
     parser.add_argument("--out", type=pathlib.Path, default=None, help="write the results as JSON")
@@ -128,7 +135,7 @@ def main(argv=None) -> int:
     torch.set_flush_denormal(True)
     try:
         policy = next((name for name in ("plan", "mpc", "sample") if getattr(args, name)), "greedy")
-        result = evaluate(args.logdir, args.episodes, policy, args.seed, args.video, args.device)
+        result = evaluate(args.logdir, args.episodes, policy, args.seed, args.video, args.device, args.plan_precision)
     except (tools.ConfigError, envs.UnknownTaskError, gl.HeadlessGLError, ImportError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

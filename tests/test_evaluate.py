@@ -59,7 +59,7 @@ def test_plan_uses_the_planner_and_a_no_plan_run_says_it_cannot(run, tmp_path, c
     for logdir in (no_plan, run):
         assert evaluate.main(["--logdir", str(logdir), "--episodes", "2", "--mpc", "--out", str(tmp_path / "m.json")]) == 0
         result = json.loads((tmp_path / "m.json").read_text())
-        assert result["policy"] == "planner replanning every step"
+        assert result["policy"] == "planner replanning every step" and result["plan_precision"] == 32
         assert [e["plan_replans"] for e in result["per_episode"]] == [5.0, 5.0]   # TinyCamera: 5 steps
 
 
