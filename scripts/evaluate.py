@@ -13,7 +13,7 @@ coverage and boxes, Crafter's achievements). ``--out`` writes all of it, per epi
 ``--video`` writes the first episode's image observations (with the maze's map beside them) as a GIF.
 Episode i uses env seed ``S + i`` (default S: the run's seed + 10**6, the seeds of its training-time
 evaluations), and torch's generator is seeded with S, so a sampling policy (``--sample``, the
-planner) draws the same numbers on every call. Nothing in the logdir is changed. The three policies
+planner) draws the same numbers on every call. Nothing in the logdir is changed. The policies
 on one run's weights and the same env seeds ask what the planner adds at inference alone.
 """
 from __future__ import annotations
