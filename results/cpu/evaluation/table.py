@@ -29,7 +29,7 @@ def mean_sem(values: list[float]) -> str:
 
 
 def load(paths) -> dict[str, dict[str, dict]]:
-    """``{run: {policy: result}}``, the run named by its last three path parts (method/seed)."""
+    """``{run: {policy: result}}``, the run named by the last two parts of its logdir (method/seed)."""
     runs: dict[str, dict[str, dict]] = {}
     for path in paths:
         result = json.loads(pathlib.Path(path).read_text())
