@@ -163,7 +163,10 @@ def run_pair(ours: run_experiments.Run, config, threads: int, ref_dir: pathlib.P
     def go(job):
         name, command, log_path, done_dir = job
         log_path.parent.mkdir(parents=True, exist_ok=True)
+        # a reference run that resumes from its own latest.pt: its earlier starts' training time counts
+        earlier = run_ref.resumed_seconds(done_dir) if done_dir is not None else 0.0
         code, seconds = run_experiments.launch_timed(command, str(ROOT), str(log_path), env)
+        seconds += earlier
         if done_dir is not None and code == 0:
             tools.atomic_write_bytes(done_dir / "done.json", json.dumps({"wall_s": seconds}).encode())
         print(f"{ours.task}/{name}/{ours.seed}: exit {code} after {seconds / 60:.1f} min", flush=True)

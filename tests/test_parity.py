@@ -184,6 +184,19 @@ def _resident_mb() -> float:
     raise AssertionError("no VmRSS in /proc/self/status")
 
 
+def test_a_resumed_reference_run_counts_its_earlier_starts_training_time(tmp_path):
+    """elapsed_seconds of a reference run that resumes from its latest.pt continues from the last
+    value logged (a line cut by the kill is skipped); a fresh run, or one without its checkpoint
+    (the reference starts over), counts from zero."""
+    lines = [{"step": 0, "elapsed_seconds": 1.0}, {"step": 2000, "model_loss": 3.0},
+             {"step": 12000, "elapsed_seconds": 3144.3}]
+    (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines) + '{"step": 12000, "mod')
+    assert parity.run_ref.resumed_seconds(tmp_path) == 0.0            # no latest.pt: it starts over
+    (tmp_path / "latest.pt").write_bytes(b"")
+    assert parity.run_ref.resumed_seconds(tmp_path) == pytest.approx(3144.3)
+    assert parity.run_ref.resumed_seconds(tmp_path / "fresh") == 0.0
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc_trim and /proc are Linux's")
 def test_the_harness_hands_freed_heap_memory_back():
     """The reference's resident memory grew with its freed buffers (glibc keeps them in the heap):

@@ -21,7 +21,11 @@ file). Its files are not changed; this harness only
   the algorithm rather than the software renderer (12-44 ms a walker or reacher step here, against
   under 0.2 ms of physics: ``bench_ref_render.py``), as this library's proprio runs do not render
   either;
-* adds ``elapsed_seconds`` (wall time since the harness started) to every line its logger writes;
+* adds ``elapsed_seconds`` (training wall time, summed over the run's starts, as this library's
+  runs count theirs) to every line its logger writes: a start that resumes from the run's own
+  ``latest.pt`` (the reference's resume, which it writes after each ``eval_every`` chunk) continues
+  from the last value the logdir's ``metrics.jsonl`` holds, so the frames-to-seconds curve stays one
+  run's (:func:`resumed_seconds`);
 * hands freed heap memory back to the system at each of those lines (glibc's ``malloc_trim``): on
   CPU its updates free and reallocate growing buffers (``torch.cat`` in ``tools.static_scan``, new
   float batches in ``preprocess``) that glibc keeps in its heap, so its resident memory grew by about
@@ -239,6 +243,27 @@ def release_freed_memory() -> bool:
     return True
 
 
+def resumed_seconds(logdir: pathlib.Path) -> float:
+    """Training seconds an earlier start of this run logged, or 0.0 for a fresh run.
+
+    The reference resumes when ``latest.pt`` is in its logdir (weights, optimisers, and the replay
+    episodes on disk; the work after that checkpoint is redone), and its logger appends to
+    ``metrics.jsonl``; the last ``elapsed_seconds`` there was written just after that checkpoint, at
+    the start of the chunk the earlier start did not finish."""
+    import json
+
+    metrics = logdir / "metrics.jsonl"
+    if not (logdir / "latest.pt").exists() or not metrics.exists():
+        return 0.0
+    seconds = 0.0
+    for line in metrics.read_text().splitlines():
+        try:
+            seconds = float(json.loads(line).get("elapsed_seconds", seconds))
+        except (ValueError, AttributeError):   # a line cut by the kill that ended the earlier start
+            continue
+    return seconds
+
+
 def main(argv=None) -> int:
     ref = reference_dir()
     if ref is None:
@@ -270,10 +295,11 @@ def main(argv=None) -> int:
 
         skip_unread_renders(dmc)
     # Wall time in its metrics.jsonl (it logs none), for the curves over wall-clock time.
+    earlier = resumed_seconds(pathlib.Path(config.logdir).expanduser())
     started, write = time.monotonic(), tools.Logger.write
 
     def timed_write(self, *args, **kwargs):
-        self.scalar("elapsed_seconds", time.monotonic() - started)
+        self.scalar("elapsed_seconds", earlier + time.monotonic() - started)
         result = write(self, *args, **kwargs)
         release_freed_memory()   # once per log line: its heap would otherwise keep every freed buffer
         return result
