@@ -35,6 +35,7 @@ Use from the agent's loop (one ``act`` and one ``record`` per env step, in that 
 from __future__ import annotations
 
 import math
+import sys
 import statistics
 import time
 from typing import Any, Callable, Mapping
@@ -66,6 +67,8 @@ PLANNER_KEYS: dict[str, type] = {
     "buffer_size": int, "buffer_minimum": int, "plan_train_every": int, "plan_update_size": int,
     "num_epochs": int, "sub_batch_size": int, "clip_epsilon": float, "gamma": float, "lmbda": float,
     "entropy_eps": float,
+    # beyond the paper's listing: what keeps one PPO update from collapsing the meta policy
+    "meta_obs_norm": bool, "meta_target_kl": float, "meta_max_grad_norm": float,
 }
 
 
@@ -112,6 +115,9 @@ def resolve_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
     if out["plan_precision"] not in (16, 32, "auto"):
         raise ValueError(f"planner config key 'plan_precision' must be 32 (fp32), 16 (bfloat16) or auto, "
                          f"got {out['plan_precision']}")
+    for key in ("meta_target_kl", "meta_max_grad_norm"):
+        if not out[key] >= 0.0:
+            raise ValueError(f"planner config key '{key}' must be >= 0 (0 = off), got {out[key]}")
     if not out["plan_novelty_weight"] >= 0.0:
         raise ValueError(f"planner config key 'plan_novelty_weight' must be >= 0, got {out['plan_novelty_weight']}")
     return out
@@ -179,7 +185,7 @@ class Planner:
             self.head, self.buffer = None, None
         else:
             self.head = MetaHead(self.obs_dim, self.quant, c["num_cells"], c["lr"], self.device,
-                                 return_norm=c["meta_return_norm"])
+                                 return_norm=c["meta_return_norm"], obs_norm=c["meta_obs_norm"])
             self.buffer = MetaBuffer(c["buffer_size"], self.obs_dim, c["seq_length"], c["rew_multiplier"],
                                      c["ent_multiplier"], self.device)
         # the current plan
@@ -240,7 +246,7 @@ class Planner:
             obs = meta.meta_observation(embed, feat, step_in_episode / max(1, time_limit), greedy_action,
                                         self.plan_pos / self.horizon if in_plan else 0.0, in_plan,
                                         self.plan_final_feat if in_plan else self._no_plan_feat)
-            dist = self.head.actor(obs)
+            dist = self.head.policy(obs)
             index = dist.sample()
             entropy = rssm.get_dist(prior).entropy().reshape(-1)[:1].float()
             index_f, log_prob, prior_entropy = torch.cat(
@@ -340,7 +346,8 @@ class Planner:
         window = self.buffer.update_window(c["plan_update_size"], self._trained_until)
         metrics = meta.train_meta_head(self.head, self.buffer, window, c["gamma"], c["lmbda"],
                                        c["num_epochs"], c["sub_batch_size"], c["clip_epsilon"], c["entropy_eps"],
-                                       should_stop=should_stop)
+                                       should_stop=should_stop, target_kl=c["meta_target_kl"] or None,
+                                       max_grad_norm=c["meta_max_grad_norm"] or None)
         seconds = time.perf_counter() - start   # ppo_update ends with a host sync
         self._last_train, self._trained_until = env_steps, window[1]
         self.updates += 1
@@ -373,10 +380,18 @@ class Planner:
             out["plan_ppo_updates"] = float(len(self._ppo_seconds))
             for key in ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction", "reward_mean",
                         "explained_variance", "value_target_mean", "value_target_std", "policy_fraction",
-                        "return_norm_mean", "return_norm_std"):
+                        "return_norm_mean", "return_norm_std", "entropy_final", "approx_kl_final",
+                        "policy_steps", "kl_stopped"):
                 values = [m[key] for m in self._ppo_metrics if key in m and not math.isnan(m[key])]
                 if values:
                     out[f"meta_{key}"] = sum(values) / len(values)
+            # the extremes over the window's updates: one collapsing update is invisible in a mean
+            finals = [m["approx_kl_final"] for m in self._ppo_metrics if not math.isnan(m.get("approx_kl_final", math.nan))]
+            if finals:
+                out["meta_approx_kl_final_max"] = max(finals)
+            entropies = [m["entropy_final"] for m in self._ppo_metrics if not math.isnan(m.get("entropy_final", math.nan))]
+            if entropies:
+                out["meta_entropy_final_min"] = min(entropies)
             self._ppo_seconds, self._ppo_metrics = [], []
         if self.buffer is not None:
             out["plan_buffer_ready"] = float(self.buffer.num_ready)
@@ -429,6 +444,15 @@ class Planner:
         self._episode = {k: (list(v) if isinstance(v, list) else v) for k, v in state["episode"].items()}
         self._pending = None
         if self.head is not None:
-            self.head.load_state_dict(state["meta_head"])
+            head_state = dict(state["meta_head"])
+            if self.head.obs_norm is not None and not any(k.startswith("obs_norm.") for k in head_state):
+                # a checkpoint from before meta_obs_norm (or from a run with it off): the statistics
+                # start from the stored transitions at the next update, as in a fresh run
+                print("planner: the checkpoint's meta-head has no observation statistics; they start "
+                      "from the stored transitions at the next PPO update", file=sys.stderr)
+                head_state.update({f"obs_norm.{k}": v for k, v in self.head.obs_norm.state_dict().items()})
+            elif self.head.obs_norm is None:
+                head_state = {k: v for k, v in head_state.items() if not k.startswith("obs_norm.")}
+            self.head.load_state_dict(head_state)
             self.head.load_optimizer_state(state["meta_optimizers"])
             self.buffer.load_state_dict(state["buffer"])

@@ -172,6 +172,54 @@ class ReturnStats(nn.Module):
         self.count.add_(1.0)
 
 
+class RunningNorm(nn.Module):
+    """Per-feature running mean and variance of the PPO observations, and the standardisation.
+
+    ``update(x [B, D])`` folds a batch in (Chan et al.'s parallel merge of counts, means and
+    M2: exact over every row ever folded in, in any batching); ``forward(x)`` returns
+    ``clamp((x - mean) / sqrt(var + eps), -clip, clip)``. The statistics are buffers, so they
+    travel in the meta-head's state dict. ``seen_until`` is the global buffer index up to which
+    transitions have been folded in (:func:`train_meta_head` folds each new one in once, before
+    the update that first sees it, and the statistics stay fixed during that update).
+
+    Why: the meta observation is 3,334 features at maze_cpu sizes (embedding, features, the
+    plan's final feature) on scales the world model sets; Adam's first steps on it at lr 3e-3
+    moved the policy logits by tens of nats in one update (results/cpu/meta_collapse/).
+    CleanRL's and Stable-Baselines3's PPO normalise observations the same way (clip 10).
+    """
+
+    def __init__(self, dim: int, clip: float = 10.0, eps: float = 1e-8):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("m2", torch.zeros(dim))
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+        self.register_buffer("seen_until", torch.zeros((), dtype=torch.int64))
+        self.clip, self.eps = float(clip), float(eps)
+
+    @property
+    def var(self) -> torch.Tensor:
+        return self.m2 / self.count.clamp(min=1.0).to(self.m2.dtype)
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        x = x.reshape(-1, self.mean.shape[0]).to(self.mean.dtype)
+        n = x.shape[0]
+        if n == 0:
+            return
+        batch_mean = x.mean(0)
+        batch_m2 = ((x - batch_mean) ** 2).sum(0)
+        total = float(self.count) + n
+        delta = batch_mean - self.mean
+        self.mean.add_(delta * (n / total))
+        self.m2.add_(batch_m2 + delta ** 2 * (float(self.count) * n / total))
+        self.count.fill_(total)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if float(self.count) == 0:   # nothing seen yet: the identity (acting before the first update)
+            return x
+        return ((x - self.mean) / (self.var + self.eps).sqrt()).clamp(-self.clip, self.clip)
+
+
 class MetaHead(nn.Module):
     """The meta-planner: separate actor and critic MLPs (``num_cells`` units, 2 hidden layers,
     ReLU, He init) on ``device``, each with its own Adam (``lr``; the fused kernel on CPU and CUDA,
@@ -183,18 +231,27 @@ class MetaHead(nn.Module):
     """
 
     def __init__(self, obs_dim: int, quant: int, num_cells: int, lr: float, device: torch.device | str = "cpu",
-                 return_norm: bool = False):
+                 return_norm: bool = False, obs_norm: bool = False):
         super().__init__()
         self.quant = quant
         self.actor = CategoricalPolicy(obs_dim, quant, num_cells).to(device)
         self.critic = ppo.ValueNet(obs_dim, num_cells).to(device)
         self.return_stats = ReturnStats().to(device) if return_norm else None
+        self.obs_norm = RunningNorm(obs_dim).to(device) if obs_norm else None
         self.actor_opt = ppo.adam(self.actor.parameters(), lr)
         self.critic_opt = ppo.adam(self.critic.parameters(), lr)
 
+    def normalize(self, obs: torch.Tensor) -> torch.Tensor:
+        """``obs [B, D]`` as the networks see it: standardised when ``obs_norm`` is on, else as is."""
+        return obs if self.obs_norm is None else self.obs_norm(obs)
+
+    def policy(self, obs: torch.Tensor) -> torch.distributions.Categorical:
+        """The meta policy at raw observations ``obs [B, D]`` (what acting and PPO both call)."""
+        return self.actor(self.normalize(obs))
+
     def value(self, obs: torch.Tensor) -> torch.Tensor:
-        """The critic's value of ``obs [B, D]`` in meta-reward units -> ``[B]``."""
-        value = self.critic(obs)
+        """The critic's value of raw observations ``obs [B, D]`` in meta-reward units -> ``[B]``."""
+        value = self.critic(self.normalize(obs))
         if self.return_stats is not None:
             value = value * self.return_stats.std + self.return_stats.mean
         return value
@@ -366,7 +423,8 @@ class MetaBuffer:
 
 def train_meta_head(head: MetaHead, buffer: MetaBuffer, window: tuple[int, int], gamma: float, lmbda: float,
                     num_epochs: int, sub_batch_size: int, clip_epsilon: float, entropy_eps: float,
-                    should_stop=None) -> dict[str, float]:
+                    should_stop=None, target_kl: float | None = None,
+                    max_grad_norm: float | None = None) -> dict[str, float]:
     """One PPO update of ``head`` on the ready transitions of ``window``, a global range
     ``[start, stop)`` (:meth:`MetaBuffer.update_window`).
 
@@ -376,7 +434,15 @@ def train_meta_head(head: MetaHead, buffer: MetaBuffer, window: tuple[int, int],
     of the steps before them) and in the value loss, but not in the policy loss: the meta-head's
     choice there caused nothing. Returns the :func:`ppo.ppo_update` metrics plus batch
     statistics: the critic's explained variance of the returns (before the update), the mean
-    and std of the value targets (meta-reward units), the share of policy steps.
+    and std of the value targets (meta-reward units), the share of policy steps, and the policy
+    after the update on the window's policy steps: ``entropy_final`` and ``approx_kl_final``
+    (mean of stored minus new log-prob: how far this update moved the policy from the one that
+    acted).
+
+    With ``head.obs_norm``, every stored transition not yet folded into the running statistics
+    (from the last update's ``seen_until``, or the oldest stored, to ``stop``) is folded in first;
+    the statistics then stay fixed for the update. ``target_kl`` and ``max_grad_norm`` go to
+    :func:`ppo.ppo_update` (None or 0: off).
     """
     start, stop = window
     if not buffer.oldest <= start <= stop <= buffer.ready_until:
@@ -384,8 +450,13 @@ def train_meta_head(head: MetaHead, buffer: MetaBuffer, window: tuple[int, int],
                          f"[{buffer.oldest}, {buffer.ready_until})")
     if stop <= start:
         return {}
-    rows = buffer.rows(start, stop)
     device = buffer.obs.device
+    if head.obs_norm is not None:
+        first = max(buffer.oldest, int(head.obs_norm.seen_until))
+        if first < stop:
+            head.obs_norm.update(buffer.obs[torch.as_tensor(buffer.rows(first, stop), device=device)])
+            head.obs_norm.seen_until.fill_(stop)
+    rows = buffer.rows(start, stop)
     index = torch.as_tensor(rows, device=device)
     obs = buffer.obs[index]
     done = torch.as_tensor(buffer.done[rows])
@@ -406,8 +477,18 @@ def train_meta_head(head: MetaHead, buffer: MetaBuffer, window: tuple[int, int],
     batch = {"obs": obs, "action": torch.as_tensor(buffer.action[rows], device=device),
              "log_prob": torch.as_tensor(buffer.log_prob[rows], device=device),
              "advantage": advantages, "return": targets, "policy_mask": policy_mask}
+    # PPO sees the standardised observations (the statistics fixed above); the critic's targets
+    # are already in its own units, so it is called bare.
+    batch["obs"] = head.normalize(obs)
     metrics = ppo.ppo_update(head.actor, head.critic, (head.actor_opt, head.critic_opt), batch, num_epochs,
-                             sub_batch_size, clip_epsilon, entropy_eps, should_stop=should_stop)
+                             sub_batch_size, clip_epsilon, entropy_eps, should_stop=should_stop,
+                             target_kl=target_kl, max_grad_norm=max_grad_norm)
+    with torch.no_grad():
+        after = head.actor(batch["obs"])
+        new_log_prob = after.log_prob(batch["action"])
+        mask = policy_mask if float(policy_mask.sum()) > 0 else None
+        metrics.update(entropy_final=float(ppo.masked_mean(after.entropy(), mask)),
+                       approx_kl_final=float(ppo.masked_mean(batch["log_prob"] - new_log_prob, mask)))
     metrics.update(batch_size=float(stop - start), reward_mean=float(rewards.mean()),
                    advantage_std=float(advantages.std(unbiased=False)) if advantages.numel() > 1 else 0.0,
                    explained_variance=ppo.explained_variance(values, returns),

@@ -165,7 +165,8 @@ def ppo_update(actor: Callable[[torch.Tensor], torch.distributions.Distribution]
                normalize_advantage: bool = True, max_grad_norm: float | None = None,
                parameters: Sequence[torch.Tensor] | None = None,
                generator: torch.Generator | None = None,
-               should_stop: Callable[[], bool] | None = None) -> dict[str, float]:
+               should_stop: Callable[[], bool] | None = None,
+               target_kl: float | None = None) -> dict[str, float]:
     """Minibatch epochs of clipped PPO on one batch -> mean metrics over all minibatches.
 
     ``batch`` holds flat ``[B, ...]`` tensors: ``obs``, ``action``, ``log_prob`` (of the action
@@ -180,7 +181,7 @@ def ppo_update(actor: Callable[[torch.Tensor], torch.distributions.Distribution]
 
     Returns floats: ``policy_loss``, ``value_loss``, ``entropy``, ``approx_kl`` (mean of
     old - new log-prob), ``clip_fraction`` (share of ratios outside 1 +- eps), ``minibatches``.
-    One host synchronisation, at the end.
+    One host synchronisation, at the end (and one per minibatch with ``target_kl``).
 
     ``should_stop()`` is asked between epochs: when it is true the update ends there (a stop
     request from SIGTERM need not wait for the remaining epochs).
@@ -189,6 +190,21 @@ def ppo_update(actor: Callable[[torch.Tensor], torch.distributions.Distribution]
     samples train the critic only; the surrogate, the entropy bonus, the advantage normalisation
     and the ratio metrics use the masked-in samples of each minibatch (a minibatch with none
     trains the critic alone).
+
+    ``target_kl`` (None or <= 0: off) stops the *policy* early: before each minibatch step, if the
+    KL from the policy as it was before this update to the current one, exact
+    (``torch.distributions.kl_divergence``) and averaged over the minibatch's states, already
+    exceeds ``target_kl``, the policy takes no more steps in this update; the critic finishes its
+    epochs alone (it has its own parameters). The step that crosses the target is the last, so one
+    update moves the policy by about ``target_kl`` plus one step, not by whatever 30 epochs of Adam
+    make of one batch. Why exact and not the sampled ``approx_kl``: over a window of 32 samples the
+    sampled estimate is noisy and often negative, so a stop on it let the policy sharpen by 0.6
+    nats of entropy while reading 0.02 (scripts/studies/meta_bandit.py). CleanRL and
+    Stable-Baselines3 stop the whole update on the sampled estimate; the critic continues here so
+    that its learning does not depend on how fast the policy moves. Extra metrics:
+    ``policy_steps`` (minibatch steps the policy took), ``kl_stopped`` (1/0) and, with a target,
+    ``kl_move`` (the exact KL of the last minibatch the policy was checked on). The ratio metrics
+    average over the minibatches the policy stepped on (all, without a stop).
     """
     optimizers = [optimizer] if isinstance(optimizer, torch.optim.Optimizer) else list(optimizer)
     if parameters is None:
@@ -198,8 +214,15 @@ def ppo_update(actor: Callable[[torch.Tensor], torch.distributions.Distribution]
         raise ValueError("ppo_update got an empty batch")
     device = batch["obs"].device
     sub = max(1, min(int(sub_batch_size), size))
-    sums = torch.zeros(5, device=device)
-    count = 0
+    sums = torch.zeros(5, device=device)     # policy, value, entropy, approx KL, clip fraction
+    value_sum = torch.zeros((), device=device)
+    count = policy_count = 0
+    policy_on, stopped = True, False
+    use_target = target_kl is not None and target_kl > 0
+    kl_move = math.nan
+    if use_target:
+        with torch.no_grad():
+            reference = actor(batch["obs"])     # the policy before this update, at every state
     for epoch in range(num_epochs):
         if epoch and should_stop is not None and should_stop():
             break
@@ -207,35 +230,67 @@ def ppo_update(actor: Callable[[torch.Tensor], torch.distributions.Distribution]
         for start in range(0, size, sub):
             index = order[start:start + sub]
             obs = batch["obs"][index]
-            old_log_prob = batch["log_prob"][index]
-            advantage = batch["advantage"][index]
             mask = batch["policy_mask"][index] if "policy_mask" in batch else None
-            if normalize_advantage:
-                advantage = normalize(advantage, mask=mask)
-            dist = actor(obs)
-            new_log_prob = dist.log_prob(batch["action"][index])
-            entropy = dist.entropy()
-            policy = clipped_ppo_loss(new_log_prob, old_log_prob, advantage, clip_epsilon, mask=mask)
             value = value_loss(critic(obs), batch["return"][index], value_loss_kind)
-            loss = policy + critic_coef * value + entropy_bonus(entropy, entropy_eps, mask=mask)
+            loss = None
+            if policy_on:
+                old_log_prob = batch["log_prob"][index]
+                advantage = batch["advantage"][index]
+                if normalize_advantage:
+                    advantage = normalize(advantage, mask=mask)
+                dist = actor(obs)
+                new_log_prob = dist.log_prob(batch["action"][index])
+                entropy = dist.entropy()
+                log_ratio = (new_log_prob - old_log_prob).detach()
+                kl = masked_mean(-log_ratio, mask)
+                if use_target:
+                    with torch.no_grad():
+                        kl_move = float(masked_mean(torch.distributions.kl_divergence(
+                            _index_distribution(reference, index), dist), mask))
+                if use_target and kl_move > target_kl:
+                    policy_on, stopped = False, True    # this minibatch trains the critic only
+                else:
+                    policy = clipped_ppo_loss(new_log_prob, old_log_prob, advantage, clip_epsilon, mask=mask)
+                    loss = policy + critic_coef * value + entropy_bonus(entropy, entropy_eps, mask=mask)
+                    with torch.no_grad():
+                        clipped = ((log_ratio.exp() - 1.0).abs() > clip_epsilon).float()
+                        sums += torch.stack([policy.detach(), value.detach(), masked_mean(entropy.detach(), mask),
+                                             kl, masked_mean(clipped, mask)])
+                    policy_count += 1
+            if loss is None:
+                loss = critic_coef * value
             for opt in optimizers:
                 opt.zero_grad(set_to_none=True)
             loss.backward()
-            if max_grad_norm is not None:
+            if max_grad_norm is not None and max_grad_norm > 0:
                 nn.utils.clip_grad_norm_(parameters, max_grad_norm)
             for opt in optimizers:
-                opt.step()
-            with torch.no_grad():
-                log_ratio = new_log_prob - old_log_prob
-                clipped = ((log_ratio.exp() - 1.0).abs() > clip_epsilon).float()
-                sums += torch.stack([policy.detach(), value.detach(), masked_mean(entropy.detach(), mask),
-                                     masked_mean(-log_ratio, mask), masked_mean(clipped, mask)])
+                opt.step()    # Adam skips parameters without a gradient (the actor's, once stopped)
+            value_sum += value.detach()
             count += 1
-    means = (sums / count).tolist()
+    means = (sums / policy_count).tolist() if policy_count else [math.nan] * 5
     names = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
     metrics = dict(zip(names, means))
+    metrics["value_loss"] = float(value_sum) / max(1, count)
     metrics["minibatches"] = float(count)
+    metrics["policy_steps"] = float(policy_count)
+    metrics["kl_stopped"] = float(stopped)
+    if use_target:
+        metrics["kl_move"] = kl_move
     return metrics
+
+
+def _index_distribution(dist: torch.distributions.Distribution, index: torch.Tensor) -> torch.distributions.Distribution:
+    """The batch entries ``index`` of a distribution over ``[B]`` states (Categorical, Normal and
+    Independent wrappers of them: the kinds PPO heads here use)."""
+    if isinstance(dist, torch.distributions.Categorical):
+        return torch.distributions.Categorical(logits=dist.logits[index])
+    if isinstance(dist, torch.distributions.Normal):
+        return torch.distributions.Normal(dist.loc[index], dist.scale[index])
+    if isinstance(dist, torch.distributions.Independent):
+        return torch.distributions.Independent(_index_distribution(dist.base_dist, index),
+                                               dist.reinterpreted_batch_ndims)
+    raise TypeError(f"target_kl supports Categorical, Normal and Independent policies, got {type(dist).__name__}")
 
 
 def explained_variance(prediction: torch.Tensor, target: torch.Tensor) -> float:
