@@ -23,6 +23,8 @@ defaults:
   eval_episode_num: 10       # episodes per evaluation (actor mode, no exploration)
   log_every: 1e4             # [frames] write scalars every this many frames
   checkpoint_every: 1e4      # [frames] checkpoint every this many frames (and on exit)
+  memory_warn_factor: 2.0    # warn once when resident memory passes this x its size after prefill, plus the
+                             # replay's growth (metrics memory_rss_gib, replay_gib); 0 = never
   video_every: 5e4           # [frames] TensorBoard videos and images every this many frames (visualize.py:
                              # open-loop predictions, the planner's best/worst candidates, the latest episode
                              # with its replans, its prior entropy and the maze's first-visit map); 0 = off.
@@ -190,6 +192,16 @@ defaults:
   gamma: 0.99                # GAE discount
   lmbda: 0.95                # GAE lambda
   entropy_eps: 0.1           # meta policy entropy bonus
+  # Beyond the paper's listing (it gives none of these; they are ordinary parts of PPO: CleanRL's and
+  # Stable-Baselines3's target_kl, observation normalisation, gradient clipping). With the listing alone
+  # the meta policy became deterministic within ~100 updates in every maze_cpu run (results/cpu/
+  # meta_collapse/); the values below are the ones that passed the known-answer bandits of
+  # results/cpu/meta_head/ (block meta_paper: the listing alone, for the collapse).
+  meta_obs_norm: True        # standardise the PPO input by running per-feature mean/std (clip 10), frozen
+                             # during an update, checkpointed with the head
+  meta_target_kl: 0.02       # stop the meta policy's epochs of an update once its approx KL exceeds this
+                             # (the critic finishes its epochs); 0 = off
+  meta_max_grad_norm: 0.5    # clip the meta actor's and critic's gradient norm; 0 = off
   # The listing's num_meta_action_lwr ("used in CategoricalSpec") has no meaning given in the paper: left out.
 
   # --- the model-free PPO baseline (scripts/ppo.py; Dreamer ignores this block). The paper gives no PPO
@@ -355,6 +367,8 @@ maze_cpu:
 no_plan: {use_plan: False}                               # base Dreamer
 plan2explore: {expl_behavior: plan2explore, use_plan: False}  # Plan2Explore baseline (base Dreamer + disagreement exploration)
 plan_mpc: {plan_mpc: True}                               # replan at every step (the paper's "MPC style")
+meta_paper: {meta_obs_norm: False, meta_target_kl: 0.0, meta_max_grad_norm: 0.0}  # the paper's PPO listing
+                             # alone (raw input, no KL stop, no clipping): reproduces the meta-head's collapse
 meta_entropy: {rew_multiplier: 0.0, ent_multiplier: 1.0} # meta reward from entropy only
 meta_reward: {rew_multiplier: 1.0, ent_multiplier: 0.0}  # meta reward from the env reward only
 meta_mix: {rew_multiplier: 0.5, ent_multiplier: 0.5}     # 50/50: on DMC and the maze the same balance as

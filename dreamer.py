@@ -13,6 +13,7 @@ import argparse
 import contextlib
 import dataclasses
 import json
+import os
 import pathlib
 import re
 import signal
@@ -460,7 +461,7 @@ def config_differences(previous: Mapping[str, Any] | None, config) -> list[str]:
         flatten(v, f"{pre}{k}.").items() if isinstance(v, Mapping) else [(f"{pre}{k}", v)])}
     old, new = flatten(previous), flatten(config.to_dict())
     ignored = {"logdir", "steps", "time_budget", "device", "eval_every", "log_every", "checkpoint_every",
-               "video_every", "video_batch"}
+               "video_every", "video_batch", "memory_warn_factor"}
     return [f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in sorted(set(old) | set(new))
             if k not in ignored and old.get(k) != new.get(k)]
 
@@ -548,6 +549,17 @@ def trim_metrics(path: pathlib.Path, last_step: int) -> None:
     tools.atomic_write_bytes(path, ("\n".join(kept) + "\n" if kept else "").encode())
 
 
+_LEAKED: list[np.ndarray] = []
+
+
+def _memory_test_hook() -> None:
+    """Tests only: with ``DREAMER_TEST_LEAK_MB`` set, keep that many more MB alive at every log (a
+    synthetic leak for the memory warning's test)."""
+    megabytes = float(os.environ.get("DREAMER_TEST_LEAK_MB", 0) or 0)
+    if megabytes > 0:
+        _LEAKED.append(np.ones(int(megabytes * 2**20), np.uint8))   # written, so resident
+
+
 def train(config) -> dict[str, Any]:
     """Train (or resume) the run in ``config.logdir``; returns the final counters."""
     import envs  # imported here so that `--help` and config errors need no simulator
@@ -620,6 +632,7 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
     progress = tools.progress_bar(schedule.total_steps, counters["step"])
     step_timer, update_timer = tools.Timer(), tools.Timer()
     eta = tools.RunEta(schedule.total_steps, schedule.prefill, schedule.updates_per_step, config.pretrain)
+    memory_watch = tools.MemoryWatch(config.memory_warn_factor)
     eta_printed = False
     step_timer.rate(counters["step"]), update_timer.rate(counters["updates"])
     random_policy = exploration.Random(train_env.action_space)
@@ -760,6 +773,13 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
                                nonfinite_updates=float(counters["nonfinite_updates"]),
                                env_errors=float(counters["env_errors"]),
                                elapsed_seconds=counters["elapsed"])   # training wall time, all starts
+                _memory_test_hook()
+                rss = tools.resident_memory_bytes()
+                scalars.update(memory_rss_gib=rss / 2**30, replay_gib=replay.nbytes / 2**30)
+                if counters["step"] >= schedule.prefill:
+                    warning = memory_watch.check(rss, replay.nbytes, counters["step"])
+                    if warning:
+                        progress.write(warning, file=sys.stderr)
                 logger.write(frames, scalars)
                 last_log = counters["step"]
             if (schedule.video_every and counters["step"] - last_video >= schedule.video_every

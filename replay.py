@@ -54,6 +54,12 @@ class Replay:
     def __len__(self) -> int:
         return self._size
 
+    @property
+    def nbytes(self) -> int:
+        """Bytes the stored steps occupy (``len(self)`` rows of every array; the ring's untouched
+        rows cost no memory, see :func:`lazy_zeros`)."""
+        return sum(self._size * a[0].nbytes for a in self._arrays.values()) if self._size else 0
+
     def add(self, step: Mapping[str, np.ndarray]) -> None:
         """One step; its :data:`EPISODE_ONLY_KEYS` stay out of the replay."""
         if any(k in step for k in EPISODE_ONLY_KEYS):

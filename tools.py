@@ -642,6 +642,47 @@ def keep_freed_memory() -> bool:
     return bool(mallopt(m_mmap_max, 0)) and bool(mallopt(m_trim_threshold, -1))
 
 
+def resident_memory_bytes() -> int:
+    """The process's resident set size now (Linux ``/proc/self/status`` VmRSS); elsewhere its
+    peak (``getrusage``), which is what the platform offers."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    import resource
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return int(peak) * (1 if sys.platform == "darwin" else 1024)
+
+
+class MemoryWatch:
+    """Warns once, in one line, when the resident memory passes ``factor`` x its size at the first
+    reading after prefill (``factor`` <= 0: never). The replay grows by design, so its bytes are
+    added to the baseline: the warning is about memory the replay does not explain."""
+
+    def __init__(self, factor: float):
+        self.factor = float(factor)
+        self.baseline: tuple[int, int] | None = None   # (rss, replay bytes) at the first reading
+        self.warned = False
+
+    def check(self, rss: int, replay_bytes: int, step: int) -> str | None:
+        if self.factor <= 0 or self.warned:
+            return None
+        if self.baseline is None:
+            self.baseline = (rss, replay_bytes)
+            return None
+        limit = self.factor * self.baseline[0] + max(0, replay_bytes - self.baseline[1])
+        if rss > limit:
+            self.warned = True
+            return (f"warning: resident memory {rss / 2**30:.2f} GiB at step {step} is over {self.factor:g}x its "
+                    f"{self.baseline[0] / 2**30:.2f} GiB after prefill (plus the replay's growth, "
+                    f"{(replay_bytes - self.baseline[1]) / 2**30:.2f} GiB): a leak? memory_rss_gib in metrics.jsonl "
+                    f"has the curve (memory_warn_factor sets the bar)")
+        return None
+
+
 # --------------------------------------------------------------------------- metrics
 
 
