@@ -35,12 +35,14 @@ defaults:
   device: auto               # auto = cuda when present, else cpu
   compile: True              # torch.compile the update functions on CUDA (CPU stays eager: compiling takes too long)
   precision: 16              # 16 = bfloat16 autocast on CUDA; ignored on CPU (see cpu_precision)
-  cpu_precision: 32          # 32 = fp32 updates on CPU; 16 = bfloat16 autocast there too (matmuls and convs in
-                             # bf16, on AMX; losses fp32): 1.5-2.3x faster at dmc_vision sizes, ~1.15x at cpu_bench,
-                             # nothing measurable at maze_small, slower on maze tiny (the casts outweigh its tiny
-                             # matmuls). One update's losses agree with fp32's to ~0.3%, and one seeded 8k-step
-                             # maze_small run tracked fp32's losses; one seed is not enough to make it the default
-                             # (results/bench/performance.md)
+  cpu_precision: auto        # auto, 32 (fp32 updates on CPU) or 16 (bfloat16 autocast there too: matmuls and convs
+                             # in bf16, losses fp32). 16 is 1.5-2.3x faster at dmc_vision sizes on an AMX CPU, ~1.15x
+                             # at cpu_bench, nothing at maze_small, slower on tiny and several times slower on a CPU
+                             # without native bf16 (emulated). Three bf16 Pendulum seeds learn as fp32's
+                             # (results/parity/). auto: fp32 unless /proc/cpuinfo lists amx_bf16 or avx512_bf16;
+                             # there, one timed world-model + actor-critic forward/backward in each precision at
+                             # start, and bf16 only if 10% faster (planner/precision.py). Printed once, logged as
+                             # `cpu_precision`; ignored on CUDA (see precision)
 
   # --- environment
   task: dmc_walker_walk      # suite_task: dmc_<domain>_<task>, crafter_reward, maze
@@ -400,6 +402,7 @@ tiny:
   time_limit: 200
   compile: False
   plan_precision: 32         # tests compare planning calls across machines: no timing-dependent choice
+  cpu_precision: 32          # and updates: fp32 on every machine (auto would time bf16 on a native-bf16 CPU)
   render_fast: True          # tests and smoke runs: 5x faster frames
   dyn_hidden: 32
   dyn_deter: 32

@@ -160,7 +160,10 @@ class Dreamer(nn.Module):
                         if needs_disagreement and not isinstance(self.explorer, exploration.Plan2Explore) else None)
         self.to(device)
         self._eval_state_mean = config.eval_state_mean
-        self._amp = lambda: models.autocast(device, config.precision, config.cpu_precision)
+        # cpu_precision auto: resolved below, once the modules exist (a timed update where bf16 is native)
+        self.cpu_precision = 32 if config.cpu_precision == "auto" else int(config.cpu_precision)
+        self.cpu_precision_reason = f"{'bf16' if self.cpu_precision == 16 else 'fp32'} (set)"
+        self._amp = lambda: models.autocast(device, config.precision, self.cpu_precision)
         self._wm_loss = maybe_compile(self.world_model.loss, config.compile, "the world-model loss", device)
         self._ac_loss = maybe_compile(self.behavior.loss, config.compile, "the actor-critic loss", device)
         self._expl_ac_loss = (maybe_compile(self.explorer.behavior.loss, config.compile,
@@ -175,6 +178,40 @@ class Dreamer(nn.Module):
         self.eval_planner = make_planner() if config.use_plan and config.eval_plan else None
         # plan_precision auto: (16 or 32, why), measured on this machine and model; None otherwise
         self.plan_precision = self._choose_plan_precision() if self.planner and config.plan_precision == "auto" else None
+        if device.type == "cpu" and config.cpu_precision == "auto":
+            self.cpu_precision, self.cpu_precision_reason = planner_precision.choose_update(
+                lambda precision: self._time_update(precision, config.batch_size, config.batch_length), device)
+
+    def _time_update(self, precision: int, batch_size: int, batch_length: int) -> float:
+        """Seconds of one world-model and actor-critic forward and backward on a blank batch
+        ``[batch_size, batch_length]`` at CPU precision ``precision`` (median of 2 after a warm-up).
+        No optimiser steps; gradients and the RNG state are restored, so a seeded run trains as if
+        this had not run."""
+        batch = {key: np.zeros((batch_size, batch_length, *shape), np.uint8 if len(shape) == 3 else np.float32)
+                 for key, shape in self.obs_shapes.items()}
+        batch.update(action=np.zeros((batch_size, batch_length, self.action_dim), np.float32),
+                     reward=np.zeros((batch_size, batch_length), np.float32),
+                     is_first=np.zeros((batch_size, batch_length), np.float32),
+                     is_terminal=np.zeros((batch_size, batch_length), np.float32))
+        batch["is_first"][:, 0] = 1.0
+        data = self.world_model.preprocess(self.to_tensors(batch))
+        amp = lambda: models.autocast(self.device, 32, precision)
+        rng = torch.get_rng_state()
+
+        def call():
+            with amp():
+                model_loss, post, _ = self.world_model.loss(data)
+            model_loss.backward()
+            with amp():
+                actor_loss, critic_loss, _ = self.behavior.loss(self.world_model, {k: v.detach() for k, v in post.items()})
+            (actor_loss + critic_loss).backward()
+            self.zero_grad(set_to_none=True)
+
+        try:
+            return planner_precision.median_seconds(call, repeats=2)
+        finally:
+            self.zero_grad(set_to_none=True)
+            torch.set_rng_state(rng)
 
     @torch.no_grad()
     def _choose_plan_precision(self) -> tuple[int, str]:
@@ -569,7 +606,8 @@ def train(config) -> dict[str, Any]:
     logdir = pathlib.Path(config.logdir).expanduser()
     logdir.mkdir(parents=True, exist_ok=True)
     lock = tools.LogdirLock(logdir)   # one run per logdir
-    lock.acquire()
+    # launched by the runner (a retry or rerun): the run it replaces may still be checkpointing
+    lock.acquire(wait=120.0 if os.environ.get(tools.PARENT_PID_ENV) else 0.0)
     try:
         return _train(config, logdir, envs)
     finally:
@@ -620,6 +658,9 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
     if agent.plan_precision is not None:   # plan_precision auto: say what it chose, once, and log it
         print(f"plan_precision auto -> {agent.plan_precision[1]}", file=sys.stderr)
         logger.write(counters["step"] * config.action_repeat, {"plan_precision": float(agent.plan_precision[0])})
+    if device.type == "cpu":   # the update's precision: said once, and logged
+        print(f"cpu_precision {config.cpu_precision} -> {agent.cpu_precision_reason}", file=sys.stderr)
+        logger.write(counters["step"] * config.action_repeat, {"cpu_precision": float(agent.cpu_precision)})
     if device.type == "cpu" and config.cpu_precision == 16 and not planner_precision.native_bf16(device)[0]:
         print(f"warning: cpu_precision 16 on a CPU without native bf16: {planner_precision.native_bf16(device)[1]}; "
               f"its updates are emulated and likely slower than fp32 (cpu_precision 32)", file=sys.stderr)
@@ -631,7 +672,8 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
     accumulator = tools.MetricAccumulator()
     progress = tools.progress_bar(schedule.total_steps, counters["step"])
     step_timer, update_timer = tools.Timer(), tools.Timer()
-    eta = tools.RunEta(schedule.total_steps, schedule.prefill, schedule.updates_per_step, config.pretrain)
+    eta = tools.RunEta(schedule.total_steps, schedule.prefill, schedule.updates_per_step, config.pretrain,
+                       budget=tools.parse_duration(config.time_budget) or float("inf"))
     memory_watch = tools.MemoryWatch(config.memory_warn_factor)
     eta_printed = False
     step_timer.rate(counters["step"]), update_timer.rate(counters["updates"])
@@ -803,11 +845,12 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
             if post is not None:   # a policy step: its cost without its updates
                 eta.add_step(time.perf_counter() - tick - update_seconds)
             if not eta_printed and eta.known(min_updates=20, min_steps=10):
-                progress.write(eta.summary(device.type), file=sys.stderr)
+                progress.write(eta.summary(device.type, counters["step"], counters["pretrain_done"], counters["elapsed"]),
+                               file=sys.stderr)
                 eta_printed = True
             progress.update(1)
             progress.set_postfix_str(f"updates {counters['updates']}, ep {counters['episodes']}, "
-                                     f"{eta.postfix(counters['step'], counters['pretrain_done'])}", refresh=False)
+                                     f"{eta.postfix(counters['step'], counters['pretrain_done'], counters['elapsed'])}", refresh=False)
     except OSError as error:
         if not tools.is_disk_full(error):
             raise
@@ -863,6 +906,7 @@ def main(argv: list[str] | None = None, train_fn=None, description: str = __doc_
     import envs
     from envs import gl
 
+    tools.die_with_parent()
     try:
         config = parse_args(sys.argv[1:] if argv is None else argv, description)
         (train_fn or train)(config)

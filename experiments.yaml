@@ -97,8 +97,10 @@ suites:
   parity:
     blocks: [dmc_proprio, cpu_bench]
     seeds: [0, 1, 2]
+    # cpu_precision 32: the `dreamer` rows are the fp32 comparison (dreamer_bf16 sets 16; the default, auto,
+    # would pick per machine)
     set: {dyn_rec_depth: 1, reward_head.outscale: 0.0, action_repeat: 2, prefill: 1000, train_ratio: 256,
-          log_every: 1000, eval_every: 1.0e+9}
+          log_every: 1000, eval_every: 1.0e+9, cpu_precision: 32}
   # The same pipeline in minutes (scripts/parity.py --smoke, tested in CI): tiny's model, one seed.
   parity_smoke:
     blocks: [dmc_proprio, tiny]

@@ -17,6 +17,7 @@ import platform
 import random
 import re
 import shutil
+import sys
 import time
 from typing import Any, Iterable, Mapping
 
@@ -107,7 +108,7 @@ def _closest(name: str, valid: Iterable[str]) -> str:
 
 
 # Keys whose value is a word or a number (their ranges, in RANGES, say which).
-WORD_OR_INT_KEYS = ("plan_precision",)
+WORD_OR_INT_KEYS = ("plan_precision", "cpu_precision")
 
 
 def _check_type(key: str, value: Any, default: Any) -> Any:
@@ -257,7 +258,9 @@ RANGES: dict[str, tuple[Any, str]] = {
     "steps": _ABOVE_0, "eval_every": _ABOVE_0, "log_every": _ABOVE_0, "checkpoint_every": _ABOVE_0,
     "video_every": (lambda v: v >= 0, "a number >= 0 (0 = off)"), "video_batch": _COUNT,
     "eval_episode_num": _COUNT, "expl_until": (lambda v: v >= 0, "a number >= 0 (0 = always)"),
-    "time_budget": (_is_duration, DURATION_FORMS), "precision": _PRECISION, "cpu_precision": _PRECISION,
+    "time_budget": (_is_duration, DURATION_FORMS), "precision": _PRECISION,
+    "cpu_precision": (lambda v: v in ("auto", 16, 32),
+                      "auto (bf16 where the CPU has it natively and a timed update is faster), 16 (bfloat16 autocast) or 32 (fp32)"),
     "logdir": (_logdir_ok, "a directory, or a path that does not exist yet (a run's own logdir resumes)"),
     # environment
     "action_repeat": _COUNT, "time_limit": _ABOVE_0, "prefill": _COUNT_0,
@@ -415,8 +418,13 @@ class LogdirLock:
         self.path = pathlib.Path(logdir) / "lock"
         self._held = False
 
-    def acquire(self) -> None:
-        for _ in range(2):
+    def acquire(self, wait: float = 0.0) -> None:
+        """Take the lock; a live holder is waited for up to ``wait`` seconds (a runner's retry may
+        start while the run it replaces still checkpoints on its way out), then refused."""
+        deadline, told = time.monotonic() + wait, False
+        attempts = 0
+        while attempts < 2:
+            attempts += 1
             try:
                 fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
             except FileExistsError:
@@ -425,6 +433,14 @@ class LogdirLock:
                 except (OSError, ValueError):
                     pid = 0
                 if pid and pid != os.getpid() and _process_alive(pid):
+                    if time.monotonic() < deadline:
+                        if not told:
+                            print(f"waiting up to {wait:.0f} s for process {pid} to leave {self.path.parent}",
+                                  file=sys.stderr, flush=True)
+                            told = True
+                        time.sleep(0.5)
+                        attempts = 0
+                        continue
                     raise ConfigError(f"{self.path.parent} is in use by process {pid} (its lock file {self.path}); "
                                       f"stop it first, or use another --logdir") from None
                 with contextlib.suppress(FileNotFoundError):
@@ -642,6 +658,35 @@ def keep_freed_memory() -> bool:
     return bool(mallopt(m_mmap_max, 0)) and bool(mallopt(m_trim_threshold, -1))
 
 
+PARENT_PID_ENV = "ETV_DIE_WITH_PARENT"   # set by scripts/run_experiments.py to its own pid
+
+
+def die_with_parent(environ: Mapping[str, str] = os.environ) -> bool:
+    """When a runner launched this process (``ETV_DIE_WITH_PARENT`` = the runner's pid), ask Linux
+    to send it SIGTERM when that runner dies, even by SIGKILL (``prctl(PR_SET_PDEATHSIG)``): the
+    run then checkpoints and exits as on any SIGTERM, instead of training on as an orphan that
+    holds its logdir's lock against the rerun. If the runner is already gone (it died between
+    the fork and this call), exit at once. Returns whether the death signal is armed (False off
+    Linux or without the variable)."""
+    expected = environ.get(PARENT_PID_ENV)
+    if not expected or not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+    import signal as _signal
+
+    pr_set_pdeathsig = 1   # <linux/prctl.h>
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.prctl(pr_set_pdeathsig, int(_signal.SIGTERM), 0, 0, 0) != 0:
+            return False
+    except (OSError, AttributeError):
+        return False
+    if str(os.getppid()) != expected:
+        print(f"the runner (pid {expected}) that launched this run is gone; exiting", file=sys.stderr)
+        raise SystemExit(1)
+    return True
+
+
 def resident_memory_bytes() -> int:
     """The process's resident set size now (Linux ``/proc/self/status`` VmRSS); elsewhere its
     peak (``getrusage``), which is what the platform offers."""
@@ -815,7 +860,9 @@ class RunEta:
     (None), never an extrapolation of random-policy speed.
     """
 
-    def __init__(self, total_steps: int, prefill: int, updates_per_step: float, pretrain: int, warmup: int = 1):
+    def __init__(self, total_steps: int, prefill: int, updates_per_step: float, pretrain: int, warmup: int = 1,
+                 budget: float = math.inf):
+        self.budget = float(budget)   # training seconds the run may spend in all (time_budget; inf: none)
         self.total_steps, self.prefill = int(total_steps), int(prefill)
         self.updates_per_step, self.pretrain = float(updates_per_step), int(pretrain)
         self.warmup = int(warmup)
@@ -861,21 +908,39 @@ class RunEta:
         an upper bound on its part, which is small)."""
         return self.total_steps * self.per_step() + self.updates_left(0, 0) * self.per_update()
 
-    def summary(self, device_type: str) -> str:
-        """The one line printed after the first updates."""
+    def steps_in(self, seconds: float, step: int, pretrain_done: int) -> int:
+        """The policy step a run at ``step`` reaches in ``seconds`` more at the measured costs."""
+        pretrain_left = max(self.pretrain - pretrain_done, 0) * self.per_update()
+        per_step = self.per_step() + (self.updates_per_step * self.per_update() if step >= self.prefill else 0.0)
+        if seconds <= pretrain_left or per_step <= 0:
+            return step
+        return min(self.total_steps, step + int((seconds - pretrain_left) / max(per_step, 1e-12)))
+
+    def summary(self, device_type: str, step: int = 0, pretrain_done: int = 0, elapsed: float = 0.0) -> str:
+        """The one line printed after the first updates; with a budget, which end comes first."""
         total = self.whole_run()
         line = (f"estimated wall time of the whole run on this machine: {format_duration(total)} "
                 f"({self.updates_left(0, 0):,.0f} updates at {self.per_update():.2f} s, {self.total_steps:,} env "
                 f"steps at {1000 * self.per_step():.0f} ms; measured over {self.updates_measured} updates and "
                 f"{self.steps_measured} steps)")
-        if device_type == "cpu" and total > 6 * 3600:
+        if self.budget < total:
+            reach = self.steps_in(self.budget - elapsed, step, pretrain_done)
+            line += (f"; the time budget ({format_duration(self.budget)}) ends it first, at about step "
+                     f"{reach:,} of {self.total_steps:,}")
+        elif device_type == "cpu" and total > 6 * 3600:
             line += ("; on a CPU, a GPU (device auto) or a CPU-sized block (maze_small, cpu_bench) is the way to a "
                      "shorter run, or set time_budget")
         return line
 
-    def postfix(self, step: int, pretrain_done: int) -> str:
+    def postfix(self, step: int, pretrain_done: int, elapsed: float = 0.0) -> str:
+        """``ETA ...`` for the progress bar: the steps' end or, when it comes first, the budget's."""
         left = self.remaining(step, pretrain_done)
-        return "ETA unknown until the first updates" if left is None else f"ETA {format_duration(left)}"
+        if left is None:
+            return "ETA unknown until the first updates"
+        budget_left = self.budget - elapsed
+        if budget_left < left:
+            return f"ETA {format_duration(max(budget_left, 0.0))} (time budget; ~step {self.steps_in(budget_left, step, pretrain_done):,})"
+        return f"ETA {format_duration(left)}"
 
 
 def progress_bar(total: int, initial: int):

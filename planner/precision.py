@@ -83,3 +83,22 @@ def choose(rollout, plan_call: Callable[[], object], device: torch.device, cpuin
     if faster:
         return 16, f"bf16: {reason} and {timing}"
     return 32, f"fp32: {reason}, but {timing} (bf16 must be {1 - margin:.0%} faster)"
+
+
+def choose_update(time_update: Callable[[int], float], device: torch.device, cpuinfo: str | None = None,
+                  margin: float = 0.9) -> tuple[int, str]:
+    """``cpu_precision: auto`` for the update on a CPU -> ``(16 or 32, the reason in words)``.
+
+    ``time_update(precision)`` returns the seconds of one update-like call (forward and backward)
+    in that precision; it is called only where the CPU has native bf16 (an AVX2-only CPU is fp32
+    without a measurement: it emulates bf16). bf16 when its time is below ``margin`` x fp32's."""
+    if device.type != "cpu":
+        raise ValueError("choose_update is for the CPU; on CUDA the config's precision applies")
+    native, reason = native_bf16(device, cpuinfo)
+    if not native:
+        return 32, f"fp32: {reason}"
+    seconds = {precision: time_update(precision) for precision in (32, 16)}
+    timing = f"an update's forward and backward took {seconds[16]:.2f} s in bf16, {seconds[32]:.2f} s in fp32"
+    if seconds[16] < margin * seconds[32]:
+        return 16, f"bf16: {reason} and {timing}"
+    return 32, f"fp32: {reason}, but {timing} (bf16 must be {1 - margin:.0%} faster)"

@@ -87,7 +87,8 @@ def main(argv=None) -> None:
         name = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
         result = {"configs": args.configs, "overrides": rest, "device": name, "threads": torch.get_num_threads(),
                   "torch": torch.__version__, "compile": bool(config.compile and device.type == "cuda"),
-                  "precision": config.precision if device.type == "cuda" else config.cpu_precision,
+                  "precision": config.precision if device.type == "cuda" else agent.cpu_precision,
+                  "precision_setting": config.precision if device.type == "cuda" else config.cpu_precision,
                   "batch": [config.batch_size, config.batch_length], "parameters": params,
                   "median_s": median, "min_s": min(seconds), "max_s": max(seconds), "seconds": seconds,
                   "warmup_seconds": warmup_seconds, "flops": flops, "matmul_rate_flops": rate,

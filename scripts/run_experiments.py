@@ -265,7 +265,8 @@ def launch(command: Sequence[str], cwd: str, log_path: str, env_updates: Mapping
     import subprocess as _subprocess
 
     _os.makedirs(_os.path.dirname(log_path), exist_ok=True)
-    env = {**_os.environ, **env_updates}
+    # the run dies with this process, even when it is SIGKILLed (tools.die_with_parent)
+    env = {**_os.environ, **env_updates, "ETV_DIE_WITH_PARENT": str(_os.getpid())}
     with open(log_path, "ab") as log:
         stamp = datetime.datetime.now().isoformat(timespec="seconds")
         log.write(f"\n=== {stamp} {' '.join(command)}\n".encode())
@@ -327,6 +328,7 @@ class Outcome:
     status: str          # done, failed, interrupted
     seconds: float
     returncode: int | None = None
+    retries: int = 0     # Ray: times the task was rerun after its worker died
 
 
 def _format_seconds(seconds: float) -> str:
@@ -348,6 +350,8 @@ class Reporter:
         with self._lock:
             self.finished += 1
             extra = f", exit {outcome.returncode}, see {outcome.run.log_path}" if outcome.status == "failed" else ""
+            if outcome.retries:
+                extra += f", {outcome.retries} {'retry' if outcome.retries == 1 else 'retries'} after a lost worker"
             print(f"[{self.finished}/{self.total}] {outcome.status:<6} {outcome.run.name} "
                   f"({_format_seconds(outcome.seconds)}{extra})", flush=True)
 
@@ -408,8 +412,56 @@ def run_local(runs: Sequence[Run], workers: int, threads: int, gpus: int) -> lis
             signal.signal(signum, handler)
 
 
-def run_ray(runs: Sequence[Run], address: str | None, cpus: float, gpus: float | None) -> list[Outcome]:
-    """One Ray task per run, each launching the run's subprocess on whichever node Ray picks."""
+def launch_count(log_path: pathlib.Path, offset: int) -> int:
+    """How many launches (``=== <stamp> <command>`` lines, :func:`launch`) a run's log has past
+    byte ``offset``: 1 for a run that started once, 1 + its retries for a retried Ray task."""
+    try:
+        with open(log_path, "rb") as log:
+            log.seek(offset)
+            return log.read().count(b"\n=== ")
+    except OSError:
+        return 0
+
+
+def probe_root(root: str, token: str) -> tuple[str, bool]:
+    """On a worker: (its hostname, whether it sees the driver's token file under ``root``)."""
+    import os as _os
+    import socket as _socket
+
+    return _socket.gethostname(), _os.path.isfile(_os.path.join(root, token))
+
+
+def check_root_visible(ray, root: pathlib.Path) -> None:
+    """Every alive node must see ``root`` as the same folder as the driver: a retried run resumes
+    only from its own logdir. The driver writes a token file there and one task per node looks for
+    it; a node that does not see it is one line, before anything is submitted."""
+    import uuid
+
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    root.mkdir(parents=True, exist_ok=True)
+    token = f".root_probe_{uuid.uuid4().hex}"
+    (root / token).write_text("written by run_experiments.py's driver\n")
+    try:
+        probe = ray.remote(probe_root).options(num_cpus=0)
+        nodes = [n for n in ray.nodes() if n.get("Alive")]
+        refs = [probe.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False))
+                .remote(str(root), token) for n in nodes]
+        blind = [host for host, seen in ray.get(refs, timeout=120) if not seen]
+    finally:
+        (root / token).unlink(missing_ok=True)
+    if blind:
+        raise ExperimentError(f"--root {root} is not the driver's folder on Ray node(s) {', '.join(sorted(set(blind)))}: "
+                              f"put --root on a filesystem every node mounts at the same path (a retried run "
+                              f"resumes only from its own logdir); nothing was submitted")
+
+
+def run_ray(runs: Sequence[Run], address: str | None, cpus: float, gpus: float | None, max_retries: int = 3,
+            root: pathlib.Path | None = None) -> list[Outcome]:
+    """One Ray task per run, each launching the run's subprocess on whichever node Ray picks. A task
+    whose worker or node dies is rerun up to ``max_retries`` times with the same command on the same
+    logdir, so it resumes from its checkpoint; ``root`` (the runs' root) is checked to be visible
+    from every node first."""
     try:
         import ray
     except ImportError as error:
@@ -418,25 +470,31 @@ def run_ray(runs: Sequence[Run], address: str | None, cpus: float, gpus: float |
     if owned:
         ray.init(address=address, log_to_driver=False) if address else ray.init(log_to_driver=False)
     try:
-        return _run_ray_tasks(ray, runs, cpus, gpus)
+        if __name__ != "__main__":  # imported (tests): Ray workers cannot import this script by name
+            ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+        if root is not None:
+            check_root_visible(ray, root)
+        return _run_ray_tasks(ray, runs, cpus, gpus, max_retries)
     finally:
         if owned:
             ray.shutdown()
 
 
-def _run_ray_tasks(ray, runs: Sequence[Run], cpus: float, gpus: float | None) -> list[Outcome]:
+def _run_ray_tasks(ray, runs: Sequence[Run], cpus: float, gpus: float | None, max_retries: int) -> list[Outcome]:
     if gpus is None:
         gpus = 1.0 if ray.cluster_resources().get("GPU", 0) > 0 else 0.0
-    if __name__ != "__main__":  # imported (tests): Ray workers cannot import this script by name
-        ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
-    task = ray.remote(launch_timed).options(num_cpus=cpus, num_gpus=gpus, max_retries=0)
+    # max_retries: Ray reruns a task whose worker process or node died (not one whose run exited
+    # non-zero: that is the run's own failure, and rerunning it would fail the same way)
+    task = ray.remote(launch_timed).options(num_cpus=cpus, num_gpus=gpus, max_retries=max_retries)
     env = thread_env(max(1, int(cpus)))
     reporter = Reporter(len(runs))
-    pending, started = {}, {}
+    pending, started, offsets = {}, {}, {}
     for run in runs:
+        offsets[run] = run.log_path.stat().st_size if run.log_path.exists() else 0
         ref = task.remote(run.command(), str(ROOT), str(run.log_path), env)
         pending[ref], started[ref] = run, time.monotonic()
-    print(f"submitted {len(runs)} Ray tasks ({cpus:g} CPU, {gpus:g} GPU each)", flush=True)
+    print(f"submitted {len(runs)} Ray tasks ({cpus:g} CPU, {gpus:g} GPU each, up to {max_retries} retries "
+          f"of a task whose worker dies)", flush=True)
     outcomes = {}
     try:
         while pending:
@@ -448,7 +506,8 @@ def _run_ray_tasks(ray, runs: Sequence[Run], cpus: float, gpus: float | None) ->
                 except Exception as error:  # a task that Ray itself lost (node died, worker crashed)
                     print(f"{run.name}: Ray task failed: {type(error).__name__}: {error}", file=sys.stderr)
                     code, seconds = -1, time.monotonic() - started[ref]
-                outcome = Outcome(run, exit_status(run, code), seconds, code)
+                retries = max(0, launch_count(run.log_path, offsets[run]) - 1)
+                outcome = Outcome(run, exit_status(run, code), seconds, code, retries)
                 reporter.end(outcome)
                 outcomes[run] = outcome
     except KeyboardInterrupt:
@@ -469,8 +528,13 @@ def _run_ray_tasks(ray, runs: Sequence[Run], cpus: float, gpus: float | None) ->
 
 def summarise(outcomes: Sequence[Outcome], skipped: Sequence[Run]) -> int:
     counts = {status: [o for o in outcomes if o.status == status] for status in ("done", "failed", "interrupted")}
+    retries = sum(o.retries for o in outcomes)
     print(f"\nsummary: {len(counts['done'])} done, {len(counts['failed'])} failed, {len(skipped)} skipped "
-          f"(finished before)" + (f", {len(counts['interrupted'])} interrupted" if counts["interrupted"] else ""))
+          f"(finished before)" + (f", {len(counts['interrupted'])} interrupted" if counts["interrupted"] else "")
+          + (f", {retries} Ray {'retry' if retries == 1 else 'retries'}" if retries else ""))
+    for outcome in outcomes:
+        if outcome.retries:
+            print(f"  retried: {outcome.run.name} ({outcome.retries}x after its worker died; resumed from its checkpoint)")
     for outcome in counts["failed"]:
         print(f"  failed: {outcome.run.name} (exit {outcome.returncode}): {outcome.run.log_path}")
     for outcome in counts["interrupted"]:
@@ -507,6 +571,8 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
                              "when set, else cores // workers)")
     parser.add_argument("--address", default=None, help="ray: the cluster address (default: start a local instance)")
     parser.add_argument("--cpus-per-run", type=float, default=1.0, help="ray: num_cpus per task (also its threads)")
+    parser.add_argument("--max-retries", type=int, default=3,
+                        help="ray: reruns of a run whose worker or node died (it resumes from its checkpoint)")
     parser.add_argument("--gpus-per-run", type=float, default=None,
                         help="ray: num_gpus per task (default 1 when the cluster has GPUs, else 0)")
     parser.add_argument("--steps", type=float, default=None, help="override every run's steps [frames]")
@@ -563,7 +629,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if todo:
         try:
             if args.backend == "ray":
-                outcomes = run_ray(todo, args.address, args.cpus_per_run, args.gpus_per_run)
+                outcomes = run_ray(todo, args.address, args.cpus_per_run, args.gpus_per_run, args.max_retries,
+                                   root=pathlib.Path(args.root).resolve())
             else:
                 gpus = gpu_count()
                 workers = min(args.workers or gpus or cpu_count(), len(todo))

@@ -46,3 +46,25 @@ def test_summary_names_the_parts_and_points_a_long_cpu_run_elsewhere():
                                            (93784, "1d 2h 3m")])
 def test_format_duration(seconds, text):
     assert tools.format_duration(seconds) == text
+
+
+def test_with_a_time_budget_the_eta_says_which_end_comes_first_and_when():
+    """A 2 h budget on a run whose steps would take 8.5 h: the bar counts down the budget and names
+    the step it will stop near; the summary says the budget ends it first. A budget longer than the
+    run changes nothing."""
+    eta = tools.RunEta(total_steps=100_000, prefill=1000, updates_per_step=0.125, pretrain=0, warmup=0,
+                       budget=7200.0)
+    eta.add_update(2.0)
+    eta.add_step(0.05)
+    # per policy step after prefill: 0.05 s + 0.125 x 2 s = 0.3 s; 99,000 steps left = 29,700 s
+    assert eta.remaining(1000, 0) == pytest.approx(29_700.0)
+    # 35 min spent at step 1000: 5,100 s of budget left -> 17,000 more steps
+    assert eta.postfix(1000, 0, elapsed=2100.0) == "ETA 1h 25m (time budget; ~step 18,000)"
+    line = eta.summary("cpu", 1000, 0, elapsed=2100.0)
+    assert "the time budget (2h 0m) ends it first, at about step 18,000 of 100,000" in line
+    assert "a GPU (device auto)" not in line          # the budget already bounds it
+    long = tools.RunEta(total_steps=1000, prefill=100, updates_per_step=0.1, pretrain=0, warmup=0, budget=1e6)
+    long.add_update(1.0)
+    long.add_step(0.1)
+    assert long.postfix(100, 0, elapsed=10.0) == f"ETA {tools.format_duration(long.remaining(100, 0))}"
+    assert "time budget" not in long.summary("cpu", 100, 0, 10.0)

@@ -125,3 +125,48 @@ def test_cpu_precision_16_warns_without_native_bf16(tmp_path, capsys, monkeypatc
     monkeypatch.setattr(precision, "read_cpuinfo", lambda: EPYC_AVX2)
     dreamer.train(push_right(tmp_path, "--use_plan", "False", "--cpu_precision", "16", "--steps", "30"))
     assert "warning: cpu_precision 16 on a CPU without native bf16" in capsys.readouterr().err
+
+
+def test_update_precision_auto_is_fp32_on_avx2_without_timing_and_bf16_only_when_faster():
+    cpu = torch.device("cpu")
+    calls = []
+
+    def timer(seconds):
+        def time_update(p):
+            calls.append(p)
+            return seconds[p]
+        return time_update
+
+    assert precision.choose_update(timer({32: 1.0, 16: 0.1}), cpu, EPYC_AVX2)[0] == 32 and calls == []  # emulated: never timed
+    assert precision.choose_update(timer({32: 1.0, 16: 0.5}), cpu, XEON_AMX)[0] == 16
+    choice, reason = precision.choose_update(timer({32: 1.0, 16: 0.95}), cpu, XEON_AMX)
+    assert choice == 32 and "10% faster" in reason                                   # within the margin: fp32
+    assert sorted(calls) == [16, 16, 32, 32]
+
+
+def test_cpu_precision_auto_on_an_avx2_cpu_trains_in_fp32_and_logs_it(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(precision, "read_cpuinfo", lambda: EPYC_AVX2)
+    dreamer.train(push_right(tmp_path, "--use_plan", "False", "--cpu_precision", "auto", "--steps", "30"))
+    err = capsys.readouterr().err
+    assert err.count("cpu_precision auto -> fp32: the CPU has no native bf16") == 1
+    logged = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert {"step": 0, "cpu_precision": 32.0} in logged
+
+
+def test_cpu_precision_auto_on_a_bf16_cpu_times_the_real_update_and_leaves_the_run_as_it_was(tmp_path, capsys,
+                                                                                            monkeypatch):
+    """The timing runs the agent's own losses in both precisions; the same seed then logs the same
+    losses as a run whose precision was forced to the same choice (the timing touched no weights,
+    gradients or RNG state)."""
+    monkeypatch.setattr(precision, "read_cpuinfo", lambda: XEON_AMX)
+    dreamer.train(push_right(tmp_path / "auto", "--use_plan", "False", "--cpu_precision", "auto", "--steps", "60",
+                             "--log_every", "20"))
+    err = capsys.readouterr().err
+    assert err.count("cpu_precision auto -> ") == 1 and "an update's forward and backward took" in err
+    logged = [json.loads(line) for line in (tmp_path / "auto" / "metrics.jsonl").read_text().splitlines()]
+    chosen = int(next(row["cpu_precision"] for row in logged if "cpu_precision" in row))
+    dreamer.train(push_right(tmp_path / "forced", "--use_plan", "False", "--cpu_precision", str(chosen), "--steps", "60",
+                             "--log_every", "20"))
+    forced = [json.loads(line) for line in (tmp_path / "forced" / "metrics.jsonl").read_text().splitlines()]
+    losses = lambda rows: [row["model_loss"] for row in rows if "model_loss" in row]
+    assert losses(logged) and losses(logged) == losses(forced)

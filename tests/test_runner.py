@@ -412,6 +412,131 @@ def test_ray_backend_runs_two_tiny_runs(tmp_path, capsys):
         ray.shutdown()
     out = capsys.readouterr().out
     assert code == 0, out
-    assert "submitted 2 Ray tasks (1 CPU, 0 GPU each)" in out and "2 done, 0 failed" in out
+    assert "submitted 2 Ray tasks (1 CPU, 0 GPU each, up to 3 retries" in out and "2 done, 0 failed" in out
     for seed in (0, 409):
         _check_finished(tmp_path / "maze_porosity_small" / "maze_p0.8" / "dreamer" / str(seed), 300)
+
+
+def _children_of(pid: int) -> list[int]:
+    """Processes whose parent is ``pid`` (Linux /proc), and theirs."""
+    found = []
+    for stat in pathlib.Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        fields = pathlib.Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return False
+    return fields[0] != "Z"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_a_runner_killed_with_sigkill_takes_its_runs_with_it_and_the_rerun_resumes_both(tmp_path):
+    cmd = [sys.executable, "scripts/run_experiments.py", *TINY_MAZE, "--seeds", "2", "--workers", "2",
+           "--root", str(tmp_path), "--set", "checkpoint_every=50", "--steps", "600"]
+    logdirs = [tmp_path / "maze_porosity_small" / "maze_p0.8" / "dreamer" / seed for seed in ("0", "409")]
+    runner = subprocess.Popen(cmd, cwd=ROOT, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    while time.time() < deadline and not all((d / "checkpoint.pt").exists() for d in logdirs):
+        assert runner.poll() is None
+        time.sleep(0.2)
+    children = _children_of(runner.pid)
+    assert len(children) == 2
+    runner.kill()                        # no handler runs: only the death signal can reach them
+    runner.wait()
+    deadline = time.time() + 60
+    while time.time() < deadline and any(_alive(pid) for pid in children):
+        time.sleep(0.2)
+    assert not any(_alive(pid) for pid in children), "a run kept training after its runner died"
+    import torch
+
+    stopped = [torch.load(d / "checkpoint.pt", weights_only=False)["counters"]["step"] for d in logdirs]
+    assert all(0 < step < 600 for step in stopped)
+    result = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0 and "2 done, 0 failed" in result.stdout, result.stdout + result.stderr
+    for logdir, step in zip(logdirs, stopped):
+        log = (logdir / "run.log").read_text()
+        assert "Resuming" in log and "lock" not in log.split("=== ")[-1].lower()
+        _check_finished(logdir, 600)
+
+
+@pytest.mark.slow
+def test_ray_retries_a_run_whose_worker_was_killed_and_the_retry_resumes(tmp_path, capsys):
+    """SIGKILL the Ray worker process that runs the task (after the run's first checkpoint): Ray
+    reruns the task, the run resumes from its checkpoint, every episode finished before the kill is
+    still in train_eps/, and the summary counts one retry."""
+    ray = pytest.importorskip("ray")
+    import threading
+
+    logdir = tmp_path / "maze_porosity_small" / "maze_p0.8" / "dreamer" / "0"
+    before: dict = {}
+
+    def kill_the_worker_after_a_checkpoint():
+        deadline = time.time() + 300
+        while time.time() < deadline and not (logdir / "checkpoint.pt").exists():
+            time.sleep(0.2)
+        time.sleep(1.0)
+        before["episodes"] = sorted(p.name for p in (logdir / "train_eps").glob("*.npz"))
+        run_pids = [int(p.name) for p in pathlib.Path("/proc").glob("[0-9]*")
+                    if str(logdir) in _cmdline(int(p.name)) and "dreamer.py" in _cmdline(int(p.name))]
+        assert len(run_pids) == 1, run_pids
+        worker = int(pathlib.Path(f"/proc/{run_pids[0]}/stat").read_text().rsplit(")", 1)[1].split()[1])
+        before["step"] = __import__("torch").load(logdir / "checkpoint.pt", weights_only=False)["counters"]["step"]
+        os.kill(worker, signal.SIGKILL)
+        before["killed"] = worker
+
+    ray.init(num_cpus=2, num_gpus=0, include_dashboard=False, log_to_driver=False)
+    killer = threading.Thread(target=kill_the_worker_after_a_checkpoint, daemon=True)
+    killer.start()
+    try:
+        code = rx.main([*TINY_MAZE, "--seeds", "1", "--backend", "ray", "--root", str(tmp_path),
+                        "--set", "checkpoint_every=50", "--steps", "600"])
+    finally:
+        ray.shutdown()
+    killer.join(timeout=5)
+    out = capsys.readouterr().out
+    assert "killed" in before, "the worker was never killed"
+    assert code == 0 and "1 done, 0 failed" in out and "1 Ray retry" in out, out
+    log = (logdir / "run.log").read_text()
+    assert log.count("=== ") == 2 and f"Resuming {logdir} at step" in log
+    resumed_at = int(log.split(f"Resuming {logdir} at step ")[1].split()[0].rstrip(",:"))
+    assert resumed_at >= before["step"] > 0
+    after = {p.name for p in (logdir / "train_eps").glob("*.npz")}
+    assert set(before["episodes"]) <= after
+    _check_finished(logdir, 600)
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return pathlib.Path(f"/proc/{pid}/cmdline").read_text().replace("\0", " ")
+    except OSError:
+        return ""
+
+
+@pytest.mark.slow
+def test_ray_refuses_a_root_a_worker_does_not_see_in_one_line(tmp_path, capsys, monkeypatch):
+    """A worker that sees another folder at --root's path (here: its probe looks elsewhere, as a
+    node without the shared mount would) -> one line, exit 2, nothing submitted."""
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=1, num_gpus=0, include_dashboard=False, log_to_driver=False)
+    real = rx.probe_root
+    monkeypatch.setattr(rx, "probe_root", lambda root, token: real(root + "_elsewhere", token))
+    try:
+        code = rx.main([*TINY_MAZE, "--seeds", "1", "--backend", "ray", "--root", str(tmp_path)])
+    finally:
+        ray.shutdown()
+    captured = capsys.readouterr()
+    assert code == 2 and "is not the driver's folder on Ray node(s)" in captured.err and "nothing was submitted" in captured.err
+    assert "submitted" not in captured.out
+    assert not (tmp_path / "maze_porosity_small").exists()
+    assert not list(tmp_path.glob(".root_probe_*"))          # the token is cleaned up
