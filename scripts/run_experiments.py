@@ -443,7 +443,7 @@ def check_root_visible(ray, root: pathlib.Path) -> None:
     token = f".root_probe_{uuid.uuid4().hex}"
     (root / token).write_text("written by run_experiments.py's driver\n")
     try:
-        probe = ray.remote(probe_root).options(num_cpus=0)
+        probe = ray.remote(num_cpus=0)(probe_root)
         nodes = [n for n in ray.nodes() if n.get("Alive")]
         refs = [probe.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False))
                 .remote(str(root), token) for n in nodes]
