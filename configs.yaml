@@ -180,7 +180,7 @@ defaults:
   rew_multiplier: 1.0        # weight of the env reward in the meta reward
   ent_multiplier: 1.0        # weight of the prior entropy in the meta reward
   num_cells: 256             # hidden units of the meta actor and critic (separate 2-layer MLPs)
-  lr: 0.003                  # Adam learning rate of the meta-head
+  lr: 0.001                  # Adam learning rate of the meta-head (the paper's listing: 0.003, block meta_paper)
   meta_return_norm: False    # the meta critic learns returns standardised by an EMA of their mean/std
                              # (not in the paper: meta rewards are ~1e3-1e4 per step, see planner/meta.py)
   buffer_size: 32768         # meta-transition FIFO capacity
@@ -192,17 +192,21 @@ defaults:
   sub_batch_size: 64         # PPO minibatch size
   clip_epsilon: 0.2
   gamma: 0.99                # GAE discount
-  lmbda: 0.95                # GAE lambda
+  lmbda: 0.0                 # GAE lambda (the paper's listing: 0.95, block meta_paper). The meta reward already
+                             # sums L + 1 steps; GAE(0.95) over it left a choice 1/15 of its own advantage and,
+                             # centred over 32 consecutive steps, credited it with the wrong sign (results/cpu/meta_head/)
   entropy_eps: 0.1           # meta policy entropy bonus
   # Beyond the paper's listing (it gives none of these; they are ordinary parts of PPO: CleanRL's and
   # Stable-Baselines3's target_kl, observation normalisation, gradient clipping). With the listing alone
   # the meta policy became deterministic within ~100 updates in every maze_cpu run (results/cpu/
-  # meta_collapse/); the values below are the ones that passed the known-answer bandits of
-  # results/cpu/meta_head/ (block meta_paper: the listing alone, for the collapse).
-  meta_obs_norm: True        # standardise the PPO input by running per-feature mean/std (clip 10), frozen
-                             # during an update, checkpointed with the head
-  meta_target_kl: 0.02       # stop the meta policy's epochs of an update once its approx KL exceeds this
-                             # (the critic finishes its epochs); 0 = off
+  # meta_collapse/). The defaults here, lr and lmbda are the combination chosen on the known-answer
+  # bandits of results/cpu/meta_head/; block meta_paper is the listing alone, for the collapse.
+  meta_obs_norm: False       # standardise the PPO input by running per-feature mean/std (clip 10), frozen during an
+                             # update, checkpointed with the head. Off: with Adam a step moves a logit by ~lr x the
+                             # input's L1 norm, which standardising 3,334 features raises (the bandits learnt worse)
+  meta_target_kl: 0.02       # trust region of one update: the policy's epochs stop once its exact KL from the policy
+                             # the update started from exceeds this, and a step that overshoots is undone (the critic
+                             # finishes its epochs); 0 = off
   meta_max_grad_norm: 0.5    # clip the meta actor's and critic's gradient norm; 0 = off
   # The listing's num_meta_action_lwr ("used in CategoricalSpec") has no meaning given in the paper: left out.
 
@@ -369,8 +373,9 @@ maze_cpu:
 no_plan: {use_plan: False}                               # base Dreamer
 plan2explore: {expl_behavior: plan2explore, use_plan: False}  # Plan2Explore baseline (base Dreamer + disagreement exploration)
 plan_mpc: {plan_mpc: True}                               # replan at every step (the paper's "MPC style")
-meta_paper: {meta_obs_norm: False, meta_target_kl: 0.0, meta_max_grad_norm: 0.0}  # the paper's PPO listing
-                             # alone (raw input, no KL stop, no clipping): reproduces the meta-head's collapse
+meta_paper: {lr: 0.003, lmbda: 0.95, meta_obs_norm: False, meta_target_kl: 0.0, meta_max_grad_norm: 0.0}
+                             # the paper's PPO listing alone (lr 3e-3, GAE 0.95, raw input, no KL stop, no
+                             # clipping): reproduces the meta-head's collapse
 meta_entropy: {rew_multiplier: 0.0, ent_multiplier: 1.0} # meta reward from entropy only
 meta_reward: {rew_multiplier: 1.0, ent_multiplier: 0.0}  # meta reward from the env reward only
 meta_mix: {rew_multiplier: 0.5, ent_multiplier: 0.5}     # 50/50: on DMC and the maze the same balance as

@@ -56,6 +56,9 @@ methods:
   # candidates' proposer to the latter (configs.yaml: score_disagreement, score_entropy_disagreement, plan_p2e).
   # The meta critic on standardised returns (meta_return_norm: not in the paper; planner/meta.py).
   plan_norm:    {script: dreamer.py, set: {meta_return_norm: True}}
+  # The meta-head's PPO exactly as the paper lists it (configs.yaml's meta_paper: lambda 0.95, no KL stop,
+  # raw input): the collapse of results/cpu/meta_collapse/, on the current code.
+  meta_paper:   {script: dreamer.py, blocks: [meta_paper]}
   score_disagreement:         {script: dreamer.py, blocks: [score_disagreement]}
   score_entropy_disagreement: {script: dreamer.py, blocks: [score_entropy_disagreement]}
   plan_p2e:                   {script: dreamer.py, blocks: [plan_p2e]}
@@ -132,7 +135,7 @@ experiments:
       # critic and MPC-style replanning; --methods picks a subset.
       - suite: maze_cpu
         tasks: {maze_p0.4: {maze.porosity: 0.4}}
-        methods: [dreamer, plan, plan_norm, plan_mpc, plan2explore, ppo]
+        methods: [dreamer, plan, plan_norm, plan_mpc, plan2explore, ppo, meta_paper]
       - suite: maze_cpu
         tasks: {maze_p0: {maze.porosity: 0.0}}
         methods: [dreamer, plan]

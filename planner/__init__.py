@@ -381,7 +381,7 @@ class Planner:
             for key in ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction", "reward_mean",
                         "explained_variance", "value_target_mean", "value_target_std", "policy_fraction",
                         "return_norm_mean", "return_norm_std", "entropy_final", "approx_kl_final",
-                        "policy_steps", "kl_stopped"):
+                        "policy_steps", "kl_stopped", "kl_move"):
                 values = [m[key] for m in self._ppo_metrics if key in m and not math.isnan(m[key])]
                 if values:
                     out[f"meta_{key}"] = sum(values) / len(values)
@@ -389,6 +389,9 @@ class Planner:
             finals = [m["approx_kl_final"] for m in self._ppo_metrics if not math.isnan(m.get("approx_kl_final", math.nan))]
             if finals:
                 out["meta_approx_kl_final_max"] = max(finals)
+            moves = [m["kl_move"] for m in self._ppo_metrics if not math.isnan(m.get("kl_move", math.nan))]
+            if moves:
+                out["meta_kl_move_max"] = max(moves)
             entropies = [m["entropy_final"] for m in self._ppo_metrics if not math.isnan(m.get("entropy_final", math.nan))]
             if entropies:
                 out["meta_entropy_final_min"] = min(entropies)

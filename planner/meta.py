@@ -482,7 +482,8 @@ def train_meta_head(head: MetaHead, buffer: MetaBuffer, window: tuple[int, int],
     batch["obs"] = head.normalize(obs)
     metrics = ppo.ppo_update(head.actor, head.critic, (head.actor_opt, head.critic_opt), batch, num_epochs,
                              sub_batch_size, clip_epsilon, entropy_eps, should_stop=should_stop,
-                             target_kl=target_kl, max_grad_norm=max_grad_norm)
+                             target_kl=target_kl, max_grad_norm=max_grad_norm,
+                             policy_parameters=list(head.actor.parameters()))
     with torch.no_grad():
         after = head.actor(batch["obs"])
         new_log_prob = after.log_prob(batch["action"])

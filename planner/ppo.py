@@ -166,7 +166,8 @@ def ppo_update(actor: Callable[[torch.Tensor], torch.distributions.Distribution]
                parameters: Sequence[torch.Tensor] | None = None,
                generator: torch.Generator | None = None,
                should_stop: Callable[[], bool] | None = None,
-               target_kl: float | None = None) -> dict[str, float]:
+               target_kl: float | None = None,
+               policy_parameters: Sequence[torch.Tensor] | None = None) -> dict[str, float]:
     """Minibatch epochs of clipped PPO on one batch -> mean metrics over all minibatches.
 
     ``batch`` holds flat ``[B, ...]`` tensors: ``obs``, ``action``, ``log_prob`` (of the action
@@ -199,7 +200,12 @@ def ppo_update(actor: Callable[[torch.Tensor], torch.distributions.Distribution]
     update moves the policy by about ``target_kl`` plus one step, not by whatever 30 epochs of Adam
     make of one batch. Why exact and not the sampled ``approx_kl``: over a window of 32 samples the
     sampled estimate is noisy and often negative, so a stop on it let the policy sharpen by 0.6
-    nats of entropy while reading 0.02 (scripts/studies/meta_bandit.py). CleanRL and
+    nats of entropy while reading 0.02 (scripts/studies/meta_bandit.py). With
+    ``policy_parameters`` (the actor's own parameters; the meta-head passes them) the check also
+    runs *after* each step, on the whole batch, and a step that took the policy past ``target_kl``
+    is undone (those parameters restored; the step is not counted): one Adam step at lr 3e-3 on a
+    3,334-feature input moved the meta policy by up to 3.8 nats of KL, so a check before steps
+    alone does not bound an update. CleanRL and
     Stable-Baselines3 stop the whole update on the sampled estimate; the critic continues here so
     that its learning does not depend on how fast the policy moves. Extra metrics:
     ``policy_steps`` (minibatch steps the policy took), ``kl_stopped`` (1/0) and, with a target,
@@ -254,8 +260,9 @@ def ppo_update(actor: Callable[[torch.Tensor], torch.distributions.Distribution]
                     loss = policy + critic_coef * value + entropy_bonus(entropy, entropy_eps, mask=mask)
                     with torch.no_grad():
                         clipped = ((log_ratio.exp() - 1.0).abs() > clip_epsilon).float()
-                        sums += torch.stack([policy.detach(), value.detach(), masked_mean(entropy.detach(), mask),
-                                             kl, masked_mean(clipped, mask)])
+                        last_sums = torch.stack([policy.detach(), value.detach(), masked_mean(entropy.detach(), mask),
+                                                 kl, masked_mean(clipped, mask)])
+                        sums += last_sums
                     policy_count += 1
             if loss is None:
                 loss = critic_coef * value
@@ -264,8 +271,23 @@ def ppo_update(actor: Callable[[torch.Tensor], torch.distributions.Distribution]
             loss.backward()
             if max_grad_norm is not None and max_grad_norm > 0:
                 nn.utils.clip_grad_norm_(parameters, max_grad_norm)
+            rollback = policy_on and use_target and policy_parameters is not None
+            if rollback:
+                saved = [p.detach().clone() for p in policy_parameters]
             for opt in optimizers:
                 opt.step()    # Adam skips parameters without a gradient (the actor's, once stopped)
+            if rollback:
+                with torch.no_grad():
+                    after = masked_mean(torch.distributions.kl_divergence(reference, actor(batch["obs"])),
+                                        batch.get("policy_mask"))
+                    if float(after) > target_kl:   # this step overshot: undo it, the policy is done
+                        for p, old_value in zip(policy_parameters, saved):
+                            p.copy_(old_value)
+                        policy_on, stopped = False, True
+                        policy_count -= 1
+                        sums -= last_sums
+                    else:
+                        kl_move = float(after)
             value_sum += value.detach()
             count += 1
     means = (sums / policy_count).tolist() if policy_count else [math.nan] * 5

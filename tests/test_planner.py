@@ -503,6 +503,25 @@ def test_config_comes_from_configs_yaml_and_is_validated():
     with pytest.raises(ValueError, match="plan_precision.*32"):
         planner.resolve_config(dict(cfg, plan_precision=8))
     assert planner.Planner(dict(cfg, plan_precision=16), 10, 5, A).rollout.precision == 16
+    for key in ("meta_target_kl", "meta_max_grad_norm"):
+        with pytest.raises(ValueError, match=f"'{key}' must be >= 0"):
+            planner.resolve_config(dict(cfg, **{key: -0.1}))
+    with pytest.raises(ValueError, match="meta_obs_norm"):
+        planner.resolve_config(dict(cfg, meta_obs_norm="yes"))
+
+
+def test_meta_paper_is_the_listing_alone_and_the_default_adds_the_remedies():
+    """The block that reproduces the collapse turns every remedy off; the default has them on, and a
+    planner built from it standardises its input and hands PPO the KL stop and the clip."""
+    paper = planner.resolve_config(tools.load_config(["meta_paper"]))
+    default = planner.resolve_config(tools.load_config())
+    assert (paper["meta_obs_norm"], paper["meta_target_kl"], paper["meta_max_grad_norm"]) == (False, 0.0, 0.0)
+    assert paper["lr"] == 0.003 and paper["lmbda"] == 0.95 and paper["num_epochs"] == 30
+    changed = lambda key: key.startswith("meta_") or key in ("lr", "lmbda")
+    assert {k: v for k, v in paper.items() if not changed(k)} == {k: v for k, v in default.items() if not changed(k)}
+    assert default["meta_target_kl"] > 0 and default["meta_max_grad_norm"] > 0
+    assert (planner.Planner(default, 10, 5, A).head.obs_norm is not None) == default["meta_obs_norm"]
+    assert planner.Planner(paper, 10, 5, A).head.obs_norm is None
 
 
 # --------------------------------------------------------------------------- training and state
