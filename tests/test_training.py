@@ -365,16 +365,18 @@ def test_sigterm_during_an_update_burst_keeps_the_unrun_updates_for_the_resumed_
 
 def test_every_log_carries_memory_and_a_leak_warns_once(tmp_path, monkeypatch, capsys):
     """memory_rss_gib and replay_gib in every periodic log; a normal tiny run does not warn, and a
-    synthetic leak (the loop's test hook keeps 64 MB more alive at every log) warns once, naming the
+    synthetic leak (the loop's test hook keeps 128 MB more alive at every log) warns once, naming the
     figures."""
-    args = ("--steps", "200", "--prefill", "60", "--log_every", "20", "--train_ratio", "8")
+    # factor 1.2 for both: a test worker's baseline is whatever earlier tests left resident, so the
+    # bar is relative; 9 logs after prefill leak 9 x 128 MB in the second run
+    args = ("--steps", "200", "--prefill", "60", "--log_every", "20", "--train_ratio", "8", "--memory_warn_factor", "1.2")
     dreamer.train(push_right_config(tmp_path / "normal", *args))
     logs = [m for m in read_metrics(tmp_path / "normal") if "fps" in m]
     assert logs and all(m["memory_rss_gib"] > 0.05 and "replay_gib" in m for m in logs)
     replay = [m["replay_gib"] for m in logs]
     assert replay == sorted(replay) and replay[-1] > replay[0] > 0     # grows with the stored steps
     assert "resident memory" not in capsys.readouterr().err
-    monkeypatch.setenv("DREAMER_TEST_LEAK_MB", "64")
-    dreamer.train(push_right_config(tmp_path / "leak", *args, "--memory_warn_factor", "1.5"))
+    monkeypatch.setenv("DREAMER_TEST_LEAK_MB", "128")
+    dreamer.train(push_right_config(tmp_path / "leak", *args))
     err = capsys.readouterr().err
     assert err.count("warning: resident memory") == 1 and "after prefill" in err and "memory_warn_factor" in err

@@ -203,7 +203,7 @@ def main(argv=None) -> None:
     state = torch.load(args.checkpoint, map_location="cpu", weights_only=False).get("planner", {})
     if "buffer" not in state:
         sys.exit(f"error: {args.checkpoint} holds no meta-head buffer (a no_plan or plan_mpc run?)")
-    config = tools.load_config(["maze", "maze_cpu"], [])
+    config = tools.load_config(["maze", "maze_cpu", "meta_paper"], [])   # the listing it studies
     cfg = resolve_config(config)
     lines = bandit(args, state, cfg, config) if args.mode == "bandit" else windows(args, state, cfg)
     if args.out:

@@ -194,6 +194,7 @@ def main(argv=None) -> None:
     parser.add_argument("--checkpoint", type=pathlib.Path, help="a plan run's checkpoint.pt (default: synthetic stream)")
     parser.add_argument("--updates", type=int, default=300)
     parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--first-seed", type=int, default=0, help="seeds first-seed .. first-seed + seeds - 1")
     parser.add_argument("--scales", type=float, nargs="+", default=[1.0, 10.0])
     parser.add_argument("--settings", nargs="+", choices=("paper", "default"), default=["paper", "default"])
     parser.add_argument("--worlds", nargs="+", choices=tuple(WORLDS), default=list(WORLDS))
@@ -205,6 +206,7 @@ def main(argv=None) -> None:
                         help="config overrides for both settings, e.g. --set lr=3e-4 meta_target_kl=0.01")
     args = parser.parse_args(argv)
     torch.set_flush_denormal(True)
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
     stream = checkpoint_stream(args.checkpoint) if args.checkpoint else synthetic_stream()
     source = f"`{args.checkpoint}`" if args.checkpoint else "the synthetic stream (`synthetic_stream()`)"
     effect = args.effect if args.effect is not None else float(np.std(stream["entropy"]))
@@ -214,12 +216,15 @@ def main(argv=None) -> None:
                  f"meta rewards (L = 8) and GAE (0.99, 0.95, value 0), advantages standardised per window of "
                  f"consecutive transitions; the push toward larger p, mean(A_norm (p^2 - E p^2)) over 20,000 steps, "
                  f"with its t statistic (positive: toward what pays).", "",
-                 "| effect (nats x p^2) | window | centred (ppo_update) | scaled only |", "|---|---|---|---|"]
-        for eff in (2.0, 10.0, 40.0):
-            for window in (32, 64, 256, 1024):
-                c = credit_signal(stream, eff, window)
-                u = credit_signal(stream, eff, window, center=False)
-                lines.append(f"| {eff:g} | {window} | {c[0]:+.4f} (t {c[1]:+.1f}) | {u[0]:+.4f} (t {u[1]:+.1f}) |")
+                 "| effect (nats x p^2) | window | GAE lambda 0.95 (the listing), centred as ppo_update | lambda 0.95, "
+                 "scaled only | lambda 0.5, centred | lambda 0, centred |", "|---|---|---|---|---|---|"]
+        scale = float(np.std(stream["entropy"]))
+        for eff in (1.0, 10.0, 40.0):
+            for window in (32, 256):
+                cells = [credit_signal(stream, eff * scale, window, lmbda=lm, center=c)
+                         for lm, c in ((0.95, True), (0.95, False), (0.5, True), (0.0, True))]
+                lines.append(f"| {eff * scale:.3g} ({eff:g} x the stream's std) | {window} | "
+                             + " | ".join(f"{v:+.4f} (t {t:+.1f})" for v, t in cells) + " |")
         print("\n".join(lines))
         if args.out:
             args.out.mkdir(parents=True, exist_ok=True)
@@ -228,13 +233,13 @@ def main(argv=None) -> None:
     header = [f"Stream: {len(obs)} transitions of {source} (obs dim {obs.shape[1]}, mean norm "
               f"{float(obs.norm(dim=1).mean()):.1f}; prior entropy {np.mean(stream['entropy']):.2f} +- "
               f"{np.std(stream['entropy']):.2f} nats a step), cycled; effect {effect:.2f} nats x p^2; "
-              f"{args.updates} updates, seeds 0-{args.seeds - 1}.", "",
+              f"{args.updates} updates, seeds {seeds[0]}-{seeds[-1]}.", "",
               "| world | obs scale | PPO | seed | entropy after 1 / 10 / 100 / last (min) | largest approx KL "
               "| explained variance, last half | final p probabilities (0 .. 1) | known answer |",
               "|---|---|---|---|---|---|---|---|---|"]
     print("\n".join(header), flush=True)
     lines, curves, passed = list(header), [], {}
-    for world, scale, setting, seed in itertools.product(args.worlds, args.scales, args.settings, range(args.seeds)):
+    for world, scale, setting, seed in itertools.product(args.worlds, args.scales, args.settings, seeds):
         cfg = planner_config(setting, overrides=tuple(x for kv in args.set for x in (f"--{kv.split('=')[0]}", kv.split('=', 1)[1])))
         started = time.perf_counter()
         rec = run(stream, cfg, WORLDS[world] * effect, args.updates, seed, obs_scale=scale)
