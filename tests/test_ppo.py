@@ -81,16 +81,7 @@ def test_mlp_is_he_initialised():
 def test_ppo_update_moves_the_policy_toward_the_advantaged_action():
     torch.manual_seed(0)
     obs_dim, actions = 4, 3
-
-    class Policy(torch.nn.Module):
-        def __init__(self):
-            super().__init__()
-            self.net = ppo.mlp(obs_dim, actions, 32)
-
-        def forward(self, obs):
-            return torch.distributions.Categorical(logits=self.net(obs))
-
-    actor, critic = Policy(), ppo.ValueNet(obs_dim, 32)
+    actor, critic = _bandit_policy(obs_dim, actions), ppo.ValueNet(obs_dim, 32)
     opts = (ppo.adam(actor.parameters(), 3e-3), ppo.adam(critic.parameters(), 3e-3))
     obs = torch.randn(256, obs_dim)
     with torch.no_grad():
