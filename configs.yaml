@@ -369,6 +369,20 @@ maze_cpu:
   prefill: 1500              # [steps] five random episodes
   pretrain: 100
 
+# deep_sea: bsuite's Deep Sea (envs/bsuite_suite.py; task bsuite_deep_sea_<N> or bsuite_deep_sea/<index>).
+# Observations are the one-hot cell as `vector`; two discrete actions; an episode is exactly N steps.
+# Not yet sized: the model and train ratio below only route the keys and make an episode one unit of
+# the budget (no prefill beyond a few episodes); a sizing by measurement is still to come.
+deep_sea:
+  task: bsuite_deep_sea_10
+  time_limit: 100            # [frames] >= N for every size of bsuite's sweep (10-50): the env ends each episode itself, after N steps
+  action_repeat: 1
+  encoder: {mlp_keys: 'vector', cnn_keys: '$^'}
+  decoder: {mlp_keys: 'vector', cnn_keys: '$^'}
+  actor: {dist: onehot, std: none}
+  prefill: 100
+  eval_every: 1e9            # the training episodes are the measurement (bsuite counts them)
+
 # Baselines and ablations; combine with a suite block, e.g. --configs dmc_vision plan_mpc.
 no_plan: {use_plan: False}                               # base Dreamer
 plan2explore: {expl_behavior: plan2explore, use_plan: False}  # Plan2Explore baseline (base Dreamer + disagreement exploration)

@@ -437,16 +437,19 @@ class StopFlag:
         self.requested = True
 
 
-def env_config(config, schedule: Schedule, render_image: bool | None = None) -> dict[str, Any]:
+def env_config(config, schedule: Schedule, render_image: bool | None = None,
+               bsuite_csv_dir: pathlib.Path | None = None) -> dict[str, Any]:
     """The keys ``envs.make_env`` reads. ``render_image`` None: DMC renders its ``image`` only when
     the encoder or decoder selects it (a dmc_proprio run skips the ~60 ms a frame of software GL);
-    True forces it (``scripts/evaluate.py --video`` of a proprio run)."""
+    True forces it (``scripts/evaluate.py --video`` of a proprio run). ``bsuite_csv_dir``: where a
+    bsuite env writes bsuite's own CSV log (the training env's, ``<logdir>/bsuite``)."""
     if render_image is None:
         render_image = any(re.match(keys, "image") for keys in (config.encoder.cnn_keys, config.decoder.cnn_keys))
     return {"size": list(config.size), "action_repeat": config.action_repeat, "time_limit": schedule.time_limit,
             "camera": config.camera, "render_fast": config.render_fast, "render_image": bool(render_image),
             "proprio": config.encoder.mlp_keys != "$^" or config.decoder.mlp_keys != "$^",
-            "crafter": config.crafter.to_dict(), "maze": config.maze.to_dict()}
+            "crafter": config.crafter.to_dict(), "maze": config.maze.to_dict(),
+            "bsuite_csv_dir": None if bsuite_csv_dir is None else str(bsuite_csv_dir)}
 
 
 def previous_checkpoint(path: pathlib.Path) -> pathlib.Path:
@@ -625,7 +628,7 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
     schedule = Schedule.from_config(config)
     tools.set_seed(config.seed)
 
-    train_env = envs.make_env(config.task, env_config(config, schedule), seed=config.seed)
+    train_env = envs.make_env(config.task, env_config(config, schedule, bsuite_csv_dir=logdir / "bsuite"), seed=config.seed)
     agent = Dreamer(train_env.observation_space, train_env.action_space, config, device)
     replay = replay_lib.Replay(config.dataset_size)
     episode_dir = logdir / "train_eps"

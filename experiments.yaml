@@ -59,6 +59,9 @@ methods:
   # The meta-head's PPO exactly as the paper lists it (configs.yaml's meta_paper: lambda 0.95, no KL stop,
   # raw input): the collapse of results/cpu/meta_collapse/, on the current code.
   meta_paper:   {script: dreamer.py, blocks: [meta_paper]}
+  # A uniform random policy (the task actor never acts; the world model still trains): Deep Sea's
+  # dithering baseline, which finds the treasure in about 2^-N of its episodes.
+  random:       {script: dreamer.py, blocks: [no_plan], set: {expl_behavior: random}}
   score_disagreement:         {script: dreamer.py, blocks: [score_disagreement]}
   score_entropy_disagreement: {script: dreamer.py, blocks: [score_entropy_disagreement]}
   plan_p2e:                   {script: dreamer.py, blocks: [plan_p2e]}
@@ -92,6 +95,11 @@ suites:
     blocks: [maze, maze_cpu]
     seeds: [0, 409, 412]
     set: {time_budget: 2h}   # one run per core in a working period; compare at --common_steps
+
+  # bsuite's Deep Sea (configs.yaml deep_sea; envs/bsuite_suite.py). Not sized yet: see the block.
+  deep_sea:
+    blocks: [deep_sea]
+    seeds: [0, 1, 2]
 
   # Base DreamerV3 beside dreamerv3-torch (scripts/parity.py runs both codes; results/parity/).
   # cpu_bench sizes; where this library's defaults differ from the reference's on purpose, the
@@ -172,6 +180,16 @@ experiments:
         tasks:
           pendulum: {task: gym_Pendulum-v1, steps: 2.0e+4, time_limit: 200}
         methods: [dreamer_bf16]
+
+  deep_sea:
+    about: deep exploration on bsuite's Deep Sea, 500 episodes a run (a uniform random policy finds the treasure at N = 10 in ~40% of such runs, at N = 14 in ~3%)
+    groups:
+      - suite: deep_sea
+        tasks:
+          deep_sea_6: {task: bsuite_deep_sea_6, steps: 3000}      # 500 episodes of N steps
+          deep_sea_10: {task: bsuite_deep_sea_10, steps: 5000}
+          deep_sea_14: {task: bsuite_deep_sea_14, steps: 7000}
+        methods: [dreamer, plan, plan2explore, random]
 
   parity_smoke:
     about: scripts/parity.py --smoke, the parity pipeline on a tiny model in minutes

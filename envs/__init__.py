@@ -15,7 +15,7 @@ The contract every suite module follows (``dmc.py``, ``crafter.py``, ``maze.py``
   example Crafter's achievement tally across episodes).
 
 ``make_env(task, env_config, seed)`` turns ``suite_task`` (``dmc_walker_walk``, ``crafter_reward``,
-``maze``, ``gym_Pendulum-v1``, ``gym_<module>:<id>``) into such an env, wrapped with the shared wrappers (time limit, one-hot discrete
+``maze``, ``gym_Pendulum-v1``, ``gym_<module>:<id>``, ``bsuite_deep_sea/4``, ``bsuite_deep_sea_10``) into such an env, wrapped with the shared wrappers (time limit, one-hot discrete
 actions).
 """
 
@@ -28,7 +28,7 @@ from gymnasium import spaces
 
 from envs import wrappers
 
-SUITES = ("dmc", "crafter", "maze", "gym")
+SUITES = ("dmc", "crafter", "maze", "gym", "bsuite")
 
 
 class UnknownTaskError(ValueError):
@@ -83,6 +83,11 @@ def make_env(task: str, env_config: Mapping[str, Any], seed: int):
         env = gym_suite.make(name, env_config["size"], task)
         if env_config["action_repeat"] > 1:
             env = wrappers.ActionRepeat(env, int(env_config["action_repeat"]))
+    elif suite == "bsuite":
+        # bsuite_deep_sea/4 (bsuite's ids) or bsuite_deep_sea_10 (a size); bsuite's own CSV log with csv_dir
+        from envs import bsuite_suite
+
+        env = bsuite_suite.BSuite(name, seed=seed, csv_dir=env_config.get("bsuite_csv_dir"))
     elif suite == "maze":
         from envs import maze
 

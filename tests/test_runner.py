@@ -99,7 +99,7 @@ def test_every_run_of_every_experiment_resolves_to_a_valid_config(blocks_read_on
             seen.add((run.configs, run.overrides))
             config = tools.load_config(run.configs, [*run.overrides, "--seed", str(run.seed)])   # ppo keys too
             if run.script == "dreamer.py":   # the planner is on in every method but the baselines
-                assert config.use_plan == (run.method not in ("dreamer", "dreamer_bf16", "plan2explore")), \
+                assert config.use_plan == (run.method not in ("dreamer", "dreamer_bf16", "plan2explore", "random")), \
                     (name, run.method)
 
 
