@@ -661,9 +661,10 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
     if agent.plan_precision is not None:   # plan_precision auto: say what it chose, once, and log it
         print(f"plan_precision auto -> {agent.plan_precision[1]}", file=sys.stderr)
         logger.write(counters["step"] * config.action_repeat, {"plan_precision": float(agent.plan_precision[0])})
-    if device.type == "cpu":   # the update's precision: said once, and logged
+    if device.type == "cpu":   # the update's precision: said once; logged when auto chose it (as plan_precision)
         print(f"cpu_precision {config.cpu_precision} -> {agent.cpu_precision_reason}", file=sys.stderr)
-        logger.write(counters["step"] * config.action_repeat, {"cpu_precision": float(agent.cpu_precision)})
+        if config.cpu_precision == "auto":
+            logger.write(counters["step"] * config.action_repeat, {"cpu_precision": float(agent.cpu_precision)})
     if device.type == "cpu" and config.cpu_precision == 16 and not planner_precision.native_bf16(device)[0]:
         print(f"warning: cpu_precision 16 on a CPU without native bf16: {planner_precision.native_bf16(device)[1]}; "
               f"its updates are emulated and likely slower than fp32 (cpu_precision 32)", file=sys.stderr)
