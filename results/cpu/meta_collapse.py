@@ -44,6 +44,8 @@ import torch
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
+sys.path.insert(0, str(ROOT / "scripts" / "studies"))
+import meta_bandit  # noqa: E402
 import tools  # noqa: E402
 from planner import meta, resolve_config  # noqa: E402
 
@@ -61,44 +63,12 @@ def settings(cfg: dict) -> list[tuple[str, float, int]]:
 def bandit_run(stream: dict, cfg: dict, lr: float, epochs: int, effect: float, updates: int, time_limit: int,
                seed: int, return_norm: bool = False) -> dict:
     """A fresh meta-head trained on ``updates`` PPO updates of the stream -> its per-update record
-    (``entropy``, ``approx_kl``, ``probs``, and ``step``: the stream step at which each update ran)."""
-    torch.manual_seed(seed)
-    rng = np.random.default_rng(seed)
-    obs_all, entropy_all, reward_all = stream["obs"], stream["entropy"], stream["reward"]
-    quant = cfg["meta_action_quant"]
-    head = meta.MetaHead(obs_all.shape[1], quant, cfg["num_cells"], lr, return_norm=return_norm)
-    buffer = meta.MetaBuffer(cfg["buffer_size"], obs_all.shape[1], cfg["seq_length"], cfg["rew_multiplier"],
-                             cfg["ent_multiplier"])
-    record = {"entropy": [], "approx_kl": [], "probs": [], "step": []}
-    trained_until, last_train, step = None, None, 0
-    offset = int(rng.integers(len(obs_all)))
-    while len(record["entropy"]) < updates:
-        row = (offset + step) % len(obs_all)
-        obs = obs_all[row:row + 1]
-        with torch.no_grad():
-            policy = head.actor(obs)
-            action = int(policy.sample())
-            log_prob = float(policy.log_prob(torch.tensor(action)))
-        entropy = float(entropy_all[row]) + effect * float(meta.replan_probability(action, quant))
-        buffer.add(obs, action, log_prob, implemented=False, forced=False, entropy=entropy,
-                   reward=float(reward_all[row]), done=(step + 1) % time_limit == 0)
-        step += 1
-        if last_train is not None and step - last_train < cfg["plan_train_every"]:
-            continue
-        if buffer.num_ready < max(1, cfg["buffer_minimum"]):
-            continue
-        window = buffer.update_window(cfg["plan_update_size"], trained_until)
-        metrics = meta.train_meta_head(head, buffer, window, cfg["gamma"], cfg["lmbda"], epochs,
-                                       cfg["sub_batch_size"], cfg["clip_epsilon"], cfg["entropy_eps"])
-        last_train, trained_until = step, window[1]
-        obs_window = buffer.obs[torch.as_tensor(buffer.rows(*window))]
-        with torch.no_grad():
-            policy = head.actor(obs_window)
-        record["entropy"].append(float(policy.entropy().mean()))
-        record["probs"].append(policy.probs.mean(0).numpy())
-        record["approx_kl"].append(metrics["approx_kl"])
-        record["step"].append(step)
-    return record
+    (``entropy``, ``approx_kl`` (ppo_update's mean), ``probs``, and ``step``: the stream step at which
+    each update ran): ``scripts/studies/meta_bandit.py``'s ``run`` at this lr, epoch count and critic."""
+    record = meta_bandit.run(stream, dict(cfg, lr=lr, num_epochs=epochs, meta_return_norm=return_norm), effect,
+                             updates, seed, time_limit=time_limit)
+    return {"entropy": record["entropy"], "approx_kl": record["approx_kl_update"], "probs": record["probs"],
+            "step": record["step"]}
 
 
 def bandit(args, state: dict, cfg: dict, config) -> list[str]:

@@ -107,7 +107,8 @@ def run(stream: dict, cfg: dict, effect: float, updates: int, seed: int, time_li
     """A fresh meta-head trained on ``updates`` PPO updates of the stream with ``effect * p^2``
     nats added to each step's entropy -> per-update lists: ``entropy`` (mean policy entropy over
     the window after the update), ``probs [Q]`` (mean over the window), ``approx_kl``
-    (``approx_kl_final``: stored vs new log-prob), ``explained_variance`` (before the update)."""
+    (``approx_kl_final``: stored vs new log-prob), ``approx_kl_update`` (``ppo_update``'s mean over
+    its steps), ``explained_variance`` (before the update) and ``step`` (the stream step of each)."""
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     obs_all = stream["obs"] * obs_scale
@@ -117,7 +118,8 @@ def run(stream: dict, cfg: dict, effect: float, updates: int, seed: int, time_li
                          obs_norm=cfg["meta_obs_norm"])
     buffer = meta.MetaBuffer(cfg["buffer_size"], obs_all.shape[1], cfg["seq_length"], cfg["rew_multiplier"],
                              cfg["ent_multiplier"])
-    record = {"entropy": [], "approx_kl": [], "probs": [], "explained_variance": []}
+    record = {"entropy": [], "approx_kl": [], "approx_kl_update": [], "probs": [], "explained_variance": [],
+              "step": []}
     trained_until, last_train, step = None, None, 0
     offset = int(rng.integers(len(obs_all)))
     while len(record["entropy"]) < updates:
@@ -147,6 +149,8 @@ def run(stream: dict, cfg: dict, effect: float, updates: int, seed: int, time_li
         record["probs"].append(policy.probs.mean(0).numpy())
         record["approx_kl"].append(metrics["approx_kl_final"])
         record["explained_variance"].append(metrics["explained_variance"])
+        record["approx_kl_update"].append(metrics["approx_kl"])   # ppo_update's mean over its steps
+        record["step"].append(step)
     return record
 
 
