@@ -94,7 +94,7 @@ suites:
   maze_cpu:
     blocks: [maze, maze_cpu]
     seeds: [0, 409, 412]
-    set: {time_budget: 2h}   # one run per core in a working period; compare at --common_steps
+    set: {time_budget: 2h}   # one run per core of a 2-core machine; compare at --common_steps
 
   # bsuite's Deep Sea (configs.yaml deep_sea; envs/bsuite_suite.py). Not sized yet: see the block.
   deep_sea:
