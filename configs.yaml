@@ -371,16 +371,29 @@ maze_cpu:
 
 # deep_sea: bsuite's Deep Sea (envs/bsuite_suite.py; task bsuite_deep_sea_<N> or bsuite_deep_sea/<index>).
 # Observations are the one-hot cell as `vector`; two discrete actions; an episode is exactly N steps.
-# Not yet sized: the model and train ratio below only route the keys and make an episode one unit of
-# the budget (no prefill beyond a few episodes); a sizing by measurement is still to come.
+# Sized by measurement (results/deep_sea/README.md), one thread of a 2-core AMD EPYC (AVX2), 2026-12-21:
+# with cpu_bench's 128-unit model halved to 64 and 16 x 16 batches, an update took 0.32 s and a step with the
+# planner 56 ms, so train_ratio 256 (one update a step) made 5,000 steps (500 episodes at N = 10) ~34 min;
+# train_ratio 128 (one update every 2 steps, 2,500 updates) makes it ~18 min, inside the 20 core-minutes a run
+# may take. The world model then has ~1,200 replayed windows per distinct cell it must predict.
 deep_sea:
   task: bsuite_deep_sea_10
+  steps: 5000                # [frames] 500 episodes at N = 10 (experiments.yaml sets 500 N per size)
   time_limit: 100            # [frames] >= N for every size of bsuite's sweep (10-50): the env ends each episode itself, after N steps
   action_repeat: 1
-  encoder: {mlp_keys: 'vector', cnn_keys: '$^'}
-  decoder: {mlp_keys: 'vector', cnn_keys: '$^'}
+  log_every: 500             # [frames] 50 episodes at N = 10
+  encoder: {mlp_keys: 'vector', cnn_keys: '$^', mlp_layers: 2, mlp_units: 64}
+  decoder: {mlp_keys: 'vector', cnn_keys: '$^', mlp_layers: 2, mlp_units: 64}
   actor: {dist: onehot, std: none}
-  prefill: 100
+  dyn_hidden: 64
+  dyn_deter: 64
+  dyn_stoch: 16
+  dyn_discrete: 16
+  units: 64
+  batch_size: 16
+  batch_length: 16           # [steps] longer than an episode (N + 1 stored steps at N <= 14)
+  train_ratio: 128           # replayed steps per policy step: one update every 2 steps
+  prefill: 100               # [steps] ten random episodes at N = 10
   eval_every: 1e9            # the training episodes are the measurement (bsuite counts them)
 
 # Baselines and ablations; combine with a suite block, e.g. --configs dmc_vision plan_mpc.

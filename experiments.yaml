@@ -59,9 +59,10 @@ methods:
   # The meta-head's PPO exactly as the paper lists it (configs.yaml's meta_paper: lambda 0.95, no KL stop,
   # raw input): the collapse of results/cpu/meta_collapse/, on the current code.
   meta_paper:   {script: dreamer.py, blocks: [meta_paper]}
-  # A uniform random policy (the task actor never acts; the world model still trains): Deep Sea's
+  # A uniform random policy (the task actor never acts): Deep Sea's
   # dithering baseline, which finds the treasure in about 2^-N of its episodes.
-  random:       {script: dreamer.py, blocks: [no_plan], set: {expl_behavior: random}}
+  # Its world model trains at train_ratio 8 only: the updates cannot change what a uniform policy does.
+  random:       {script: dreamer.py, blocks: [no_plan], set: {expl_behavior: random, train_ratio: 8}}
   score_disagreement:         {script: dreamer.py, blocks: [score_disagreement]}
   score_entropy_disagreement: {script: dreamer.py, blocks: [score_entropy_disagreement]}
   plan_p2e:                   {script: dreamer.py, blocks: [plan_p2e]}
@@ -96,7 +97,7 @@ suites:
     seeds: [0, 409, 412]
     set: {time_budget: 2h}   # one run per core of a 2-core machine; compare at --common_steps
 
-  # bsuite's Deep Sea (configs.yaml deep_sea; envs/bsuite_suite.py). Not sized yet: see the block.
+  # bsuite's Deep Sea (configs.yaml deep_sea, sized for <= 20 core-minutes a run at N = 10; envs/bsuite_suite.py).
   deep_sea:
     blocks: [deep_sea]
     seeds: [0, 1, 2]
