@@ -92,6 +92,7 @@ defaults:
   act: SiLU                  # activation of every network (a torch.nn name)
   norm: True                 # layer norm in every hidden layer
   encoder: {mlp_keys: '$^', cnn_keys: image, act: SiLU, norm: True, cnn_depth: 64, kernel_size: 4, minres: 4, mlp_layers: 5, mlp_units: 1024, symlog_inputs: True}
+  # vector_dist: symlog_mse (DreamerV3) or binary (a Bernoulli per entry, for 0/1 vectors: the deep_sea block)
   decoder: {mlp_keys: '$^', cnn_keys: image, act: SiLU, norm: True, cnn_depth: 32, kernel_size: 4, minres: 4, mlp_layers: 5, mlp_units: 1024, cnn_sigmoid: False, image_dist: mse, vector_dist: symlog_mse, outscale: 1.0}
   # outscale 1.0 is the paper's listing; dreamerv3-torch uses 0.0 (zero-initialised output: an
   # exactly-zero initial reward). With 1.0 the untrained head is a random +-0.1-0.3 reward landscape
@@ -371,11 +372,17 @@ maze_cpu:
 
 # deep_sea: bsuite's Deep Sea (envs/bsuite_suite.py; task bsuite_deep_sea_<N> or bsuite_deep_sea/<index>).
 # Observations are the one-hot cell as `vector`; two discrete actions; an episode is exactly N steps.
-# Sized by measurement (results/deep_sea/README.md), one thread of a 2-core AMD EPYC (AVX2), 2026-12-21:
-# with cpu_bench's 128-unit model halved to 64 and 16 x 16 batches, an update took 0.32 s and a step with the
-# planner 56 ms, so train_ratio 256 (one update a step) made 5,000 steps (500 episodes at N = 10) ~34 min;
-# train_ratio 128 (one update every 2 steps, 2,500 updates) makes it ~18 min, inside the 20 core-minutes a run
-# may take. The world model then has ~1,200 replayed windows per distinct cell it must predict.
+# Sized by measurement (results/deep_sea/README.md), one thread of a 2-core AMD EPYC (AVX2), 2026-12-21,
+# 1,000-step runs at N = 10 read by scripts/studies/deep_sea.py:
+# - the decoder's likelihood: with DreamerV3's symlog_mse the 100-entry one-hot loses at most ~0.5 by
+#   predicting its mean, less than encoding the cell costs in KL; the posterior never encoded it (next cell
+#   right 10% of steps, only the null end: at lr 1e-4 and at 1e-3). binary (a Bernoulli per entry) learns it.
+# - the learning rates: Adam moves a weight about lr per update, and a run has ~2,500 updates, not
+#   DreamerV3's 1e5+: at model_lr 1e-4 the binary decoder had not even learnt the cells' marginal after 500
+#   updates (loss 15.9 nats); at 1e-3 the next cell one step ahead was right 71% of steps. The actor and
+#   critic: 3e-4 (DreamerV3: 3e-5) for the same reason.
+# - time: an update takes ~0.3 s and a step with the planner ~56 ms, so train_ratio 128 (one update every
+#   2 steps) makes 5,000 steps (500 episodes at N = 10) ~18 core-minutes, inside the 20 a run may take.
 deep_sea:
   task: bsuite_deep_sea_10
   steps: 5000                # [frames] 500 episodes at N = 10 (experiments.yaml sets 500 N per size)
@@ -383,8 +390,10 @@ deep_sea:
   action_repeat: 1
   log_every: 500             # [frames] 50 episodes at N = 10
   encoder: {mlp_keys: 'vector', cnn_keys: '$^', mlp_layers: 2, mlp_units: 64}
-  decoder: {mlp_keys: 'vector', cnn_keys: '$^', mlp_layers: 2, mlp_units: 64}
-  actor: {dist: onehot, std: none}
+  decoder: {mlp_keys: 'vector', cnn_keys: '$^', mlp_layers: 2, mlp_units: 64, vector_dist: binary}
+  actor: {dist: onehot, std: none, lr: 3e-4}
+  critic: {lr: 3e-4}
+  model_lr: 1e-3
   dyn_hidden: 64
   dyn_deter: 64
   dyn_stoch: 16

@@ -233,10 +233,12 @@ class SymlogTwoHot:
 
 
 class Bernoulli:
-    """Bernoulli from logits (continue head). ``logits [..., 1]``; ``log_prob`` sums the last axis."""
+    """Bernoulli from logits (continue head; the decoder's ``binary`` vectors). ``logits [..., *event]``;
+    ``log_prob`` and ``entropy`` sum the ``event_dims`` trailing axes (the continue head's ``[..., 1]``: 1)."""
 
-    def __init__(self, logits: torch.Tensor):
+    def __init__(self, logits: torch.Tensor, event_dims: int = 1):
         self.logits = logits.float()
+        self._dims = tuple(range(-event_dims, 0))
 
     def mean(self) -> torch.Tensor:
         return torch.sigmoid(self.logits)
@@ -248,11 +250,11 @@ class Bernoulli:
         return torch.bernoulli(self.mean())
 
     def log_prob(self, x: torch.Tensor) -> torch.Tensor:
-        return -F.binary_cross_entropy_with_logits(self.logits, x.float(), reduction="none").sum(-1)
+        return -F.binary_cross_entropy_with_logits(self.logits, x.float(), reduction="none").sum(self._dims)
 
     def entropy(self) -> torch.Tensor:
         p = self.mean()
-        return -(p * F.logsigmoid(self.logits) + (1 - p) * F.logsigmoid(-self.logits)).sum(-1)
+        return -(p * F.logsigmoid(self.logits) + (1 - p) * F.logsigmoid(-self.logits)).sum(self._dims)
 
 
 class MSE:

@@ -265,14 +265,23 @@ class MultiEncoder(nn.Module):
         return torch.cat(outputs, -1) if len(outputs) > 1 else outputs[0]
 
 
+# symlog_mse: DreamerV3's squared error in symlog space. binary: a Bernoulli log-likelihood per entry, for
+# vectors of 0s and 1s (one-hot cells): a 100-entry one-hot scored by symlog_mse loses at most ~0.5 by
+# predicting its mean, less than the KL that encoding the cell costs, so the model never encodes it
+# (results/deep_sea/README.md); its Bernoulli likelihood loses ~5.6 nats.
+VECTOR_DISTS = ("symlog_mse", "binary")
+
+
 class MultiDecoder(nn.Module):
     """Reconstructs the encoder's keys from the feature: a dict ``key -> distribution``."""
 
     def __init__(self, feat_dim: int, shapes: Mapping[str, Sequence[int]], cfg):
         super().__init__()
         self.cnn_shapes, self.mlp_shapes = select_keys(shapes, cfg.cnn_keys, cfg.mlp_keys)
-        if cfg.image_dist != "mse" or cfg.vector_dist != "symlog_mse":
-            raise ValueError("decoder.image_dist must be mse and decoder.vector_dist symlog_mse")
+        if cfg.image_dist != "mse" or cfg.vector_dist not in VECTOR_DISTS:
+            raise ValueError(f"decoder.image_dist must be mse and decoder.vector_dist one of {', '.join(VECTOR_DISTS)}, "
+                             f"got {cfg.image_dist} and {cfg.vector_dist}")
+        self._vector_dist = cfg.vector_dist
         if self.cnn_shapes:
             first = next(iter(self.cnn_shapes.values()))
             channels = sum(s[-1] for s in self.cnn_shapes.values())
@@ -282,8 +291,8 @@ class MultiDecoder(nn.Module):
             self._sizes = [max(1, math.prod(s)) for s in self.mlp_shapes.values()]
             self.mlp = MLP(feat_dim, sum(self._sizes), cfg.mlp_layers, cfg.mlp_units, cfg.act, cfg.norm, cfg.outscale)
 
-    def forward(self, feat: torch.Tensor) -> dict[str, D.MSE]:
-        dists: dict[str, D.MSE] = {}
+    def forward(self, feat: torch.Tensor) -> dict[str, D.MSE | D.Bernoulli]:
+        dists: dict[str, D.MSE | D.Bernoulli] = {}
         if self.cnn_shapes:
             image = self.cnn(feat)
             splits = [s[-1] for s in self.cnn_shapes.values()]
@@ -292,7 +301,11 @@ class MultiDecoder(nn.Module):
         if self.mlp_shapes:
             out = self.mlp(feat)
             for (key, shape), part in zip(self.mlp_shapes.items(), out.split(self._sizes, -1)):
-                dists[key] = D.MSE(part.reshape(*feat.shape[:-1], *shape), event_dims=len(shape), symlog=True)
+                part = part.reshape(*feat.shape[:-1], *shape)
+                if self._vector_dist == "binary":
+                    dists[key] = D.Bernoulli(part, event_dims=len(shape))
+                else:
+                    dists[key] = D.MSE(part, event_dims=len(shape), symlog=True)
         return dists
 
 
