@@ -129,3 +129,77 @@ def test_a_tiny_run_of_each_method_trains_and_resumes_on_deep_sea(tmp_path, bloc
     assert len(list((tmp_path / "train_eps").glob("*.npz"))) == 30        # 120 steps of 4-step episodes
     frame = __import__("pandas").read_csv(next((tmp_path / "bsuite").glob("*.csv")))
     assert frame["episode"].is_monotonic_increasing and frame["episode"].iloc[-1] >= 20
+
+
+# ------------------------------------------------------------------ scripts/studies/deep_sea.py
+
+def study_module():
+    import importlib.util
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "scripts" / "studies" / "deep_sea.py"
+    spec = importlib.util.spec_from_file_location("deep_sea_study", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def recorded_episode(env, actions):
+    """An episode as the replay stores it: the action at step t is the one that led to obs t."""
+    obs, _ = env.reset()
+    vectors, stored = [obs["vector"]], [np.zeros(2, np.float32)]
+    for action in actions:
+        obs, *_ = env.step(one_hot(action))
+        vectors.append(obs["vector"])
+        stored.append(one_hot(action))
+    return {"vector": np.stack(vectors), "action": np.stack(stored)}
+
+
+def test_the_studys_grid_bookkeeping_follows_the_real_environment():
+    ds = study_module()
+    env = make("bsuite_deep_sea_6")
+    raw = env.unwrapped.raw
+    rng = np.random.default_rng(1)
+    episodes = [recorded_episode(env, rng.integers(0, 2, 6)) for _ in range(20)]
+    counts = ds.visit_counts(episodes, 6)
+    assert counts.sum() == 20 * 6 and counts[0, 0] == 20 and (counts[~ds.reachable(6)] == 0).all()
+    taken = ds.transitions_taken(episodes, 6)
+    for episode in episodes:                      # every step's (cell, action) and where the env took it
+        where = ds.cells(episode["vector"])
+        assert where[-1] == ds.PAST_END
+        for t in range(6):
+            row, column = divmod(int(where[t]), 6)
+            action = int(episode["action"][t + 1].argmax())
+            assert taken[row, column, action]
+            assert ds.next_cell(6, raw._action_mapping, row, column, action) == where[t + 1]
+    assert taken.sum() < 2 * ds.reachable(6).sum()      # 20 random episodes leave transitions unseen
+
+
+def test_bsuites_solved_episode_is_the_first_with_under_90_percent_bad_episodes():
+    ds = study_module()
+    rows = [{"episode": e, "total_bad_episodes": bad, "denoised_return": found}
+            for e, bad, found in [(1, 1, 0), (2, 2, 0), (3, 2, 1), (4, 3, 1), (5, 3, 2), (10, 8, 2)]]
+    out = ds.bsuite_solution(rows)
+    # bad shares 1, 1, 0.67, ...: episode 3 is the first below 0.9; the first treasure is episode 3 too
+    assert out["solved_episode"] == 3 and out["first_treasure"] == 3 and out["treasures"] == 2
+    assert out["episodes"] == 10 and out["bad_share_final"] == pytest.approx(0.8)
+    never = ds.bsuite_solution([{"episode": e, "total_bad_episodes": e, "denoised_return": 0} for e in (1, 2)])
+    assert never["solved_episode"] is None and never["first_treasure"] is None
+
+
+@pytest.mark.slow
+def test_the_study_reads_a_tiny_planner_run(tmp_path):
+    import dreamer
+
+    ds = study_module()
+    run = tmp_path / "run"
+    dreamer.train(tools.load_config(["deep_sea", "tiny"], ["--task", "bsuite_deep_sea_4", "--logdir", str(run),
+                                                           "--prefill", "40", "--steps", "80", "--log_every", "40"]))
+    assert ds.main([str(run), "--out", str(tmp_path / "out"), "--episodes", "10"]) == 0
+    result = json.loads((tmp_path / "out" / "deep_sea.json").read_text())[0]
+    assert result["size"] == 4 and result["episodes"] == 20 and result["use_plan"]
+    assert np.asarray(result["visits"]).sum() == 80                  # every step of the 20 episodes, in its cell
+    assert 0 < result["cells_visited"] <= 1 and 0 <= result["next_cell"]["one_step"] <= 1
+    seen, unseen = result["entropy"]["transitions_seen"], result["entropy"]["transitions_unseen"]
+    # both actions from every visited cell, and each visited cell had one of them taken there
+    assert (seen + unseen) % 2 == 0 and seen >= (seen + unseen) // 2 > 0
+    assert (tmp_path / "out" / "heatmaps.png").stat().st_size > 0 and (tmp_path / "out" / "deep_sea.csv").exists()

@@ -351,3 +351,16 @@ def test_mse_log_prob_and_its_gradient_by_hand():
     assert pred.grad.tolist() == [[[1.0, 4.0], [-2.0, 2.0]]]
     symlog = D.MSE(torch.zeros(3, 1), event_dims=1, symlog=True).log_prob(torch.tensor([[math.e - 1.0]] * 3))
     assert torch.allclose(symlog, torch.full((3,), -1.0))                   # symlog(e - 1) = 1
+
+
+def test_bernoulli_log_prob_sums_its_event_axes_by_hand():
+    """The decoder's binary vectors: -BCE summed over event_dims; logits 0 -> log 0.5 per entry."""
+    logits = torch.tensor([[[0.0, 0.0], [math.log(3.0), -math.log(3.0)]]])      # [1, 2, 2]
+    target = torch.tensor([[[1.0, 0.0], [1.0, 1.0]]])
+    two = D.Bernoulli(logits, event_dims=2)
+    expected = 2 * math.log(0.5) + math.log(0.75) + math.log(0.25)
+    assert two.log_prob(target).shape == (1,) and two.log_prob(target).item() == pytest.approx(expected)
+    one = D.Bernoulli(logits)                                                   # the continue head's default
+    assert one.log_prob(target).shape == (1, 2)
+    assert one.log_prob(target)[0, 1].item() == pytest.approx(math.log(0.75) + math.log(0.25))
+    assert two.entropy().item() == pytest.approx(2 * math.log(2) + 2 * -(0.75 * math.log(0.75) + 0.25 * math.log(0.25)))

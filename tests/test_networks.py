@@ -93,6 +93,21 @@ def test_encoder_decoder_shapes_and_key_regex():
         networks.MultiEncoder(shapes, tools.Config({**enc_cfg.to_dict(), "mlp_keys": "$^", "cnn_keys": "$^"}))
 
 
+def test_a_binary_vector_decoder_scores_one_hot_cells_by_bernoulli_likelihood():
+    cfg = tools.load_config(["tiny"])
+    shapes = {"vector": (6,)}
+    dec_cfg = tools.Config({**cfg.decoder.to_dict(), "mlp_keys": "vector", "cnn_keys": "$^", "vector_dist": "binary"})
+    decoder = networks.MultiDecoder(10, shapes, dec_cfg)
+    dist = decoder(torch.randn(2, 5, 10))["vector"]
+    cell = torch.nn.functional.one_hot(torch.tensor(2), 6).float().expand(2, 5, 6)
+    expected = -torch.nn.functional.binary_cross_entropy_with_logits(dist.logits, cell, reduction="none").sum(-1)
+    assert dist.log_prob(cell).shape == (2, 5) and torch.allclose(dist.log_prob(cell), expected)
+    assert set(dist.mode().unique().tolist()) <= {0.0, 1.0}
+    bad = tools.Config({**dec_cfg.to_dict(), "vector_dist": "onehot"})
+    with pytest.raises(ValueError, match="vector_dist one of symlog_mse, binary"):
+        networks.MultiDecoder(10, shapes, bad)
+
+
 def test_preprocess_scales_the_images_it_reads_and_leaves_out_the_others():
     import models
 
