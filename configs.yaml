@@ -332,7 +332,7 @@ maze_small:
 # ratios where maze_small broke them:
 # - 3x3 cells, steps twice MiniWorld's (0.3 units, 30 degrees: a cell in ~10 steps): a scripted
 #   depth-first tour that knows the maze enters every cell in ~115 steps and walks back to its start
-#   in ~190 (results/cpu/tour_probe.py), so the 300-step limit is ~1.6 tours (the paper's 8x8: 2,730
+#   in ~190 (scripts/cpu/tour_probe.py), so the 300-step limit is ~1.6 tours (the paper's 8x8: 2,730
 #   steps against 4,096, 1.5 tours; maze_small's 4x4: 0.77 tours);
 # - proximity_range 3.75: the paper's 10 units are 0.39 of its 25.75-unit maze; 0.39 of this 9.5-unit
 #   maze is 3.7 (10 units lit the whole of it: maze_small's bars were nearly always on);

@@ -13,7 +13,7 @@ Dreamer, the keys where this library's defaults differ from the reference's set 
 For every run of it this script
 
 1. trains this library's run (its runner command; a finished run, with its done marker, is skipped);
-2. trains the reference on the same settings through ``results/bench/reference/run_ref.py`` (the
+2. trains the reference on the same settings through ``scripts/reference/run_ref.py`` (the
    shared keys of :data:`SHARED_KEYS` are read from this library's resolved config and passed to the
    reference, so the two cannot drift apart; skipped when its ``done.json`` exists), two runs at a
    time, each run of this library beside the reference's run of the same seed;
@@ -55,7 +55,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-for path in (ROOT, ROOT / "scripts", ROOT / "results" / "bench" / "reference"):
+for path in (ROOT, ROOT / "scripts", ROOT / "scripts" / "reference"):
     if str(path) not in sys.path:
         sys.path.insert(0, str(path))
 
@@ -64,7 +64,7 @@ import run_ref  # noqa: E402
 import tools  # noqa: E402
 
 OURS, REFERENCE = "dreamer", "dreamerv3-torch"
-REF_SCRIPT = ROOT / "results" / "bench" / "reference" / "run_ref.py"
+REF_SCRIPT = ROOT / "scripts" / "reference" / "run_ref.py"
 # Keys both codes read under the same name and meaning: the reference gets this library's values.
 SHARED_KEYS = ("task", "steps", "action_repeat", "time_limit", "prefill", "train_ratio", "batch_size", "batch_length",
                "pretrain", "dataset_size", "dyn_hidden", "dyn_deter", "dyn_stoch", "dyn_discrete", "dyn_rec_depth",
@@ -575,8 +575,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not (args.analyse_only or args.no_train):
         ref_dir = run_ref.reference_dir()
         if ref_dir is None:
-            print("dreamerv3-torch not found (set DREAMERV3_TORCH, or put it in ../shared/reference/): "
-                  "running this library alone, no gate", flush=True)
+            print(f"dreamerv3-torch not found ({run_ref.MISSING}): running this library alone, no gate",
+                  flush=True)
         pair = ref_dir is not None and OURS in codes and REFERENCE in codes
         workers = max(1, args.workers // 2) if pair else max(1, args.workers)
         with concurrent.futures.ThreadPoolExecutor(workers) as pool:

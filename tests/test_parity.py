@@ -263,8 +263,8 @@ print("ok")
 def test_an_unrendered_dmc_step_gives_the_same_vectors_and_a_black_frame(tmp_path):
     ref = parity.run_ref.reference_dir()
     if ref is None:
-        pytest.skip("dreamerv3-torch is not in ../shared/reference")
-    result = subprocess.run([sys.executable, "-c", _UNRENDERED_DMC, str(ROOT / "results/bench/reference"), str(ref)],
+        pytest.skip(f"dreamerv3-torch not found: {parity.run_ref.MISSING}")
+    result = subprocess.run([sys.executable, "-c", _UNRENDERED_DMC, str(ROOT / "scripts/reference"), str(ref)],
                             cwd=tmp_path, env={**os.environ, "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1"}, capture_output=True,
                             text=True, timeout=300)
     assert result.returncode == 0 and "ok" in result.stdout, result.stdout[-2000:] + result.stderr[-3000:]
@@ -280,7 +280,7 @@ def run_smoke(tmp_path, **env):
 @pytest.mark.slow
 def test_smoke_runs_both_codes_and_the_gate_matches_the_metrics(tmp_path):
     if parity.run_ref.reference_dir() is None:
-        pytest.skip("dreamerv3-torch is not in ../shared/reference (the no-reference path is tested below)")
+        pytest.skip(f"dreamerv3-torch not found: {parity.run_ref.MISSING} (the no-reference path is tested below)")
     result = run_smoke(tmp_path)
     assert result.returncode in (0, 1), result.stdout[-3000:] + result.stderr[-3000:]
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())["pendulum"]

@@ -1,4 +1,4 @@
-"""results/cpu's tools: the no-learning probes (the forward reflex, the floor the sizing bar is read
+"""scripts/cpu's tools: the no-learning probes (the forward reflex, the floor the sizing bar is read
 against, results/cpu/sizing.md) on a real maze_cpu-sized MiniWorld maze, and the run comparison."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "results" / "cpu"))
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "scripts" / "cpu"))
 import random_probe  # noqa: E402
 
 
@@ -53,11 +53,11 @@ def test_reflex_walks_ahead_turns_only_when_stopped_and_covers_more_than_random(
 
 
 def test_same_run_finds_equal_trainings_and_names_what_differs(tmp_path):
-    """results/cpu/same_run.py: equal values -> 0 differ (speed metrics ignored), one changed value
+    """scripts/cpu/same_run.py: equal values -> 0 differ (speed metrics ignored), one changed value
     -> that metric and step, compared only up to the last step both logged."""
     import json
 
-    import same_run   # results/cpu is on the path (above)
+    import same_run   # scripts/cpu is on the path (above)
 
     a = [{"step": 100, "model_loss": 2.5, "fps": 10.0}, {"step": 200, "model_loss": 2.0, "kl": 1.0}]
     b = [{"step": 100, "model_loss": 2.5, "fps": 99.0}, {"step": 200, "model_loss": 2.0, "kl": 1.0},
@@ -151,7 +151,7 @@ def test_meta_collapse_refuses_a_checkpoint_without_a_meta_buffer(tmp_path):
 
 
 def test_evaluation_table_pairs_each_policy_with_the_sampled_actor_by_episode(tmp_path):
-    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "results" / "cpu" / "evaluation"))
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "scripts" / "cpu" / "evaluation"))
     import table
     import json
 

@@ -31,7 +31,7 @@ def push_right_config(logdir, *extra):
     return tools.load_config(["tiny"], [*PUSH_RIGHT, "--logdir", str(logdir), *extra])
 
 
-# The learning test's run (results/tests_learning/measure_push_right.py measures it over ten seeds).
+# The learning test's run (scripts/tests_learning/measure_push_right.py measures it over ten seeds).
 # model_lr 1e-3 (the tiny block keeps DreamerV3's 1e-4): at batch 4 x 16 the reward head was still
 # far from fit after 800 steps (reward loss ~2.5), and the actor followed that model into the left
 # wall in 4 of 10 seeds; see test_tiny_agent_learns_push_right_and_a_frozen_actor_does_not.

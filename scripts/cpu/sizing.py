@@ -1,7 +1,7 @@
 """One row per sizing run of results/cpu/sizing.md, from the committed files of each run.
 
-    python results/cpu/sizing.py [results/cpu/sizing]       # prints the markdown table
-    python results/cpu/sizing.py --curves [--bin 5000]      # coverage and actor std per bin of steps
+    python scripts/cpu/sizing.py [results/cpu/sizing]       # prints the markdown table
+    python scripts/cpu/sizing.py --curves [--bin 5000]      # coverage and actor std per bin of steps
 
 A run folder holds the run's ``metrics.jsonl``, ``config.yaml``, ``done.json`` and ``time.txt``
 (``/usr/bin/time -v`` of the training process: its user + system seconds are the run's
@@ -31,6 +31,7 @@ import sys
 
 import yaml
 
+ROOT = pathlib.Path(__file__).resolve().parents[2]   # the repository
 ACTION_DIMS = 3  # the maze's Box(-1, 1, (3,)): forward/back, strafe, turn
 
 
@@ -153,7 +154,7 @@ if __name__ == "__main__":
     import argparse
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("root", nargs="?", default=str(pathlib.Path(__file__).parent / "sizing"))
+    parser.add_argument("root", nargs="?", default=str(ROOT / "results" / "cpu" / "sizing"))
     parser.add_argument("--curves", action="store_true", help="coverage and actor std per bin of steps")
     parser.add_argument("--bin", type=int, default=5000, help="[env steps] width of a --curves bin")
     args = parser.parse_args()

@@ -1,13 +1,13 @@
 """fp32 against bf16 (cpu_precision 16, plan_precision 16) over one seeded maze_small run each:
 the training losses at the same logged steps and the episode metrics over the last 3k steps.
 
-    python results/bench/bf16_run/compare.py
+    python scripts/bench/bf16_run/compare.py      # reads results/bench/bf16_run/p32 and p16
 """
 import json
 import pathlib
 import statistics
 
-HERE = pathlib.Path(__file__).resolve().parent
+HERE = pathlib.Path(__file__).resolve().parents[3] / "results" / "bench" / "bf16_run"
 LOSSES = ("model_loss", "image_loss", "map_loss", "reward_loss", "kl", "actor_loss", "critic_loss",
           "actor_entropy", "plan_replan_rate", "updates_per_second")
 EPISODE = ("map_coverage", "visited_fraction", "boxes_found", "episode_return")

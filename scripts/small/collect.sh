@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Rebuild results/small from the experiment runner's logdirs (see README.md here):
-#   results/small/collect.sh [RUNS_ROOT]        # default /work/runs
+# Rebuild results/small from the experiment runner's logdirs (see results/small/README.md); paths below
+# are under results/small:
+#   scripts/small/collect.sh [RUNS_ROOT]        # default /work/runs
 # 1. copies each run's metrics.jsonl, config.yaml and done.json to runs/<experiment>/<task>/<method>/<seed>/
 #    (small; logdirs, checkpoints and replay stay out of git) and writes run_times.csv from done.json;
 # 2. draws the figures and CSVs from the copies (figures/), so that anyone can redraw them;
@@ -10,18 +11,19 @@ set -euo pipefail
 ROOT=${1:-/work/runs}
 HERE=$(cd "$(dirname "$0")" && pwd)
 REPO=$(cd "$HERE/../.." && pwd)
+RESULTS=$REPO/results/small
 PY=${PYTHON:-$REPO/.venv/bin/python}
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 
 for run in "$ROOT"/maze_porosity_small/*/*/*/; do
   [ -f "$run/metrics.jsonl" ] || continue
   rel=${run#"$ROOT"/}
-  mkdir -p "$HERE/runs/$rel"
-  cp "$run/metrics.jsonl" "$run/config.yaml" "$HERE/runs/$rel/"
-  if [ -f "$run/done.json" ]; then cp "$run/done.json" "$HERE/runs/$rel/"; fi
+  mkdir -p "$RESULTS/runs/$rel"
+  cp "$run/metrics.jsonl" "$run/config.yaml" "$RESULTS/runs/$rel/"
+  if [ -f "$run/done.json" ]; then cp "$run/done.json" "$RESULTS/runs/$rel/"; fi
 done
 
-"$PY" - "$HERE/runs" > "$HERE/run_times.csv" <<'EOF'
+"$PY" - "$RESULTS/runs" > "$RESULTS/run_times.csv" <<'EOF'
 import json, pathlib, sys
 root = pathlib.Path(sys.argv[1])
 print("run,finished,frames,training_seconds")
@@ -38,13 +40,13 @@ METRICS="map_coverage visited_fraction boxes_found episode_return kl prior_entro
          plan_latency_median fps"
 FLAGS=()
 for m in $METRICS; do FLAGS+=(--metric "$m"); done
-"$PY" "$REPO/scripts/plot.py" "$HERE/runs" --out "$HERE/figures" "${FLAGS[@]}"
+"$PY" "$REPO/scripts/plot.py" "$RESULTS/runs" --out "$RESULTS/figures" "${FLAGS[@]}"
 
-"$PY" "$REPO/scripts/diagnose.py" "$ROOT"/maze_porosity_small/maze_p0.4/{dreamer,plan}/* --out "$HERE/diagnosis"
+"$PY" "$REPO/scripts/diagnose.py" "$ROOT"/maze_porosity_small/maze_p0.4/{dreamer,plan}/* --out "$RESULTS/diagnosis"
 
-"$PY" "$REPO/scripts/render_videos.py" "$ROOT"/maze_porosity_small/maze_p0.4/plan/0 --out "$HERE/videos"
-"$PY" "$HERE/headline.py" "$HERE/runs" > "$HERE/headline.md"
-"$PY" - "$HERE/videos" <<'PYEOF'
+"$PY" "$REPO/scripts/render_videos.py" "$ROOT"/maze_porosity_small/maze_p0.4/plan/0 --out "$RESULTS/videos"
+"$PY" "$HERE/headline.py" "$RESULTS/runs" > "$RESULTS/headline.md"
+"$PY" - "$RESULTS/videos" <<'PYEOF'
 import pathlib, sys
 from PIL import Image
 for gif in sorted(pathlib.Path(sys.argv[1]).glob("*.gif")):   # one still per GIF, 3x, for a report

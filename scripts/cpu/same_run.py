@@ -1,7 +1,7 @@
 """Are two runs the same training? Compare their metrics.jsonl value by value, up to the last step
 both logged, leaving out what measures speed (fps, updates_per_second, latencies, elapsed time).
 
-    python results/cpu/same_run.py A/metrics.jsonl B/metrics.jsonl
+    python scripts/cpu/same_run.py A/metrics.jsonl B/metrics.jsonl
 
 Prints how many (step, metric) values both logged, how many differ and which metrics those are.
 Exit status 0 when every compared value is equal, 1 otherwise. Seeded CPU runs of this library

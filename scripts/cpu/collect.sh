@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Rebuild results/cpu from the logdirs (see README.md here):
-#   results/cpu/collect.sh [RUNS_ROOT]        # default /work/runs
+# Rebuild results/cpu from the logdirs (see results/cpu/README.md); paths below are under results/cpu:
+#   scripts/cpu/collect.sh [RUNS_ROOT]        # default /work/runs
 # 1. sizing runs (RUNS_ROOT/sizing/<name>/): copies metrics.jsonl, config.yaml, done.json, time.txt and
 #    machine.jsonl (the machine of each start) to sizing/<name>/, diagnoses the final weights
 #    (sizing/<name>/diagnosis/) and prints sizing.py's table;
@@ -13,6 +13,7 @@ set -euo pipefail
 ROOT=${1:-/work/runs}
 HERE=$(cd "$(dirname "$0")" && pwd)
 REPO=$(cd "$HERE/../.." && pwd)
+RESULTS=$REPO/results/cpu
 PY=${PYTHON:-$REPO/.venv/bin/python}
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 
@@ -25,12 +26,12 @@ copy_run() {   # copy_run LOGDIR DEST
 for run in "$ROOT"/sizing/*/; do
   [ -f "$run/done.json" ] || continue
   name=$(basename "$run")
-  copy_run "$run" "$HERE/sizing/$name"
-  if [ -f "$run/checkpoint.pt" ] && [ ! -f "$HERE/sizing/$name/diagnosis/diagnosis.json" ]; then
-    "$PY" "$REPO/scripts/diagnose.py" "$run" --out "$HERE/sizing/$name/diagnosis"
+  copy_run "$run" "$RESULTS/sizing/$name"
+  if [ -f "$run/checkpoint.pt" ] && [ ! -f "$RESULTS/sizing/$name/diagnosis/diagnosis.json" ]; then
+    "$PY" "$REPO/scripts/diagnose.py" "$run" --out "$RESULTS/sizing/$name/diagnosis"
   fi
 done
-"$PY" "$HERE/sizing.py" "$HERE/sizing"
+"$PY" "$HERE/sizing.py" "$RESULTS/sizing"
 
 shopt -s nullglob
 campaign=("$ROOT"/maze_porosity_cpu/*/*/*/)
@@ -39,7 +40,7 @@ finished=()
 for run in "${campaign[@]}"; do
   [ -f "$run/done.json" ] || continue
   rel=${run#"$ROOT"/}
-  copy_run "$run" "$HERE/runs/$rel"
+  copy_run "$run" "$RESULTS/runs/$rel"
   case "$run" in */ppo/*) ;; *) finished+=("$run") ;; esac   # PPO has no world model to diagnose
 done
 METRICS="map_coverage visited_fraction boxes_found episode_return kl prior_entropy image_loss map_loss reward_loss
@@ -49,9 +50,9 @@ METRICS="map_coverage visited_fraction boxes_found episode_return kl prior_entro
 FLAGS=()
 for m in $METRICS; do FLAGS+=(--metric "$m"); done
 # --common_steps: a time_budget may stop a plan run (~1.5x a dreamer step) before base Dreamer's run
-"$PY" "$REPO/scripts/plot.py" "$HERE/runs" --out "$HERE/figures" --common_steps "${FLAGS[@]}"
-"$PY" "$REPO/scripts/headline.py" "$HERE/runs" --common_steps > "$HERE/headline.md"
+"$PY" "$REPO/scripts/plot.py" "$RESULTS/runs" --out "$RESULTS/figures" --common_steps "${FLAGS[@]}"
+"$PY" "$REPO/scripts/headline.py" "$RESULTS/runs" --common_steps > "$RESULTS/headline.md"
 if [ ${#finished[@]} -gt 0 ]; then
   # --merge: the committed diagnoses of runs whose logdirs are not on this machine are kept
-  "$PY" "$REPO/scripts/diagnose.py" "${finished[@]}" --out "$HERE/diagnosis" --merge
+  "$PY" "$REPO/scripts/diagnose.py" "${finished[@]}" --out "$RESULTS/diagnosis" --merge
 fi

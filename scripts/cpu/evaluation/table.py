@@ -1,6 +1,6 @@
 """The policies of one run's weights side by side, from ``scripts/evaluate.py --out`` files.
 
-    python results/cpu/evaluation/table.py results/cpu/evaluation/*.json
+    python scripts/cpu/evaluation/table.py results/cpu/evaluation/*.json
 
 Per run and policy: episodes, then mean +- SEM over episodes of the map coverage, boxes found and
 success. Every policy of a run plays the same env seeds (evaluate.py's default: the run's seed +

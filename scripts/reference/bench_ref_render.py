@@ -6,7 +6,7 @@ the milliseconds per ``step`` of the reference's own ``DeepMindControl`` (action
 and unrendered, one thread, EGL. Run it outside the repository root (the repository's ``envs``
 package would shadow the reference's):
 
-  cd /tmp && MUJOCO_GL=egl OMP_NUM_THREADS=1 python /path/to/results/bench/reference/bench_ref_render.py \\
+  cd /tmp && MUJOCO_GL=egl OMP_NUM_THREADS=1 python /path/to/repo/scripts/reference/bench_ref_render.py \\
       [--tasks walker_stand reacher_easy] [--steps 300]
 """
 import argparse
@@ -38,7 +38,7 @@ def main() -> int:
     args = parser.parse_args()
     ref = run_ref.reference_dir()
     if ref is None:
-        print("error: dreamerv3-torch not found: set DREAMERV3_TORCH", file=sys.stderr)
+        print(f"error: dreamerv3-torch not found: {run_ref.MISSING}", file=sys.stderr)
         return 2
     os.environ.setdefault("MUJOCO_GL", "egl")
     run_ref.install_shims()

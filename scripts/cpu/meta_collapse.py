@@ -1,8 +1,8 @@
 """Why the maze planner's meta-head collapses onto one replan probability: two probes of its PPO.
 
-    python results/cpu/meta_collapse.py bandit --checkpoint RUN/checkpoint.pt [--updates 40] [--seeds 2] \\
+    python scripts/cpu/meta_collapse.py bandit --checkpoint RUN/checkpoint.pt [--updates 40] [--seeds 2] \\
         [--effects 0 1] [--obs-scales 1 10] [--return-norm off on] [--out results/cpu/meta_collapse/bandit_NAME.md]
-    python results/cpu/meta_collapse.py windows --checkpoint RUN/checkpoint.pt [--out results/cpu/meta_collapse/windows_NAME.md]
+    python scripts/cpu/meta_collapse.py windows --checkpoint RUN/checkpoint.pt [--out results/cpu/meta_collapse/windows_NAME.md]
 
 Both use the meta-head code as the planner runs it (``planner.meta``: networks, buffer, meta rewards,
 ``train_meta_head``) with the settings of ``configs.yaml``'s ``maze maze_cpu``, and a plan run's

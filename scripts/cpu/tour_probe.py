@@ -1,6 +1,6 @@
 """What a scripted tour scores on a maze configuration: the ceiling beside random_probe.py's floor.
 
-    python results/cpu/tour_probe.py --episodes 20 --rows 3 --cols 3 --limit 300 --forward 0.3 --turn 30
+    python scripts/cpu/tour_probe.py --episodes 20 --rows 3 --cols 3 --limit 300 --forward 0.3 --turn 30
 
 The agent knows the maze (it reads the layout, no learning): it walks a depth-first tour of the
 cells from its start cell, through cell centres, turning towards the next centre and stepping

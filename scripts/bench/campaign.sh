@@ -1,8 +1,9 @@
 #!/bin/bash
-# The before/after campaign of performance.md, as it ran (2026-12-15 03:19-03:41 UTC), from the repository root:
+# The before/after campaign of results/bench/performance.md, as it ran (2026-12-15 03:19-03:41 UTC), from the repository root:
 #   /work/base  a worktree of the code before (git worktree add /work/base 145317f), its own .venv linked
 #   /work/main  the code after (d7ab1c4)
-#   /tmp/ref    results/bench/reference/*.py beside an unmodified dreamerv3-torch copy (see bench_ref.py)
+#   /tmp/ref    a copy of scripts/reference/*.py beside an unmodified dreamerv3-torch copy (see bench_ref.py; it then
+#               looked in ./dreamerv3-torch beside itself, now it takes $DREAMERV3_TORCH, exported for a rerun)
 # Nothing else ran on the 2-core box meanwhile. Outputs: results/bench/campaign/*.txt (and *.json from main).
 C=${C:-$PWD/results/bench/campaign}
 REFSZ="--encoder.cnn_depth 32 --decoder.cnn_depth 32 --dyn_rec_depth 1"

@@ -5,7 +5,7 @@ Runs tests/test_training.py's PushRight configuration (``LEARN_ARGS``, through t
 ``--actor.lr 0`` (the control), one run at a time in this process, and writes every final eval
 return to a JSON file (rewritten after each run; a rerun skips the runs already there).
 
-    OMP_NUM_THREADS=1 .venv/bin/python results/tests_learning/measure_push_right.py \
+    OMP_NUM_THREADS=1 .venv/bin/python scripts/tests_learning/measure_push_right.py \
         --seeds 0-9 --out results/tests_learning/push_right_10seeds.json
 
 Then ``--summary`` prints, for a few bars, how many seeds pass with each actor. ``--extra`` and

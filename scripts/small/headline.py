@@ -1,6 +1,6 @@
 """The headline numbers of results/small/README.md, from the committed metrics.jsonl files.
 
-    python results/small/headline.py [results/small/runs]
+    python scripts/small/headline.py [results/small/runs]
 
 Per task and method, over seeds (mean +- SEM): the final episode length, map coverage, boxes
 found and return (each seed's mean over its last 10% of training episodes, as scripts/plot.py's
@@ -15,7 +15,8 @@ variance and ``--common_steps``); this script prints the columns this study repo
 import pathlib
 import sys
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2] / "scripts"))
+ROOT = pathlib.Path(__file__).resolve().parents[2]   # the repository
+sys.path.insert(0, str(ROOT / "scripts"))   # ahead of this folder: scripts/headline.py
 
 import headline  # noqa: E402
 
@@ -23,5 +24,5 @@ COLUMNS = ["episode_length", "map_coverage", "visited_fraction", "boxes_found", 
            "replan_rate_start", "replan_rate_end", "plan_length_start", "plan_length_end", "planner_share"]
 
 if __name__ == "__main__":
-    root = sys.argv[1] if len(sys.argv) > 1 else pathlib.Path(__file__).parent / "runs"
+    root = sys.argv[1] if len(sys.argv) > 1 else ROOT / "results" / "small" / "runs"
     print(headline.table(headline.collect(pathlib.Path(root)), COLUMNS))

@@ -1,7 +1,8 @@
 """Timing harness: one training update of NM512/dreamerv3-torch on CPU, for side-by-side figures.
 
-The reference code is not in this repository. Put an unmodified copy of NM512/dreamerv3-torch in
-the directory $DREAMERV3_TORCH (default: ./dreamerv3-torch next to this file). The figures in
+The reference code is not in this repository. It is imported from $DREAMERV3_TORCH when that is
+set, else from third_party/dreamerv3-torch in the repository (``scripts/get_reference.sh``; the same
+lookup as run_ref.py), an unmodified copy of NM512/dreamerv3-torch. The figures in
 results/bench/performance.md used models.py, networks.py, tools.py, dreamer.py and exploration.py
 at commit 7433d1e87747ff574cdeffb5820f2a2647d212bd, configs.yaml at 2c7a81a0e2f5f0c7659ba73b0ddbedf2a7e2ecf4,
 parallel.py at 12ed21e06daa0a6a9e13298b15b8e2d519102a0e and envs/wrappers.py at
@@ -10,14 +11,13 @@ The only deviation is an import stub for the legacy `gym` package, which
 dreamer.py -> envs/wrappers.py imports at module level (no env is built here).
 
 Usage:
-  python results/bench/reference/bench_ref.py [--threads 1] [--iters 5] [--warmup 1]
+  python scripts/reference/bench_ref.py [--threads 1] [--iters 5] [--warmup 1]
       [--cnn_depth 32] [--dyn_rec_depth 1] [--dyn_deter 512] [--dyn_hidden 512]
       [--dyn_stoch 32] [--dyn_discrete 32] [--units 512]
       [--batch_size 16] [--batch_length 64]
 (every size flag defaults to the reference's defaults+dmc_vision value)
 """
 import argparse
-import os
 import pathlib
 import statistics
 import sys
@@ -30,7 +30,12 @@ import numpy as np
 # the reference uses torch.cuda.amp.* APIs (disabled on CPU) that emit FutureWarnings
 warnings.filterwarnings("ignore", category=FutureWarning)
 
-REF = pathlib.Path(os.environ.get("DREAMERV3_TORCH", pathlib.Path(__file__).resolve().parent / "dreamerv3-torch"))
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+import run_ref  # noqa: E402  (beside this file: where the reference is, its configs merged)
+
+REF = run_ref.reference_dir()
+if REF is None:
+    sys.exit(f"error: dreamerv3-torch not found: {run_ref.MISSING}")
 
 # ---------------------------------------------------------------------------
 # Import stub: envs/wrappers.py does `import gym` and subclasses gym.Wrapper at
@@ -62,9 +67,7 @@ import dreamer  # noqa: E402  (reference; provides Dreamer)
 
 def build_config(h):
     """defaults + dmc_vision, exactly like dreamer.py's __main__ block."""
-    from run_ref import merged_defaults   # beside this file
-
-    defaults = merged_defaults(REF, ["dmc_vision"])
+    defaults = run_ref.merged_defaults(REF, ["dmc_vision"])
     parser = argparse.ArgumentParser()
     for key, value in sorted(defaults.items(), key=lambda x: x[0]):
         arg_type = tools.args_type(value)

@@ -2,7 +2,7 @@
 (Dreamer's prefill, the default) or ``--policy forward``, a reflex that walks ahead and turns when
 a wall stops it (no memory of the map: what motion habits alone reach).
 
-    python results/cpu/random_probe.py --episodes 20 --rows 3 --cols 3 --limit 300 --forward 0.3 ...
+    python scripts/cpu/random_probe.py --episodes 20 --rows 3 --cols 3 --limit 300 --forward 0.3 ...
 
 Prints, per configuration: mean +- std over episodes of map coverage, maze cells visited, boxes,
 episode length, each reward term's episode sum, the mean per-step exploration reward on steps that

@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # The offline world-model study of results/cpu/sizing.md: a fresh maze_cpu world model trained alone
 # on a finished run's replay (scripts/offline_wm.py), one lever per row, two rows at a time, one
-# thread each. Writes NAME.jsonl (one object per evaluation) and NAME.md (the table) beside this file.
+# thread each. Writes NAME.jsonl (one object per evaluation) and NAME.md (the table) in
+# results/cpu/offline_wm/.
 #
-#   bash results/cpu/offline_wm/study.sh REPLAY UPDATES NAME "LEVER..." [NAME "LEVER..." ...]
-#   bash results/cpu/offline_wm/study.sh /work/runs/sizing/s6_score_at_draw/train_eps 1500 \
+#   bash scripts/cpu/offline_wm/study.sh REPLAY UPDATES NAME "LEVER..." [NAME "LEVER..." ...]
+#   bash scripts/cpu/offline_wm/study.sh /work/runs/sizing/s6_score_at_draw/train_eps 1500 \
 #       base "" z32 "--dyn_discrete 32" cnn48 "--encoder.cnn_depth 48 --decoder.cnn_depth 48"
 #
 # A LEVER is flags separated by spaces, taken literally (no quoting, no globbing inside it).
@@ -22,19 +23,21 @@ updates=$2
 shift 2
 here=$(cd "$(dirname "$0")" && pwd)
 repo=$(cd "$here/../../.." && pwd)
+out=$repo/results/cpu/offline_wm
+mkdir -p "$out"
 cd "$repo"
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
 set -f      # a lever's values (image|map, .*) are flags, not file patterns
 
 row() {     # NAME LEVER: train one world model, then its table
     local name=$1 lever=$2
-    rm -f "$here/$name.md"
+    rm -f "$out/$name.md"
     # shellcheck disable=SC2086  # the lever is a list of flags
-    if python scripts/offline_wm.py --replay "$replay" --out "$here/$name.jsonl" --updates "$updates" \
+    if python scripts/offline_wm.py --replay "$replay" --out "$out/$name.jsonl" --updates "$updates" \
            --eval-updates "${EVAL_UPDATES:-500}" --holdout "${HOLDOUT:-10}" --configs maze maze_cpu no_plan $lever \
-           > "$here/$name.log" 2>&1; then
-        grep '^|' "$here/$name.log" > "$here/$name.md"
-        rm "$here/$name.log"
+           > "$out/$name.log" 2>&1; then
+        grep '^|' "$out/$name.log" > "$out/$name.md"
+        rm "$out/$name.log"
     else
         return 1
     fi

@@ -2,7 +2,7 @@
 written as a plain loop on dreamerv3-torch's own RSSM, actor and reward head (random weights):
 the "plain loop" figure beside this library's CandidateRollout. Reference code as bench_ref.py says.
 
-  python results/bench/reference/bench_ref_plan.py [--threads 2] [--cnn_depth 32] [--dyn_rec_depth 1]
+  python scripts/reference/bench_ref_plan.py [--threads 2] [--cnn_depth 32] [--dyn_rec_depth 1]
 """
 import argparse, statistics, sys, time, types
 sys.argv, _argv = sys.argv[:1], sys.argv[1:]

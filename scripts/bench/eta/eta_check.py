@@ -1,6 +1,6 @@
 """Is the ETA true? Run a training command, read its progress bar, stop after N updates.
 
-  python results/bench/eta/eta_check.py --updates 320 --out eta.jsonl -- .venv/bin/python dreamer.py ...
+  python scripts/bench/eta/eta_check.py --updates 320 --out eta.jsonl -- .venv/bin/python dreamer.py ...
 
 Every progress-bar refresh (at most one a second) becomes a line of ``--out``: wall seconds since
 start, env steps, updates and the ETA shown; the one-line whole-run estimate is kept too. The run is

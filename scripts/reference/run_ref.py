@@ -1,8 +1,9 @@
 """Train NM512/dreamerv3-torch, unmodified, on CPU: the reference side of results/parity/.
 
-The reference code is not in this repository: it is imported from $DREAMERV3_TORCH (default:
-../shared/reference/dreamerv3-torch beside the repository root, else ./dreamerv3-torch next to this
-file). Its files are not changed; this harness only
+The reference code is not in this repository: it is imported from $DREAMERV3_TORCH when that is
+set, else from third_party/dreamerv3-torch in the repository (git-ignored), where
+``scripts/get_reference.sh`` puts NM512/dreamerv3-torch at 6ef8646 (results/parity/'s commit).
+Its files are not changed; this harness only
 
 * shims what current packages dropped: ``yaml.safe_load`` (removed in ruamel.yaml >= 0.18; the same
   safe loader) and the legacy ``gym`` package that envs/wrappers.py imports at module level (a stub
@@ -33,7 +34,7 @@ file). Its files are not changed; this harness only
   process from 1,677 MB to 420 MB. It changes no computation.
 
 Usage (the reference's own command line, plus --threads):
-  python results/bench/reference/run_ref.py --configs dmc_proprio --task gym_Pendulum-v1 \\
+  python scripts/reference/run_ref.py --configs dmc_proprio --task gym_Pendulum-v1 \\
       --logdir /tmp/ref --action_repeat 2 --time_limit 200 --steps 2e4 [--key value ...]
 """
 from __future__ import annotations
@@ -50,18 +51,17 @@ import warnings
 
 import numpy as np
 
-ROOT = pathlib.Path(__file__).resolve().parents[3]
-_CANDIDATES = [os.environ.get("DREAMERV3_TORCH"), ROOT.parent / "shared" / "reference" / "dreamerv3-torch",
-               pathlib.Path(__file__).resolve().parent / "dreamerv3-torch"]
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+DEFAULT_REFERENCE = ROOT / "third_party" / "dreamerv3-torch"   # where scripts/get_reference.sh puts it
+# What every "not found" message says.
+MISSING = "set DREAMERV3_TORCH to a copy of NM512/dreamerv3-torch or run scripts/get_reference.sh"
 
 
 def reference_dir() -> pathlib.Path | None:
-    """Where the reference's dreamer.py is, or None. A set $DREAMERV3_TORCH is the only place looked."""
-    candidates = [os.environ["DREAMERV3_TORCH"]] if os.environ.get("DREAMERV3_TORCH") else _CANDIDATES[1:]
-    for candidate in candidates:
-        if candidate and (pathlib.Path(candidate) / "dreamer.py").exists():
-            return pathlib.Path(candidate)
-    return None
+    """Where the reference's dreamer.py is, or None: $DREAMERV3_TORCH when set (the only place looked
+    then), else third_party/dreamerv3-torch in the repository."""
+    candidate = pathlib.Path(os.environ.get("DREAMERV3_TORCH") or DEFAULT_REFERENCE)
+    return candidate if (candidate / "dreamer.py").exists() else None
 
 
 # ---------------------------------------------------------------------------- shims
@@ -267,8 +267,7 @@ def resumed_seconds(logdir: pathlib.Path) -> float:
 def main(argv=None) -> int:
     ref = reference_dir()
     if ref is None:
-        print("error: dreamerv3-torch not found: set DREAMERV3_TORCH to a copy of NM512/dreamerv3-torch",
-              file=sys.stderr)
+        print(f"error: dreamerv3-torch not found: {MISSING}", file=sys.stderr)
         return 2
     warnings.filterwarnings("ignore", category=FutureWarning)   # its torch.cuda.amp calls (off on CPU)
     warnings.filterwarnings("ignore", category=UserWarning)
