@@ -125,6 +125,35 @@ def check_observation_keys(obs_shapes: Mapping[str, tuple], config) -> None:
         f"set {' or '.join(fixes) or 'the regexes'}")
 
 
+def fit_to_env(config, obs_shapes: Mapping[str, tuple], discrete: bool) -> tuple[tools.Config, list[str]]:
+    """Keys left at their defaults that cannot fit the task -> ``(config, one line per change)``.
+
+    * The encoder's and decoder's regexes, when they select none of the task's observations and no
+      block or flag set them: DreamerV3's own default, every key (``.*``) routed by its rank
+      (``[H, W, C]`` images to the CNN, vectors to the MLP).
+    * ``actor.dist`` and ``actor.std`` at their defaults (a Gaussian) on a task with discrete actions:
+      the one-hot actor.
+
+    Set explicitly, a key is never changed: a regex that selects nothing, or a Gaussian on discrete
+    actions, stays the clear error it is."""
+    defaults = tools.load_config([], [])
+    data, lines = config.to_dict(), []
+    regexes = [(part, key) for part in ("encoder", "decoder") for key in ("cnn_keys", "mlp_keys")]
+    cnn, mlp = networks.select_keys(obs_shapes, config.encoder.cnn_keys, config.encoder.mlp_keys)
+    if not cnn and not mlp and all(config[p][k] == defaults[p][k] for p, k in regexes):
+        cnn, mlp = networks.select_keys(obs_shapes, ".*", ".*")
+        if cnn or mlp:
+            for part, key in regexes:
+                data[part][key] = ".*"
+            routed = "; ".join(f"{', '.join(keys)} -> {net}" for keys, net in ((list(cnn), "CNN"), (list(mlp), "MLP")) if keys)
+            lines.append(f"no encoder regex selects any of {config.task}'s observations: every key routed by its rank, as "
+                         f"DreamerV3 does ({routed}); --encoder.cnn_keys/mlp_keys and --decoder.cnn_keys/mlp_keys choose")
+    if discrete and (config.actor.dist, config.actor.std) == (defaults.actor.dist, defaults.actor.std) == ("normal", "learned"):
+        data["actor"]["dist"], data["actor"]["std"] = "onehot", "none"
+        lines.append(f"{config.task} has discrete actions: the one-hot actor (actor.dist onehot, actor.std none)")
+    return tools.Config(data), lines
+
+
 class Dreamer(nn.Module):
     """World model, actor-critic, exploration and planner: ``observe`` filters a real step, ``act`` or
     ``plan`` chooses the action, ``update`` learns from a replayed batch."""
@@ -622,13 +651,17 @@ def _train(config, logdir: pathlib.Path, envs) -> dict[str, Any]:
         if directory.exists():
             tools.remove_stale_temp_files(directory)
     previous_config = tools.read_blocks(logdir / "config.yaml") if (logdir / "config.yaml").exists() else None
-    tools.save_config(config, logdir / "config.yaml")
     device = tools.resolve_device(config.device)
     tools.set_deterministic(config.deterministic_run)
     schedule = Schedule.from_config(config)
     tools.set_seed(config.seed)
 
     train_env = envs.make_env(config.task, env_config(config, schedule, bsuite_csv_dir=logdir / "bsuite"), seed=config.seed)
+    config, changes = fit_to_env(config, {k: tuple(v.shape) for k, v in train_env.observation_space.spaces.items()},
+                                 bool(getattr(train_env.action_space, "discrete", False)))
+    for line in changes:
+        print(line, file=sys.stderr)
+    tools.save_config(config, logdir / "config.yaml")   # as resolved: analysis and resumes rebuild the same agent
     agent = Dreamer(train_env.observation_space, train_env.action_space, config, device)
     replay = replay_lib.Replay(config.dataset_size)
     episode_dir = logdir / "train_eps"

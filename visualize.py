@@ -225,6 +225,15 @@ def _scale_for(width: int) -> int:
     return max(1, -(-MIN_WIDTH // max(1, width)))
 
 
+VIEW_WIDTH = 256        # a GIF a person looks at (scripts/evaluate.py --video) is at least this wide
+
+
+def viewable(frames: np.ndarray, width: int = VIEW_WIDTH) -> np.ndarray:
+    """``uint8 [T, H, W, 3]`` scaled up, nearest-neighbour, by the smallest integer factor that makes
+    them at least ``width`` wide (a 64 x 32 maze frame is too small to look at); wider frames unchanged."""
+    return upscale(frames, max(1, -(-width // max(1, frames.shape[2]))))
+
+
 def _stack_rows(rows: list[np.ndarray], axis: int) -> np.ndarray:
     """Concatenate ``[T, h, w, 3]`` blocks along ``axis`` (1 = vertical, 2 = side by side), padding
     the other spatial axis with black."""

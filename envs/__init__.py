@@ -54,8 +54,9 @@ def make_env(task: str, env_config: Mapping[str, Any], seed: int):
     ``env_config`` holds the keys of the resolved config that environments read: ``size``,
     ``action_repeat``, ``time_limit`` (policy steps, already divided by ``action_repeat``),
     ``camera``, ``render_fast``, ``mlp_keys``/``proprio``, ``render_image`` (DMC: False leaves out the
-    ``image`` observation and its rendering, for runs where no network reads pixels) and the suite's
-    own block (``crafter``, ``maze``).
+    ``image`` observation and its rendering, for runs where no network reads pixels), ``render_mode``
+    (gym: gymnasium's, ``"rgb_array"`` for ``env.render()`` frames) and the suite's own block
+    (``crafter``, ``maze``).
     """
     suite, name = split_task(task)
     if suite == "dmc":
@@ -80,7 +81,7 @@ def make_env(task: str, env_config: Mapping[str, Any], seed: int):
         # Any registered gymnasium id, e.g. gym_Pendulum-v1 or gym_tests.synthetic:PushRight-v0.
         from envs import gym_suite
 
-        env = gym_suite.make(name, env_config["size"], task)
+        env = gym_suite.make(name, env_config["size"], task, render_mode=env_config.get("render_mode"))
         if env_config["action_repeat"] > 1:
             env = wrappers.ActionRepeat(env, int(env_config["action_repeat"]))
     elif suite == "bsuite":

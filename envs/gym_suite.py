@@ -115,9 +115,11 @@ def _import_module(module: str, task: str) -> None:
                                f"the name before ':' (gym_<module>:<id>)") from error
 
 
-def make(name: str, size: Sequence[int], task: str) -> gymnasium.Env:
+def make(name: str, size: Sequence[int], task: str, render_mode: str | None = None) -> gymnasium.Env:
     """``name`` is ``<id>`` or ``<module>:<id>`` -> the env with dict observations (gymnasium's own
-    TimeLimit kept). Unknown ids and unsupported spaces raise :class:`UnknownTaskError` (one line)."""
+    TimeLimit kept). Unknown ids and unsupported spaces raise :class:`UnknownTaskError` (one line).
+    ``render_mode`` goes to ``gymnasium.make`` (``"rgb_array"``: ``env.render()`` returns the frame,
+    for videos of tasks that observe no image)."""
     module, _, env_id = name.rpartition(":")
     if module:
         _import_module(module, task)
@@ -128,7 +130,7 @@ def make(name: str, size: Sequence[int], task: str) -> gymnasium.Env:
             f"task '{task}': gymnasium has no env '{env_id}' registered (gym_<id>, or gym_<module>:<id> to import "
             f"the module that registers it first).{hint}")
     try:
-        env = gymnasium.make(env_id, disable_env_checker=True)
+        env = gymnasium.make(env_id, disable_env_checker=True, **({"render_mode": render_mode} if render_mode else {}))
     except gymnasium.error.Error as error:
         raise UnknownTaskError(f"task '{task}': gymnasium cannot make '{env_id}': {error}") from error
     action = env.action_space

@@ -10,7 +10,9 @@ at every step, with no meta-head, on any run's weights, base Dreamer's too; ``--
 samples, the policy base Dreamer trains with), and prints the mean, std, min and max
 of the return and the length, and the mean of each of the suite's own episode metrics (the maze's
 coverage and boxes, Crafter's achievements). ``--out`` writes all of it, per episode too, as JSON;
-``--video`` writes the first episode's image observations (with the maze's map beside them) as a GIF.
+``--video`` writes the first episode as a GIF, scaled up (nearest-neighbour) to a size one can see: its
+image observations (with the maze's map beside them), or, for a task that observes no image (a gym
+task such as Pendulum), the frames the env renders itself (gymnasium's ``render_mode="rgb_array"``).
 Episode i uses env seed ``S + i`` (default S: the run's seed + 10**6, the seeds of its training-time
 evaluations), and torch's generator is seeded with S, so a sampling policy (``--sample``, the
 planner) draws the same numbers on every call. Nothing in the logdir is changed. The policies
@@ -23,6 +25,7 @@ import json
 import pathlib
 import sys
 
+import gymnasium
 import numpy as np
 import torch
 
@@ -32,6 +35,7 @@ if str(ROOT) not in sys.path:
 
 import dreamer  # noqa: E402
 import tools  # noqa: E402
+import visualize  # noqa: E402
 
 
 def video_frames(observations: list[dict[str, np.ndarray]]) -> np.ndarray:
@@ -45,6 +49,58 @@ def video_frames(observations: list[dict[str, np.ndarray]]) -> np.ndarray:
         parts = [np.repeat(p, 3, -1) if p.shape[-1] == 1 else p[..., :3] for p in parts]
         frames.append(np.concatenate(parts, axis=1))
     return np.stack(frames).astype(np.uint8)
+
+
+class RenderedFrames(gymnasium.Wrapper):
+    """Keeps ``env.render()`` after the reset and every step of the first episode: the video of a task
+    that observes no image."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.frames: list[np.ndarray] = []
+        self._episodes = 0
+
+    def reset(self, **kwargs):
+        out = self.env.reset(**kwargs)
+        self._episodes += 1
+        self._keep()
+        return out
+
+    def step(self, action):
+        out = self.env.step(action)
+        self._keep()
+        return out
+
+    def _keep(self) -> None:
+        if self._episodes == 1:
+            self.frames.append(np.asarray(self.env.render(), np.uint8)[..., :3])
+
+
+def video_env(config, schedule, seed: int):
+    """The env of ``--video``: the run's, with its ``image``; for a gym task that observes none, one that
+    renders itself, wrapped in :class:`RenderedFrames`. Any other task without an image: one line."""
+    import envs
+
+    env = envs.make_env(config.task, dreamer.env_config(config, schedule, render_image=True), seed=seed)
+    if "image" in env.observation_space.spaces:
+        return env
+    env.close()
+    suite, _ = envs.split_task(config.task)
+    if suite == "gym":
+        env = envs.make_env(config.task, {**dreamer.env_config(config, schedule), "render_mode": "rgb_array"},
+                            seed=seed)
+        if "rgb_array" in (env.unwrapped.metadata.get("render_modes") or []):
+            try:
+                env.reset(seed=seed)
+                env.render()
+            except (ImportError, gymnasium.error.DependencyNotInstalled) as error:
+                env.close()
+                raise tools.ConfigError(f"--video: {config.task} renders its frames with a package that is missing "
+                                        f"({error}); pip install -e '.[render]'") from None
+            return RenderedFrames(env)
+        env.close()
+    raise tools.ConfigError(f"--video: {config.task} observes no image and its env does not render frames itself "
+                            f"(gym tasks do when their env supports render_mode 'rgb_array'); leave out --video")
 
 
 def statistics(summaries: list[dict[str, float]]) -> dict[str, dict[str, float]]:
@@ -80,9 +136,11 @@ def evaluate(logdir: pathlib.Path, episodes: int, policy: str, seed: int | None,
                                 f"it has no meta-head; evaluate it without --plan")
     schedule = dreamer.Schedule.from_config(config)
     seed = config.seed + 10**6 if seed is None else seed
-    env = envs.make_env(config.task, dreamer.env_config(config, schedule, render_image=True if video else None),
-                        seed=seed)
-    observations = [] if video else None
+    if video:
+        env = video_env(config, schedule, seed)
+    else:
+        env = envs.make_env(config.task, dreamer.env_config(config, schedule), seed=seed)
+    observations = [] if video and not isinstance(env, RenderedFrames) else None
     torch.manual_seed(seed)
     try:
         summaries = dreamer.run_episodes(env, agent, episodes, seed=seed, time_limit=schedule.time_limit,
@@ -94,7 +152,7 @@ def evaluate(logdir: pathlib.Path, episodes: int, policy: str, seed: int | None,
               "summary": statistics(summaries),
               "per_episode": [{k.removeprefix("eval_"): v for k, v in s.items()} for s in summaries]}
     if video:
-        frames = video_frames(observations)
+        frames = visualize.viewable(video_frames(observations) if observations is not None else np.stack(env.frames))
         video.parent.mkdir(parents=True, exist_ok=True)
         tools.atomic_write_bytes(video, tools.encode_gif(frames, fps=15.0))
         result["video"] = str(video)

@@ -41,8 +41,30 @@ def test_prints_statistics_and_writes_json_and_a_gif(run, tmp_path, capsys):
     assert result["summary"]["return"]["max"] == max(returns) and result["summary"]["return"]["min"] == min(returns)
     assert result["seed"] == 7 and result["policy"] == "greedy actor"
     assert "env seeds 7..9" in printed and f"mean {np.mean(returns):10.3f}" in printed
-    with Image.open(gif) as image:   # the first observation and one per step, at the run's 16x16
-        assert image.n_frames == 6 and image.size == (16, 16)
+    with Image.open(gif) as image:   # the first observation and one per step, 16x16 scaled up 16x (nearest)
+        assert image.n_frames == 6 and image.size == (256, 256)
+        image.seek(1)
+        frame = np.asarray(image.convert("RGB"))
+        assert (frame[::16, ::16].repeat(16, 0).repeat(16, 1) == frame).all()      # blocks of one colour
+
+
+@pytest.mark.slow
+def test_a_task_without_image_observations_gets_the_video_its_env_renders(tmp_path, capsys):
+    logdir = tmp_path / "pendulum"
+    assert dreamer.main(["--configs", "tiny", "--task", "gym_Pendulum-v1", "--steps", "200", "--prefill", "100",
+                         "--logdir", str(logdir)]) == 0
+    gif = tmp_path / "pendulum.gif"
+    assert evaluate.main(["--logdir", str(logdir), "--episodes", "1", "--video", str(gif)]) == 0
+    with Image.open(gif) as image:   # gymnasium's 500x500 rgb_array frames: the reset and 100 steps (repeat 2)
+        assert image.n_frames == 101 and image.size == (500, 500)
+    bsuite = tmp_path / "deep_sea"
+    pytest.importorskip("bsuite")
+    assert dreamer.main(["--configs", "deep_sea", "tiny", "--task", "bsuite_deep_sea_4", "--steps", "40",
+                         "--prefill", "20", "--logdir", str(bsuite)]) == 0
+    capsys.readouterr()
+    assert evaluate.main(["--logdir", str(bsuite), "--episodes", "1", "--video", str(tmp_path / "x.gif")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "observes no image" in err
 
 
 def test_plan_uses_the_planner_and_a_no_plan_run_says_it_cannot(run, tmp_path, capsys):

@@ -120,11 +120,39 @@ def test_cli_says_one_line_for_an_unsupported_space_and_for_keys_no_regex_select
     assert dreamer.main(["--configs", "tiny", "--task", "gym_TupleObs-v0", "--logdir", str(tmp_path / "a")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "Tuple" in err
-    # tiny reads images only: Pendulum's vector is selected by no regex, and the line says what to set
-    assert dreamer.main(["--configs", "tiny", "--task", "gym_Pendulum-v1", "--logdir", str(tmp_path / "b")]) == 2
+    # a regex set on purpose that selects nothing is not replaced: the line says what to set
+    assert dreamer.main(["--configs", "tiny", "--task", "gym_Pendulum-v1", "--encoder.mlp_keys", "position",
+                         "--logdir", str(tmp_path / "b")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
     assert "observes vector [3]" in err and "--encoder.mlp_keys 'vector' --decoder.mlp_keys 'vector'" in err
+
+
+def test_keys_left_at_their_defaults_fit_the_task_as_dreamerv3_routes_them():
+    config = tools.load_config(["tiny"], ["--task", "gym_CartPole-v1"])
+    fitted, lines = dreamer.fit_to_env(config, {"vector": (4,)}, discrete=True)
+    assert [fitted[p][k] for p in ("encoder", "decoder") for k in ("cnn_keys", "mlp_keys")] == [".*"] * 4
+    assert (fitted.actor.dist, fitted.actor.std) == ("onehot", "none") and len(lines) == 2
+    assert "vector -> MLP" in lines[0] and "one-hot actor" in lines[1]
+    # an image the default regex selects: nothing changes; continuous actions keep the Gaussian
+    same, lines = dreamer.fit_to_env(config, {"image": (64, 64, 3), "vector": (4,)}, discrete=False)
+    assert same.to_dict() == config.to_dict() and lines == []
+    # set on purpose, never changed (the Dreamer constructor then says why they do not fit)
+    chosen = tools.load_config(["tiny"], ["--actor.dist", "onehot", "--actor.std", "none", "--encoder.mlp_keys", "x"])
+    kept, lines = dreamer.fit_to_env(chosen, {"vector": (4,)}, discrete=False)
+    assert kept.to_dict() == chosen.to_dict() and lines == []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ["gym_Pendulum-v1", "gym_CartPole-v1"])
+def test_a_classic_control_task_trains_with_the_tiny_block_and_nothing_else(tmp_path, task, capsys):
+    assert dreamer.main(["--configs", "tiny", "--task", task, "--steps", "300", "--log_every", "100",
+                         "--logdir", str(tmp_path)]) == 0
+    err = capsys.readouterr().err
+    assert "every key routed by its rank" in err and (("one-hot actor" in err) == ("Cart" in task))
+    assert any("model_loss" in m for m in read_metrics(tmp_path))
+    saved = tools.read_blocks(tmp_path / "config.yaml")
+    assert saved["encoder"]["mlp_keys"] == ".*" and saved["actor"]["dist"] == ("onehot" if "Cart" in task else "normal")
 
 
 def read_metrics(logdir):
