@@ -42,10 +42,8 @@ import concurrent.futures
 import dataclasses
 import json
 import math
-import os
 import pathlib
 import shutil
-import subprocess
 import sys
 import threading
 import time

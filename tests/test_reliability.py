@@ -2,7 +2,6 @@
 non-finite update, an env that raises, a full disk. Tiny PushRight runs in this process."""
 
 import errno
-import json
 import os
 import pathlib
 import subprocess

@@ -2,7 +2,6 @@
 agent trains, logs and resumes on Crafter and on the maze."""
 
 import json
-import pathlib
 
 import numpy as np
 import pytest

@@ -27,7 +27,6 @@ import math
 import pathlib
 import re
 import statistics
-import sys
 
 import yaml
 

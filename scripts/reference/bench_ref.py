@@ -42,7 +42,7 @@ if REF is None:
 # import time.  No environment is constructed, so a minimal fake module is
 # enough.  (gymnasium's spaces are used for the observation/action spaces.)
 # ---------------------------------------------------------------------------
-import gymnasium
+import gymnasium  # noqa: E402  (after the stubs above)
 
 _gym_stub = types.ModuleType("gym")
 
@@ -59,7 +59,6 @@ sys.modules.setdefault("gym", _gym_stub)
 sys.path.insert(0, str(REF))
 
 import torch  # noqa: E402
-import ruamel.yaml as ruamel_yaml  # noqa: E402
 
 import tools  # noqa: E402  (reference)
 import dreamer  # noqa: E402  (reference; provides Dreamer)
