@@ -17,7 +17,8 @@ task:
   ahead (the decoder on feat(prior_t), filtered up to t - 1) and open loop from the first
   observation with the recorded actions; a predicted cell is the decoded vector's argmax, or "past
   the end" (Deep Sea's all-zero last observation) when its largest entry is below 0.5.
-* **Does the prior's entropy point to the unknown?** From the posterior at each visited cell, both
+* **Does the prior's entropy point to the unknown?** From the posterior at each cell any stored
+  episode visited (every episode filtered with the final weights), both
   actions imagined one step: H(p(z | h)) after a transition the replay holds (seen) against one it
   does not (unseen), the share of cells with one of each where the unseen one is higher, and the
   cell the model predicts for each (seen transitions: near exact; unseen: a guess, Deep Sea's action
@@ -26,7 +27,7 @@ task:
   every N < 16).
 
 Writes ``<out>/deep_sea.json`` (per run), ``<out>/deep_sea.csv`` (one row per run) and
-``<out>/heatmaps.png`` (visits and mean prior entropy per cell, a row per run).
+``<out>/heatmaps.png`` (visits and mean prior entropy per cell over every stored episode, a row per run).
 """
 
 from __future__ import annotations
@@ -225,10 +226,13 @@ def study(logdir: pathlib.Path, episodes_for_model: int) -> dict:
     result["beats_dithering"] = bool(solved is not None and solved < 2 ** size + FORGIVENESS)
     result["cells_visited"] = float((counts[reachable(size)] > 0).mean())
     result["transitions_taken"] = float(taken[reachable(size)].mean())
-    newest = [e for e in episodes if len(e["vector"]) == size + 1][-episodes_for_model:]
-    accuracy = prediction_accuracy(agent, newest)
+    whole = [e for e in episodes if len(e["vector"]) == size + 1]
+    accuracy = prediction_accuracy(agent, whole[-episodes_for_model:])
     result["next_cell"] = {k: v for k, v in accuracy.items() if k != "post"}
-    signal = entropy_toward_unknown(agent, newest, accuracy["post"], size, mapping, taken, seed=int(config.seed))
+    # every stored episode, filtered with the final model: the frontier (cells near the diagonal) is
+    # visited rarely, and seldom among the newest episodes
+    everything = prediction_accuracy(agent, whole)["post"]
+    signal = entropy_toward_unknown(agent, whole, everything, size, mapping, taken, seed=int(config.seed))
     result["entropy"] = {k: v for k, v in signal.items() if k != "entropy_per_cell"}
     result["visits"] = counts.tolist()
     result["entropy_per_cell"] = np.round(signal["entropy_per_cell"], 4).tolist()
