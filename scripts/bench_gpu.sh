@@ -4,7 +4,7 @@
 #
 #     bash scripts/bench_gpu.sh [OUT.json]          # default bench_gpu.json; PYTHON=... to choose python
 #
-# Steps (each under `timeout`, so one hang cannot eat the device time; about 6-9 minutes on one GPU):
+# Steps (each under `timeout`, so one hang cannot stop the steps after it; about 6-9 minutes on one GPU):
 #   update_eager, update_compiled    dmc_vision update, bf16 autocast (precision 16), eager / torch.compile
 #                                    (the compiled step's warm-up seconds include compiling)
 #   update_reference_sizes           the same, eager, at dreamerv3-torch's sizes (cnn_depth 32, rec depth 1)
