@@ -45,11 +45,14 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+import checkpoints  # noqa: E402
 import dreamer  # noqa: E402
 import envs  # noqa: E402
+import loop  # noqa: E402
 import planner as planner_lib  # noqa: E402
 import replay as replay_lib  # noqa: E402
 import tools  # noqa: E402
+import visualize  # noqa: E402
 from planner import candidates  # noqa: E402
 
 SECTIONS = ("env", "observe", "actor", "planning_call", "meta_head", "update", "episodes_to_disk", "logging",
@@ -122,12 +125,11 @@ def instrumented(clock: SectionClock):
                (planner_lib.Planner, "act", "meta_head"), (planner_lib.Planner, "maybe_train", "meta_head"),
                (dreamer.Dreamer, "update", "update"), (replay_lib.Replay, "sample", "update"),
                (replay_lib, "save_episode", "episodes_to_disk"), (tools.Logger, "write", "logging"),
-               (dreamer, "write_checkpoint", "checkpoint"), (dreamer, "run_episodes", "evaluation")]
+               (checkpoints, "write_checkpoint", "checkpoint"), (loop, "run_episodes", "evaluation"),
+               (visualize, "log_run", "logging")]     # log_run: videos and images (video_every)
     for optional in ("video", "image"):
         if hasattr(tools.Logger, optional):
             targets.append((tools.Logger, optional, "logging"))
-    if hasattr(dreamer, "visualize"):
-        targets.append((dreamer.visualize, "log_run", "logging"))     # videos and images (video_every)
     saved = [(owner, attribute, getattr(owner, attribute)) for owner, attribute, _ in targets]
     make_env = envs.make_env
     try:
