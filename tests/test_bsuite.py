@@ -202,4 +202,4 @@ def test_the_study_reads_a_tiny_planner_run(tmp_path):
     seen, unseen = result["entropy"]["transitions_seen"], result["entropy"]["transitions_unseen"]
     # both actions from every visited cell, and each visited cell had one of them taken there
     assert (seen + unseen) % 2 == 0 and seen >= (seen + unseen) // 2 > 0
-    assert (tmp_path / "out" / "heatmaps.png").stat().st_size > 0 and (tmp_path / "out" / "deep_sea.csv").exists()
+    assert (tmp_path / "out" / "heatmaps_visits.png").stat().st_size > 0 and (tmp_path / "out" / "treasures.png").exists() and (tmp_path / "out" / "deep_sea.csv").exists()

@@ -25,9 +25,14 @@ task:
   meaning is random per cell). Then H past the episode's end: from each final posterior, 6 imagined
   steps with random actions (no training sequence goes past an end; the planner's H = 16 does for
   every N < 16).
+* **Does the planner's choice steer there?** ``--planner-calls`` of the run's own planning call (its N,
+  H, score weights and task actor; a run without the planner: what it would choose) from stored
+  states; each candidate's path under the true dynamics scored by the mean log(1 + visits) of the cells
+  it enters: the chosen plan against the candidates' mean (:func:`planner_steering`).
 
-Writes ``<out>/deep_sea.json`` (per run), ``<out>/deep_sea.csv`` (one row per run) and
-``<out>/heatmaps.png`` (visits and mean prior entropy per cell over every stored episode, a row per run).
+Writes ``<out>/deep_sea.json`` (per run), ``<out>/deep_sea.csv`` (one row per run), ``<out>/heatmaps_visits.png``
+and ``<out>/heatmaps_entropy.png`` (visits and mean prior entropy per cell over every stored episode; a row
+per size and method, a column per seed) and ``<out>/treasures.png`` (bsuite's log: treasures against episodes).
 """
 
 from __future__ import annotations
@@ -200,6 +205,59 @@ def entropy_toward_unknown(agent, episodes: list[dict], post: dict, size: int, m
             "entropy_per_cell": per_cell.reshape(size, size)}
 
 
+def path_cells(size: int, mapping: np.ndarray, row: int, column: int, actions: np.ndarray) -> list[int]:
+    """The cells a sequence of action indices visits from ``(row, column)`` under Deep Sea's true dynamics,
+    up to the last row (the steps past the end visit nothing)."""
+    cells_visited = []
+    for action in actions:
+        if row + 1 >= size:
+            break
+        flat = next_cell(size, mapping, row, column, int(action))
+        cells_visited.append(flat)
+        row, column = divmod(flat, size)
+    return cells_visited
+
+
+@torch.no_grad()
+def planner_steering(agent, config, episodes: list[dict], post: dict, size: int, mapping: np.ndarray,
+                     visits: np.ndarray, calls: int, seed: int = 0) -> dict[str, float]:
+    """Does the planner's choice head for what the agent has seen least? From ``calls`` posterior states of
+    ``episodes`` (uniform over their in-grid steps), the run's own planning call (N, H, score weights, the
+    task actor); each candidate's first-action-onward path under the true dynamics, scored by the mean
+    log(1 + visits) of the cells it enters (``visits``: every stored episode's). ``steer``: the
+    candidates' mean minus the chosen plan's (> 0: the choice goes where the agent has been less);
+    ``score_visits_corr``: the correlation across candidates of score and that mean (< 0: higher scores
+    for less visited paths), averaged over calls."""
+    from planner import candidates
+
+    wm = agent.world_model
+    rollout = candidates.CandidateRollout(config.plan_choices, config.plan_max_horizon, config.plan_reward_weight,
+                                          config.plan_entropy_weight, cuda_graph=False)
+    data = _stack(episodes)
+    where = cells(data["vector"])
+    options = np.argwhere(where >= 0)
+    rng = np.random.default_rng(seed)
+    log_visits = np.log1p(visits.reshape(-1))
+    steer, corr, below = [], [], []
+    for b, t in options[rng.choice(len(options), size=min(calls, len(options)), replace=False)]:
+        row, column = divmod(int(where[b, t]), size)
+        if row + 1 >= size:
+            continue
+        start = {k: v[b:b + 1, t] for k, v in post.items()}
+        result = rollout(wm.rssm, wm.heads["reward"], agent.behavior.actor, start)
+        actions = result.actions.argmax(-1).cpu().numpy().T            # [N, H] action indices
+        novelty = np.array([log_visits[path_cells(size, mapping, row, column, a)].mean() for a in actions])
+        scores = result.scores.cpu().numpy()
+        chosen = novelty[int(result.best)]
+        steer.append(float(novelty.mean() - chosen))
+        below.append(float(chosen < novelty.mean()))
+        if novelty.std() > 0 and scores.std() > 0:
+            corr.append(float(np.corrcoef(scores, novelty)[0, 1]))
+    return {"calls": len(steer), "steer": float(np.mean(steer)) if steer else None,
+            "chosen_below_mean_share": float(np.mean(below)) if below else None,
+            "score_visits_corr": float(np.mean(corr)) if corr else None}
+
+
 # ---------------------------------------------------------------------------- one run
 
 def read_bsuite_csv(logdir: pathlib.Path) -> list[dict]:
@@ -210,7 +268,7 @@ def read_bsuite_csv(logdir: pathlib.Path) -> list[dict]:
         return list(csv.DictReader(handle))
 
 
-def study(logdir: pathlib.Path, episodes_for_model: int) -> dict:
+def study(logdir: pathlib.Path, episodes_for_model: int, planner_calls: int = 64) -> dict:
     config, agent, episodes = dreamer.load_run(logdir)
     env = bsuite_suite.BSuite(config.task.removeprefix("bsuite_"))
     size = int(env.raw._size)
@@ -221,7 +279,9 @@ def study(logdir: pathlib.Path, episodes_for_model: int) -> dict:
     taken = transitions_taken(episodes, size)
     result = {"logdir": str(logdir), "task": config.task, "size": size, "seed": int(config.seed),
               "use_plan": bool(config.use_plan), "expl_behavior": config.expl_behavior}
-    result.update(bsuite_solution(read_bsuite_csv(logdir)))
+    rows = read_bsuite_csv(logdir)
+    result.update(bsuite_solution(rows))
+    result["treasure_curve"] = [[int(r["episode"]), float(r["denoised_return"])] for r in rows]
     solved = result.get("solved_episode")
     result["beats_dithering"] = bool(solved is not None and solved < 2 ** size + FORGIVENESS)
     result["cells_visited"] = float((counts[reachable(size)] > 0).mean())
@@ -234,6 +294,9 @@ def study(logdir: pathlib.Path, episodes_for_model: int) -> dict:
     everything = prediction_accuracy(agent, whole)["post"]
     signal = entropy_toward_unknown(agent, whole, everything, size, mapping, taken, seed=int(config.seed))
     result["entropy"] = {k: v for k, v in signal.items() if k != "entropy_per_cell"}
+    torch.manual_seed(int(config.seed))
+    result["planner"] = planner_steering(agent, config, whole, everything, size, mapping, counts, planner_calls,
+                                         seed=int(config.seed))
     result["visits"] = counts.tolist()
     result["entropy_per_cell"] = np.round(signal["entropy_per_cell"], 4).tolist()
     return result
@@ -255,29 +318,75 @@ def flat_row(result: dict) -> dict[str, object]:
             "entropy_seen": entropy["entropy_seen"], "entropy_unseen": entropy["entropy_unseen"],
             "unseen_higher_share": entropy["unseen_higher_share"], "cells_with_both": entropy["cells_with_both"],
             "predicted_unseen": entropy["predicted_unseen"], "entropy_along": round(entropy["entropy_along_episodes"], 4),
-            "entropy_past_end_mean": round(float(np.mean(entropy["entropy_past_end"])), 4)}
+            "entropy_past_end_mean": round(float(np.mean(entropy["entropy_past_end"])), 4),
+            "planner_steer": result["planner"]["steer"], "planner_chosen_below_mean": result["planner"]["chosen_below_mean_share"],
+            "planner_score_visits_corr": result["planner"]["score_visits_corr"]}
+
+
+def _grid(results: list[dict]) -> tuple[list[str], list[int], dict]:
+    """Rows (size and method), columns (seeds) and the result of each cell of the figures."""
+    cell = {}
+    for result in results:
+        method_row = run_name(result).rsplit("/", 1)[0]
+        cell[(method_row, result["seed"])] = result
+    rows = sorted({r for r, _ in cell})
+    seeds = sorted({s for _, s in cell})
+    return rows, seeds, cell
 
 
 def plot(results: list[dict], out: pathlib.Path) -> None:
+    """``heatmaps_visits.png`` and ``heatmaps_entropy.png`` (a row per size and method, a column per seed)
+    and ``treasures.png`` (treasures found against episodes, beside a uniform random walk's expectation)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(len(results), 2, figsize=(7, 3.2 * len(results)), squeeze=False)
-    for (left, right), result in zip(axes, results):
-        visits = np.asarray(result["visits"], float)
-        shown = np.where(reachable(result["size"]), np.log10(visits + 1), np.nan)
-        image = left.imshow(shown, cmap="viridis")
-        fig.colorbar(image, ax=left, label="log10(visits + 1)")
-        left.set_title(f"{run_name(result)}: visits ({result['treasures']} treasures)", fontsize=9)
-        image = right.imshow(np.asarray(result["entropy_per_cell"], float), cmap="magma")
-        fig.colorbar(image, ax=right, label="H(p(z|h)) [nats]")
-        right.set_title("prior entropy per cell (newest episodes)", fontsize=9)
-        for axis in (left, right):
-            axis.set_xlabel("column")
-            axis.set_ylabel("row")
+    rows, seeds, cell = _grid(results)
+    for name, title, cmap in (("visits", "log10(visits + 1)", "viridis"), ("entropy", "H(p(z|h)) [nats]", "magma")):
+        fig, axes = plt.subplots(len(rows), len(seeds), figsize=(2.6 * len(seeds) + 0.6, 2.4 * len(rows)),
+                                 squeeze=False)
+        for i, row in enumerate(rows):
+            for j, seed in enumerate(seeds):
+                axis = axes[i][j]
+                axis.set_xticks([])
+                axis.set_yticks([])
+                result = cell.get((row, seed))
+                if result is None:
+                    axis.axis("off")
+                    continue
+                if name == "visits":
+                    values = np.asarray(result["visits"], float)
+                    values = np.where(reachable(result["size"]), np.log10(values + 1), np.nan)
+                else:
+                    values = np.asarray(result["entropy_per_cell"], float)
+                image = axis.imshow(values, cmap=cmap)
+                fig.colorbar(image, ax=axis, fraction=0.046)
+                axis.set_title(f"{row}/{seed}: {result['treasures']} treasures", fontsize=8)
+        fig.suptitle(f"{title} per cell", fontsize=9)    # start top-left, the treasure bottom-right
+        fig.tight_layout()
+        fig.savefig(out / f"heatmaps_{name}.png", dpi=90)
+        plt.close(fig)
+    sizes = sorted({r["size"] for r in results})
+    fig, axes = plt.subplots(1, len(sizes), figsize=(4.2 * len(sizes), 3.2), squeeze=False)
+    for axis, size in zip(axes[0], sizes):
+        colours = {}
+        for result in sorted((r for r in results if r["size"] == size), key=run_name):
+            curve = result.get("treasure_curve") or []
+            if not curve:
+                continue
+            method = run_name(result).split("/")[1]
+            first = method not in colours
+            colour = colours.setdefault(method, f"C{len(colours)}")
+            episodes, found = zip(*curve)
+            axis.step(episodes, found, where="post", color=colour, alpha=0.8, label=method if first else None)
+        last = max((r["episodes"] for r in results if r["size"] == size), default=0)
+        axis.plot([0, last], [0, last * 2.0 ** -size], "k--", lw=1, label="uniform random (expected)")
+        axis.set_title(f"Deep Sea N = {size}", fontsize=9)
+        axis.set_xlabel("episode")
+        axis.set_ylabel("treasures found")
+        axis.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(out / "heatmaps.png", dpi=100)
+    fig.savefig(out / "treasures.png", dpi=100)
     plt.close(fig)
 
 
@@ -286,12 +395,13 @@ def main(argv=None) -> int:
     parser.add_argument("runs", nargs="+", type=pathlib.Path, help="run directories of bsuite_deep_sea_<N> tasks")
     parser.add_argument("--out", type=pathlib.Path, required=True)
     parser.add_argument("--episodes", type=int, default=50, help="newest episodes the world model is read on")
+    parser.add_argument("--planner-calls", type=int, default=64, help="planning calls of the steering probe")
     args = parser.parse_args(argv)
     torch.manual_seed(0)
     results = []
     for logdir in args.runs:
         try:
-            results.append(study(logdir, args.episodes))
+            results.append(study(logdir, args.episodes, args.planner_calls))
         except tools.ConfigError as error:
             print(f"skipped {logdir}: {error}", file=sys.stderr)
     if not results:
