@@ -15,12 +15,12 @@ import numpy as np
 import torch
 from torch import nn
 
+import configuration
 import exploration
 import models
 import networks
 import planner as planner_lib
 from planner import precision as planner_precision
-import tools
 
 
 def maybe_compile(fn, enabled: bool, name: str, device: torch.device):
@@ -67,13 +67,13 @@ def check_observation_keys(obs_shapes: Mapping[str, tuple], config) -> None:
         fixes.append(f"--encoder.mlp_keys '{'|'.join(vectors)}' --decoder.mlp_keys '{'|'.join(vectors)}'")
     if images:
         fixes.append(f"--encoder.cnn_keys '{'|'.join(images)}' --decoder.cnn_keys '{'|'.join(images)}'")
-    raise tools.ConfigError(
+    raise configuration.ConfigError(
         f"task {config.task} observes {shown}, and no encoder regex selects any of them (encoder.cnn_keys "
         f"'{config.encoder.cnn_keys}' takes [H, W, C] images, encoder.mlp_keys '{config.encoder.mlp_keys}' vectors); "
         f"set {' or '.join(fixes) or 'the regexes'}")
 
 
-def fit_to_env(config, obs_shapes: Mapping[str, tuple], discrete: bool) -> tuple[tools.Config, list[str]]:
+def fit_to_env(config, obs_shapes: Mapping[str, tuple], discrete: bool) -> tuple[configuration.Config, list[str]]:
     """Keys left at their defaults that cannot fit the task -> ``(config, one line per change)``.
 
     * The encoder's and decoder's regexes, when they select none of the task's observations and no
@@ -84,7 +84,7 @@ def fit_to_env(config, obs_shapes: Mapping[str, tuple], discrete: bool) -> tuple
 
     Set explicitly, a key is never changed: a regex that selects nothing, or a Gaussian on discrete
     actions, stays the clear error it is."""
-    defaults = tools.load_config([], [])
+    defaults = configuration.load_config([], [])
     data, lines = config.to_dict(), []
     regexes = [(part, key) for part in ("encoder", "decoder") for key in ("cnn_keys", "mlp_keys")]
     cnn, mlp = networks.select_keys(obs_shapes, config.encoder.cnn_keys, config.encoder.mlp_keys)
@@ -99,7 +99,7 @@ def fit_to_env(config, obs_shapes: Mapping[str, tuple], discrete: bool) -> tuple
     if discrete and (config.actor.dist, config.actor.std) == (defaults.actor.dist, defaults.actor.std) == ("normal", "learned"):
         data["actor"]["dist"], data["actor"]["std"] = "onehot", "none"
         lines.append(f"{config.task} has discrete actions: the one-hot actor (actor.dist onehot, actor.std none)")
-    return tools.Config(data), lines
+    return configuration.Config(data), lines
 
 
 class Dreamer(nn.Module):
@@ -113,16 +113,16 @@ class Dreamer(nn.Module):
         self.discrete = bool(getattr(action_space, "discrete", False))
         if self.discrete != (config.actor.dist == "onehot"):
             kind = "discrete" if self.discrete else "continuous"
-            raise tools.ConfigError(f"actor.dist '{config.actor.dist}' does not fit the task's {kind} actions; "
-                                    f"use {'--actor.dist onehot --actor.std none' if self.discrete else '--actor.dist normal --actor.std learned'}")
+            raise configuration.ConfigError(f"actor.dist '{config.actor.dist}' does not fit the task's {kind} actions; "
+                                            f"use {'--actor.dist onehot --actor.std none' if self.discrete else '--actor.dist normal --actor.std learned'}")
         # With use_plan, plan2explore's actor proposes the planner's candidates (the plan_p2e block).
         if config.plan_entropy_source not in ("prior", "head", "disagreement"):
-            raise tools.ConfigError(f"plan_entropy_source must be prior, head or disagreement, got "
-                                    f"'{config.plan_entropy_source}'")
+            raise configuration.ConfigError(f"plan_entropy_source must be prior, head or disagreement, got "
+                                            f"'{config.plan_entropy_source}'")
         if config.plan_entropy_source == "disagreement" and config.plan_novelty_weight > 0:
-            raise tools.ConfigError("plan_novelty_weight > 0 with plan_entropy_source disagreement scores the "
-                                    "ensemble's disagreement twice; use plan_entropy_source prior (or head) with "
-                                    "plan_novelty_weight, or plan_novelty_weight 0 and plan_entropy_weight")
+            raise configuration.ConfigError("plan_novelty_weight > 0 with plan_entropy_source disagreement scores the "
+                                            "ensemble's disagreement twice; use plan_entropy_source prior (or head) with "
+                                            "plan_novelty_weight, or plan_novelty_weight 0 and plan_entropy_weight")
         needs_disagreement = config.use_plan and (config.plan_entropy_source == "disagreement"
                                                   or config.plan_novelty_weight > 0)
         check_observation_keys(self.obs_shapes, config)

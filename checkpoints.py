@@ -16,7 +16,9 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 
-import tools
+import configuration
+import machine
+import storage
 
 CHECKPOINT = "checkpoint.pt"
 
@@ -36,10 +38,10 @@ def write_checkpoint(path: pathlib.Path, agent, counters: Mapping[str, Any],
         return False
     env = getattr(env, "unwrapped", env)
     env_state = env.state_dict() if hasattr(env, "state_dict") else None
-    tools.atomic_torch_save({"agent": agent.state_dict(), "optimizers": agent.optimizer_state(),
-                             "planner": agent.planner_state(), "counters": dict(counters), "rng": tools.rng_state(),
-                             "sample_rng": sample_rng.bit_generator.state, "env": env_state}, path,
-                            keep_previous=previous_checkpoint(path))
+    storage.atomic_torch_save({"agent": agent.state_dict(), "optimizers": agent.optimizer_state(),
+                               "planner": agent.planner_state(), "counters": dict(counters), "rng": machine.rng_state(),
+                               "sample_rng": sample_rng.bit_generator.state, "env": env_state}, path,
+                              keep_previous=previous_checkpoint(path))
     return True
 
 
@@ -57,8 +59,8 @@ def read_checkpoint(path: pathlib.Path, device) -> tuple[pathlib.Path, dict[str,
             print(f"warning: cannot read {candidate} ({type(error).__name__}); trying the previous checkpoint",
                   file=sys.stderr)
     if errors:
-        raise tools.ConfigError(f"no readable checkpoint in {path.parent} ({'; '.join(errors)}); move them away "
-                                f"to start the run over from its episodes")
+        raise configuration.ConfigError(f"no readable checkpoint in {path.parent} ({'; '.join(errors)}); move them away "
+                                        f"to start the run over from its episodes")
     return None
 
 
@@ -93,11 +95,11 @@ def load_checkpoint(path: pathlib.Path, agent, counters: dict[str, Any],
         differ = config_differences(previous_config, config) if config is not None else []
         hint = (f"keys that differ from the run's config.yaml: {', '.join(differ[:8])}" if differ else
                 "a changed model, planner or expl_behavior key?")
-        raise tools.ConfigError(f"cannot resume from {used}: {type(error).__name__}: {error}. The checkpoint does "
-                                f"not fit this config ({hint}); use a new --logdir or the run's config.yaml "
-                                f"settings") from error
+        raise configuration.ConfigError(f"cannot resume from {used}: {type(error).__name__}: {error}. The checkpoint does "
+                                        f"not fit this config ({hint}); use a new --logdir or the run's config.yaml "
+                                        f"settings") from error
     counters.update(checkpoint["counters"])
-    tools.set_rng_state(checkpoint["rng"])
+    machine.set_rng_state(checkpoint["rng"])
     sample_rng.bit_generator.state = checkpoint["sample_rng"]
     env = getattr(env, "unwrapped", env)
     if checkpoint.get("env") is not None and hasattr(env, "load_state_dict"):
@@ -111,5 +113,5 @@ def trim_metrics(path: pathlib.Path, last_step: int) -> None:
     if not path.exists():
         return
     kept = [line for line in path.read_text().splitlines() if line and json.loads(line)["step"] <= last_step]
-    tools.atomic_write_bytes(path, ("\n".join(kept) + "\n" if kept else "").encode())
+    storage.atomic_write_bytes(path, ("\n".join(kept) + "\n" if kept else "").encode())
 

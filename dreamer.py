@@ -17,8 +17,10 @@ from typing import Any, Mapping
 
 import torch
 
+import configuration
+import machine
 import replay as replay_lib
-import tools
+import storage
 from agent import Dreamer, check_observation_keys, fit_to_env, maybe_compile  # noqa: F401  (re-exported)
 from checkpoints import (CHECKPOINT, config_differences, load_checkpoint, previous_checkpoint,  # noqa: F401
                          read_checkpoint, trim_metrics, write_checkpoint)
@@ -45,29 +47,29 @@ def load_run(logdir: pathlib.Path, device: str = "cpu", overrides: Mapping[str, 
     logdir = pathlib.Path(logdir)
     for needed in ("config.yaml", CHECKPOINT):
         if not (logdir / needed).exists():
-            raise tools.ConfigError(f"{logdir} has no {needed}: is it a run directory (runs/.../<seed>)?")
+            raise configuration.ConfigError(f"{logdir} has no {needed}: is it a run directory (runs/.../<seed>)?")
     import envs   # as train() does: the env modules load on demand
 
-    config = tools.Config({**_merge_defaults(tools.load_config([], []).to_dict(),
-                                             tools.read_blocks(logdir / "config.yaml")), **(overrides or {})})
+    config = configuration.Config({**_merge_defaults(configuration.load_config([], []).to_dict(),
+                                                     configuration.read_blocks(logdir / "config.yaml")), **(overrides or {})})
     env = envs.make_env(config.task, env_config(config, Schedule.from_config(config)), seed=config.seed)
     agent = Dreamer(env.observation_space, env.action_space, config, torch.device(device))
     env.close()
     found = read_checkpoint(logdir / CHECKPOINT, agent.device)
     if found is None:
-        raise tools.ConfigError(f"{logdir} has no readable checkpoint")
+        raise configuration.ConfigError(f"{logdir} has no readable checkpoint")
     try:
         agent.load_state_dict(found[1]["agent"])
     except (KeyError, RuntimeError) as error:   # not this library's checkpoint, or another model's
-        raise tools.ConfigError(f"{found[0]} does not fit the run's config.yaml ({type(error).__name__}: "
-                                f"{str(error).splitlines()[0]})") from None
+        raise configuration.ConfigError(f"{found[0]} does not fit the run's config.yaml ({type(error).__name__}: "
+                                        f"{str(error).splitlines()[0]})") from None
     checkpoint = found[1]
     if planner_state:
         agent.load_planner_state(checkpoint.get("planner"))
     agent.eval()
     episodes = replay_lib.load_episodes(logdir / "train_eps") if need_episodes else []
     if need_episodes and not episodes:
-        raise tools.ConfigError(f"{logdir}/train_eps holds no episodes")
+        raise configuration.ConfigError(f"{logdir}/train_eps holds no episodes")
     return config, agent, episodes
 
 
@@ -77,7 +79,7 @@ def parse_args(argv: list[str], description: str = __doc__):
                                      epilog="Any config key can be set as --key value (nested: --actor.lr 3e-5).")
     parser.add_argument("--configs", nargs="*", default=[], help="named blocks of configs.yaml, merged in order")
     args, rest = parser.parse_known_args(argv)
-    return tools.load_config(args.configs, rest)
+    return configuration.load_config(args.configs, rest)
 
 
 def main(argv: list[str] | None = None, train_fn=None, description: str = __doc__) -> int:
@@ -86,19 +88,19 @@ def main(argv: list[str] | None = None, train_fn=None, description: str = __doc_
     import envs
     from envs import gl
 
-    tools.die_with_parent()
+    machine.die_with_parent()
     try:
         config = parse_args(sys.argv[1:] if argv is None else argv, description)
         (train_fn or train)(config)
-    except (tools.ConfigError, envs.UnknownTaskError, gl.HeadlessGLError, ImportError) as error:
+    except (configuration.ConfigError, envs.UnknownTaskError, gl.HeadlessGLError, ImportError) as error:
         # Problems the user fixes (a key, a task name, a missing package): one line, no traceback.
         print(f"error: {error}", file=sys.stderr)
         return 2
-    except tools.RunError as error:
+    except configuration.RunError as error:
         print(f"error: {error}", file=sys.stderr)
         return 1
     except OSError as error:
-        if not tools.is_disk_full(error):
+        if not storage.is_disk_full(error):
             raise
         print(f"error: {disk_full(error)}", file=sys.stderr)
         return 1

@@ -23,9 +23,9 @@ import torch.nn.functional as F
 from gymnasium import spaces
 from torch import nn
 
+import configuration
 import models
 import networks
-import tools
 
 
 class Greedy:
@@ -70,7 +70,7 @@ def target_size(target: str, rssm: networks.RSSM, embed_dim: int) -> int:
     ``embed`` the encoder's output, ``feat`` S*K + D (dreamerv3-torch writes S + D here)."""
     sizes = {"stoch": rssm.stoch_flat, "deter": rssm.deter, "embed": embed_dim, "feat": rssm.feat_dim}
     if target not in sizes:
-        raise tools.ConfigError(f"disag_target must be one of {', '.join(DISAG_TARGETS)}, got '{target}'")
+        raise configuration.ConfigError(f"disag_target must be one of {', '.join(DISAG_TARGETS)}, got '{target}'")
     return sizes[target]
 
 
@@ -96,8 +96,8 @@ def training_pairs(feat: torch.Tensor, target: torch.Tensor, action: torch.Tenso
     length = feat.shape[1]
     n = length - (max(offset, 1) if action is not None else offset)
     if n <= 0:
-        raise tools.ConfigError(f"disag_offset {offset} leaves no training pair in a sequence of {length} steps; "
-                                f"use a disag_offset below batch_length")
+        raise configuration.ConfigError(f"disag_offset {offset} leaves no training pair in a sequence of {length} steps; "
+                                        f"use a disag_offset below batch_length")
     inputs = feat[:, :n]
     if action is not None:
         inputs = torch.cat([inputs, action[:, 1:n + 1]], -1)
@@ -180,10 +180,10 @@ class NoveltyEnsemble(nn.Module):
         super().__init__()
         rssm = world_model.rssm
         # disag_models >= 2 (the reward is their std), disag_layers >= 0 and disag_units >= 1 are
-        # checked with every key's range at config load (tools.RANGES); this one spans two keys.
+        # checked with every key's range at config load (configuration.RANGES); this one spans two keys.
         if not 0 <= config.disag_offset < config.batch_length:
-            raise tools.ConfigError(f"disag_offset must be in [0, batch_length) = [0, {config.batch_length}), "
-                                    f"got {config.disag_offset}")
+            raise configuration.ConfigError(f"disag_offset must be in [0, batch_length) = [0, {config.batch_length}), "
+                                            f"got {config.disag_offset}")
         self.target = config.disag_target
         self.target_dim = target_size(config.disag_target, rssm, world_model.encoder.out_dim)
         self.action_cond = bool(config.disag_action_cond)
@@ -307,4 +307,4 @@ def make(config, action_space: spaces.Box, world_model: models.WorldModel, behav
         return Random(action_space)
     if name == "plan2explore":
         return Plan2Explore(world_model, int(action_space.shape[0]), config)
-    raise tools.ConfigError(f"expl_behavior must be one of {', '.join(BEHAVIORS)}, got '{name}'")
+    raise configuration.ConfigError(f"expl_behavior must be one of {', '.join(BEHAVIORS)}, got '{name}'")

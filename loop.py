@@ -26,10 +26,13 @@ import torch
 
 import agent as agent_lib
 import checkpoints
+import configuration
 import exploration
+import logs
+import machine
 from planner import precision as planner_precision
 import replay as replay_lib
-import tools
+import storage
 import visualize
 
 Dreamer = agent_lib.Dreamer
@@ -205,12 +208,12 @@ def train(config) -> dict[str, Any]:
     import envs  # imported here so that `--help` and config errors need no simulator
 
     if not config.logdir:
-        raise tools.ConfigError("no logdir: pass --logdir runs/NAME (an existing logdir resumes)")
+        raise configuration.ConfigError("no logdir: pass --logdir runs/NAME (an existing logdir resumes)")
     logdir = pathlib.Path(config.logdir).expanduser()
     logdir.mkdir(parents=True, exist_ok=True)
-    lock = tools.LogdirLock(logdir)   # one run per logdir
+    lock = storage.LogdirLock(logdir)   # one run per logdir
     # launched by the runner (a retry or rerun): the run it replaces may still be checkpointing
-    lock.acquire(wait=120.0 if os.environ.get(tools.PARENT_PID_ENV) else 0.0)
+    lock.acquire(wait=120.0 if os.environ.get(machine.PARENT_PID_ENV) else 0.0)
     try:
         return TrainingLoop(config, logdir, envs).run()
     finally:
@@ -234,7 +237,7 @@ class TrainingLoop:
         self.envs, self.logdir = envs, logdir
         for directory in (logdir, logdir / "train_eps"):   # temp files of writes a kill interrupted
             if directory.exists():
-                tools.remove_stale_temp_files(directory)
+                storage.remove_stale_temp_files(directory)
         self._build(config)
         self._resume()
         self._open_logs()
@@ -244,11 +247,11 @@ class TrainingLoop:
     def _build(self, config) -> None:
         """The env, the config fitted to it (saved as resolved), the agent and the replay from disk."""
         logdir = self.logdir
-        self.previous_config = tools.read_blocks(logdir / "config.yaml") if (logdir / "config.yaml").exists() else None
-        self.device = tools.resolve_device(config.device)
-        tools.set_deterministic(config.deterministic_run)
+        self.previous_config = configuration.read_blocks(logdir / "config.yaml") if (logdir / "config.yaml").exists() else None
+        self.device = machine.resolve_device(config.device)
+        machine.set_deterministic(config.deterministic_run)
         self.schedule = Schedule.from_config(config)
-        tools.set_seed(config.seed)
+        machine.set_seed(config.seed)
         self.env = self.envs.make_env(config.task, env_config(config, self.schedule, bsuite_csv_dir=logdir / "bsuite"),
                                       seed=config.seed)
         config, changes = agent_lib.fit_to_env(
@@ -256,7 +259,7 @@ class TrainingLoop:
             bool(getattr(self.env.action_space, "discrete", False)))
         for line in changes:
             print(line, file=sys.stderr)
-        tools.save_config(config, logdir / "config.yaml")   # as resolved: analysis and resumes rebuild the same agent
+        configuration.save_config(config, logdir / "config.yaml")   # as resolved: analysis and resumes rebuild the same agent
         self.config = config
         self.agent = agent_lib.Dreamer(self.env.observation_space, self.env.action_space, config, self.device)
         self.replay = replay_lib.Replay(config.dataset_size)
@@ -295,9 +298,9 @@ class TrainingLoop:
         config, counters, agent, device = self.config, self.counters, self.agent, self.device
         frames = counters["step"] * config.action_repeat
         # The machine of this start, beside the run's clock: the wall time of each start is read against it.
-        tools.append_machine_record(self.logdir, device, step=frames, elapsed_seconds=round(counters["elapsed"], 1))
+        machine.append_machine_record(self.logdir, device, step=frames, elapsed_seconds=round(counters["elapsed"], 1))
         # TensorBoard drops events at and after purge_step: those a crash logged past the checkpoint.
-        self.logger = tools.Logger(self.logdir, purge_step=frames + 1 if counters["step"] else None)
+        self.logger = logs.Logger(self.logdir, purge_step=frames + 1 if counters["step"] else None)
         if agent.plan_precision is not None:   # plan_precision auto: say what it chose, once, and log it
             print(f"plan_precision auto -> {agent.plan_precision[1]}", file=sys.stderr)
             self.logger.write(frames, {"plan_precision": float(agent.plan_precision[0])})
@@ -310,13 +313,13 @@ class TrainingLoop:
                   f"its updates are emulated and likely slower than fp32 (cpu_precision 32)", file=sys.stderr)
         schedule = self.schedule
         self.stop = StopFlag()
-        self.accumulator = tools.MetricAccumulator()
-        self.progress = tools.progress_bar(schedule.total_steps, counters["step"])
-        self.step_timer, self.update_timer = tools.Timer(), tools.Timer()
-        self.budget = tools.parse_duration(config.time_budget) or float("inf")  # seconds; steps or budget, first wins
-        self.eta = tools.RunEta(schedule.total_steps, schedule.prefill, schedule.updates_per_step, config.pretrain,
-                                budget=self.budget)
-        self.memory_watch = tools.MemoryWatch(config.memory_warn_factor)
+        self.accumulator = logs.MetricAccumulator()
+        self.progress = logs.progress_bar(schedule.total_steps, counters["step"])
+        self.step_timer, self.update_timer = logs.Timer(), logs.Timer()
+        self.budget = configuration.parse_duration(config.time_budget) or float("inf")  # seconds; steps or budget, first wins
+        self.eta = logs.RunEta(schedule.total_steps, schedule.prefill, schedule.updates_per_step, config.pretrain,
+                               budget=self.budget)
+        self.memory_watch = machine.MemoryWatch(config.memory_warn_factor)
         self.eta_printed = False
         self.step_timer.rate(counters["step"]), self.update_timer.rate(counters["updates"])
         self.random_policy = exploration.Random(self.env.action_space)
@@ -344,8 +347,8 @@ class TrainingLoop:
                 self.counters["env_errors"] += 1
                 last = error
                 env = self.rebuild_env(env)
-        raise tools.RunError(f"the {self.config.task} env fails on every reset ({type(last).__name__}: {last}); "
-                             f"the run stops (checkpoint written)")
+        raise configuration.RunError(f"the {self.config.task} env fails on every reset ({type(last).__name__}: {last}); "
+                                     f"the run stops (checkpoint written)")
 
     def _new_episode(self) -> None:
         self.env, self.obs = self.reset_env(self.env)
@@ -446,7 +449,7 @@ class TrainingLoop:
                 counters["nonfinite_updates"] += 1
                 self.nonfinite_in_a_row += 1
                 if self.nonfinite_in_a_row >= config.max_nonfinite_updates:
-                    raise tools.RunError(
+                    raise configuration.RunError(
                         f"{self.nonfinite_in_a_row} updates in a row had a non-finite loss or gradient (all "
                         f"skipped); the run stops with its last finite checkpoint. Lower the learning "
                         f"rates or check the data")
@@ -477,7 +480,7 @@ class TrainingLoop:
                        env_errors=float(counters["env_errors"]),
                        elapsed_seconds=counters["elapsed"])   # training wall time, all starts
         _memory_test_hook()
-        rss = tools.resident_memory_bytes()
+        rss = machine.resident_memory_bytes()
         scalars.update(memory_rss_gib=rss / 2**30, replay_gib=self.replay.nbytes / 2**30)
         if counters["step"] >= self.schedule.prefill:
             warning = self.memory_watch.check(rss, self.replay.nbytes, counters["step"])
@@ -564,7 +567,7 @@ class TrainingLoop:
                 self.checkpoint()
                 self.report(tick, update_seconds, post)
         except OSError as error:
-            if not tools.is_disk_full(error):
+            if not storage.is_disk_full(error):
                 raise
             run_error = disk_full(error)
         finally:
@@ -578,7 +581,7 @@ class TrainingLoop:
         try:
             self.save_checkpoint()
         except OSError as error:
-            if not tools.is_disk_full(error):
+            if not storage.is_disk_full(error):
                 raise
             run_error = run_error or disk_full(error)
         finally:
@@ -601,16 +604,16 @@ class TrainingLoop:
 
 
 
-def disk_full(error: OSError) -> "tools.RunError":
-    return tools.RunError(f"disk full while writing {error.filename or 'a file'}: the files written before are "
-                          f"intact (writes are atomic); free space and rerun the same command to resume")
+def disk_full(error: OSError) -> "configuration.RunError":
+    return configuration.RunError(f"disk full while writing {error.filename or 'a file'}: the files written before are "
+                                  f"intact (writes are atomic); free space and rerun the same command to resume")
 
 
 def mark_done_if_finished(logdir: pathlib.Path, counters: Mapping[str, Any], total_steps: int, budget: float,
                           config) -> None:
     """Write ``done.json`` when the run reached its steps or its time budget (not when it was stopped)."""
     if counters["step"] >= total_steps or counters["elapsed"] >= budget:
-        tools.write_done_marker(logdir, frames=counters["step"] * config.action_repeat, steps=config.steps,
-                                elapsed_s=counters["elapsed"], time_budget=config.time_budget,
-                                reason="steps" if counters["step"] >= total_steps else "time_budget")
+        storage.write_done_marker(logdir, frames=counters["step"] * config.action_repeat, steps=config.steps,
+                                  elapsed_s=counters["elapsed"], time_budget=config.time_budget,
+                                  reason="steps" if counters["step"] >= total_steps else "time_budget")
 

@@ -88,7 +88,7 @@ def clip_and_step(optimizer: torch.optim.Optimizer, params: Iterable[torch.Tenso
 def autocast(device: torch.device, precision: int, cpu_precision: int = 32):
     """bfloat16 autocast on CUDA when ``precision`` is 16, on the CPU when ``cpu_precision`` is
     16; otherwise a no-op (fp32). Distributions and losses cast their inputs to fp32 themselves.
-    The config's range check (``tools.RANGES``) allows only 16 and 32."""
+    The config's range check (``configuration.RANGES``) allows only 16 and 32."""
     if (device.type == "cuda" and precision == 16) or (device.type == "cpu" and cpu_precision == 16):
         return torch.autocast(device.type, dtype=torch.bfloat16)
     return contextlib.nullcontext()

@@ -18,7 +18,7 @@ from typing import Mapping
 
 import numpy as np
 
-import tools
+import storage
 
 
 # Per-step bookkeeping an episode file may hold that is not an observation and is never replayed:
@@ -30,7 +30,7 @@ EPISODE_ONLY_KEYS = ("plan_replan",)
 def lazy_zeros(shape: tuple, dtype) -> np.ndarray:
     """A zero array on an anonymous memory map: the kernel hands out zero pages as they are first
     written, so a 1M-step image ring costs memory only as steps arrive. (``np.zeros`` is lazy only
-    while malloc maps large blocks itself, which :func:`tools.keep_freed_memory` turns off.)"""
+    while malloc maps large blocks itself, which :func:`machine.keep_freed_memory` turns off.)"""
     dtype = np.dtype(dtype)
     size = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
     if size == 0:
@@ -103,7 +103,7 @@ def save_episode(directory: pathlib.Path, episode: Mapping[str, np.ndarray]) -> 
     path = directory / f"{stamp}-{uuid.uuid4().hex[:8]}-{length}.npz"
     buffer = io.BytesIO()
     np.savez_compressed(buffer, **episode)
-    tools.atomic_write_bytes(path, buffer.getvalue())
+    storage.atomic_write_bytes(path, buffer.getvalue())
     return path
 
 

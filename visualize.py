@@ -5,7 +5,7 @@ Pure functions turn arrays into pictures: videos are ``uint8 [T, H, W, 3]``, ima
 numpy plus Pillow (``ImageDraw`` for lines and labels); no matplotlib.
 
 :func:`collect` builds every picture from an agent, a replay batch and a finished episode;
-:func:`log` writes them to a :class:`tools.Logger` (TensorBoard: videos as animated GIFs, images
+:func:`log` writes them to a :class:`logs.Logger` (TensorBoard: videos as animated GIFs, images
 as PNGs); ``scripts/render_videos.py`` writes the same as GIF/PNG files. What each tag shows:
 
 * ``openloop/<key>`` (every image key the decoder reconstructs): ``video_batch`` replayed
@@ -406,7 +406,7 @@ def collect(agent, config, batch: Mapping[str, np.ndarray] | None, episode: Mapp
 
 
 def log(logger, step: int, visuals: Mapping[str, Mapping[str, np.ndarray]], fps: float = FPS) -> None:
-    """Write :func:`collect`'s output to a :class:`tools.Logger` at ``step`` (frames)."""
+    """Write :func:`collect`'s output to a :class:`logs.Logger` at ``step`` (frames)."""
     for tag, frames in visuals["videos"].items():
         logger.video(tag, frames, step, fps)
     for tag, image in visuals["images"].items():

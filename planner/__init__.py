@@ -75,11 +75,11 @@ PLANNER_KEYS: dict[str, type] = {
 def resolve_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
     """The planner's keys from ``cfg`` (a whole agent config is fine: other keys are ignored),
     with types coerced and values checked. Every key of :data:`PLANNER_KEYS` must be present:
-    build ``cfg`` from configs.yaml (``tools.load_config``), which holds the values."""
+    build ``cfg`` from configs.yaml (``configuration.load_config``), which holds the values."""
     missing = [key for key in PLANNER_KEYS if key not in cfg]
     if missing:
         raise ValueError(f"planner config lacks {', '.join(missing)}; pass the run's config "
-                         f"(tools.load_config, from configs.yaml) or every key of planner.PLANNER_KEYS")
+                         f"(configuration.load_config, from configs.yaml) or every key of planner.PLANNER_KEYS")
     out = {}
     for key, kind in PLANNER_KEYS.items():
         value = cfg[key]

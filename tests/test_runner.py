@@ -11,6 +11,7 @@ import time
 
 import pytest
 
+import configuration
 import dreamer
 import tools
 from tests import synthetic  # noqa: F401  (registers PushRight-v0)
@@ -84,9 +85,10 @@ def test_small_variants_use_cpu_blocks_first_three_seeds_and_no_budget():
 
 @pytest.fixture
 def blocks_read_once(monkeypatch):
-    """configs.yaml parsed once for the test, not once per load_config (pure-Python YAML: 0.1 s)."""
+    """configs.yaml parsed once for the test, not once per load_config (pure-Python YAML: 0.1 s).
+    Patched where load_config looks it up (configuration), not on the tools shim."""
     blocks = tools.read_blocks()
-    monkeypatch.setattr(tools, "read_blocks", lambda path=None: json.loads(json.dumps(blocks)))
+    monkeypatch.setattr(configuration, "read_blocks", lambda path=None: json.loads(json.dumps(blocks)))
 
 
 def test_every_run_of_every_experiment_resolves_to_a_valid_config(blocks_read_once):
