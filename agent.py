@@ -32,8 +32,10 @@ def maybe_compile(fn, enabled: bool, name: str, device: torch.device):
     if not enabled:
         return fn
     if device.type != "cuda":
-        warnings.warn(f"compile: True is ignored on {device.type}: compiling the update takes longer than "
-                      f"it saves there; the update runs eagerly (set --compile False to silence this)")
+        warnings.warn(
+            f"compile: True is ignored on {device.type}: compiling the update takes longer than "
+            f"it saves there; the update runs eagerly (set --compile False to silence this)"
+        )
         return fn
     if not hasattr(torch, "compile"):
         warnings.warn(f"torch.compile is unavailable; {name} runs eagerly")
@@ -70,7 +72,8 @@ def check_observation_keys(obs_shapes: Mapping[str, tuple], config) -> None:
     raise configuration.ConfigError(
         f"task {config.task} observes {shown}, and no encoder regex selects any of them (encoder.cnn_keys "
         f"'{config.encoder.cnn_keys}' takes [H, W, C] images, encoder.mlp_keys '{config.encoder.mlp_keys}' vectors); "
-        f"set {' or '.join(fixes) or 'the regexes'}")
+        f"set {' or '.join(fixes) or 'the regexes'}"
+    )
 
 
 def fit_to_env(config, obs_shapes: Mapping[str, tuple], discrete: bool) -> tuple[configuration.Config, list[str]]:
@@ -93,10 +96,17 @@ def fit_to_env(config, obs_shapes: Mapping[str, tuple], discrete: bool) -> tuple
         if cnn or mlp:
             for part, key in regexes:
                 data[part][key] = ".*"
-            routed = "; ".join(f"{', '.join(keys)} -> {net}" for keys, net in ((list(cnn), "CNN"), (list(mlp), "MLP")) if keys)
-            lines.append(f"no encoder regex selects any of {config.task}'s observations: every key routed by its rank, as "
-                         f"DreamerV3 does ({routed}); --encoder.cnn_keys/mlp_keys and --decoder.cnn_keys/mlp_keys choose")
-    if discrete and (config.actor.dist, config.actor.std) == (defaults.actor.dist, defaults.actor.std) == ("normal", "learned"):
+            routed = "; ".join(
+                f"{', '.join(keys)} -> {net}" for keys, net in ((list(cnn), "CNN"), (list(mlp), "MLP")) if keys
+            )
+            lines.append(
+                f"no encoder regex selects any of {config.task}'s observations: every key routed by its rank, as "
+                f"DreamerV3 does ({routed}); --encoder.cnn_keys/mlp_keys and --decoder.cnn_keys/mlp_keys choose"
+            )
+    if discrete and (config.actor.dist, config.actor.std) == (defaults.actor.dist, defaults.actor.std) == (
+        "normal",
+        "learned",
+    ):
         data["actor"]["dist"], data["actor"]["std"] = "onehot", "none"
         lines.append(f"{config.task} has discrete actions: the one-hot actor (actor.dist onehot, actor.std none)")
     return configuration.Config(data), lines
@@ -113,18 +123,24 @@ class Dreamer(nn.Module):
         self.discrete = bool(getattr(action_space, "discrete", False))
         if self.discrete != (config.actor.dist == "onehot"):
             kind = "discrete" if self.discrete else "continuous"
-            raise configuration.ConfigError(f"actor.dist '{config.actor.dist}' does not fit the task's {kind} actions; "
-                                            f"use {'--actor.dist onehot --actor.std none' if self.discrete else '--actor.dist normal --actor.std learned'}")
+            raise configuration.ConfigError(
+                f"actor.dist '{config.actor.dist}' does not fit the task's {kind} actions; "
+                f"use {'--actor.dist onehot --actor.std none' if self.discrete else '--actor.dist normal --actor.std learned'}"
+            )
         # With use_plan, plan2explore's actor proposes the planner's candidates (the plan_p2e block).
         if config.plan_entropy_source not in ("prior", "head", "disagreement"):
-            raise configuration.ConfigError(f"plan_entropy_source must be prior, head or disagreement, got "
-                                            f"'{config.plan_entropy_source}'")
+            raise configuration.ConfigError(
+                f"plan_entropy_source must be prior, head or disagreement, got '{config.plan_entropy_source}'"
+            )
         if config.plan_entropy_source == "disagreement" and config.plan_novelty_weight > 0:
-            raise configuration.ConfigError("plan_novelty_weight > 0 with plan_entropy_source disagreement scores the "
-                                            "ensemble's disagreement twice; use plan_entropy_source prior (or head) with "
-                                            "plan_novelty_weight, or plan_novelty_weight 0 and plan_entropy_weight")
-        needs_disagreement = config.use_plan and (config.plan_entropy_source == "disagreement"
-                                                  or config.plan_novelty_weight > 0)
+            raise configuration.ConfigError(
+                "plan_novelty_weight > 0 with plan_entropy_source disagreement scores the "
+                "ensemble's disagreement twice; use plan_entropy_source prior (or head) with "
+                "plan_novelty_weight, or plan_novelty_weight 0 and plan_entropy_weight"
+            )
+        needs_disagreement = config.use_plan and (
+            config.plan_entropy_source == "disagreement" or config.plan_novelty_weight > 0
+        )
         check_observation_keys(self.obs_shapes, config)
         self.device = device
         self.world_model = models.WorldModel(self.obs_shapes, self.action_dim, config)
@@ -133,8 +149,11 @@ class Dreamer(nn.Module):
         self.explorer = exploration.make(config, action_space, self.world_model, self.behavior)
         # The planner's disagreement: Plan2Explore's ensemble when there is one, else an ensemble of
         # its own trained the same way (`novelty.*` in the state_dict); None when nothing reads it.
-        self.novelty = (exploration.NoveltyEnsemble(self.world_model, self.action_dim, config)
-                        if needs_disagreement and not isinstance(self.explorer, exploration.Plan2Explore) else None)
+        self.novelty = (
+            exploration.NoveltyEnsemble(self.world_model, self.action_dim, config)
+            if needs_disagreement and not isinstance(self.explorer, exploration.Plan2Explore)
+            else None
+        )
         self.to(device)
         self._eval_state_mean = config.eval_state_mean
         # cpu_precision auto: resolved below, once the modules exist (a timed update where bf16 is native)
@@ -143,33 +162,44 @@ class Dreamer(nn.Module):
         self._amp = lambda: models.autocast(device, config.precision, self.cpu_precision)
         self._wm_loss = maybe_compile(self.world_model.loss, config.compile, "the world-model loss", device)
         self._ac_loss = maybe_compile(self.behavior.loss, config.compile, "the actor-critic loss", device)
-        self._expl_ac_loss = (maybe_compile(self.explorer.behavior.loss, config.compile,
-                                            "the exploration actor-critic loss", device)
-                              if isinstance(self.explorer, exploration.Plan2Explore) else None)
-        self._entropy_fn = {"prior": None, "head": self._head_entropy,
-                            "disagreement": self._disagreement}[config.plan_entropy_source]
+        self._expl_ac_loss = (
+            maybe_compile(self.explorer.behavior.loss, config.compile, "the exploration actor-critic loss", device)
+            if isinstance(self.explorer, exploration.Plan2Explore)
+            else None
+        )
+        self._entropy_fn = {"prior": None, "head": self._head_entropy, "disagreement": self._disagreement}[
+            config.plan_entropy_source
+        ]
         self._novelty_fn = self._disagreement if needs_disagreement and config.plan_novelty_weight > 0 else None
-        make_planner = lambda: planner_lib.Planner(config, self.world_model.rssm.feat_dim,
-                                                   self.world_model.encoder.out_dim, self.action_dim, device)
+        make_planner = lambda: planner_lib.Planner(
+            config, self.world_model.rssm.feat_dim, self.world_model.encoder.out_dim, self.action_dim, device
+        )
         self.planner = make_planner() if config.use_plan else None
         self.eval_planner = make_planner() if config.use_plan and config.eval_plan else None
         # plan_precision auto: (16 or 32, why), measured on this machine and model; None otherwise
-        self.plan_precision = self._choose_plan_precision() if self.planner and config.plan_precision == "auto" else None
+        self.plan_precision = (
+            self._choose_plan_precision() if self.planner and config.plan_precision == "auto" else None
+        )
         if device.type == "cpu" and config.cpu_precision == "auto":
             self.cpu_precision, self.cpu_precision_reason = planner_precision.choose_update(
-                lambda precision: self._time_update(precision, config.batch_size, config.batch_length), device)
+                lambda precision: self._time_update(precision, config.batch_size, config.batch_length), device
+            )
 
     def _time_update(self, precision: int, batch_size: int, batch_length: int) -> float:
         """Seconds of one world-model and actor-critic forward and backward on a blank batch
         ``[batch_size, batch_length]`` at CPU precision ``precision`` (median of 2 after a warm-up).
         No optimiser steps; gradients and the RNG state are restored, so a seeded run trains as if
         this had not run."""
-        batch = {key: np.zeros((batch_size, batch_length, *shape), np.uint8 if len(shape) == 3 else np.float32)
-                 for key, shape in self.obs_shapes.items()}
-        batch.update(action=np.zeros((batch_size, batch_length, self.action_dim), np.float32),
-                     reward=np.zeros((batch_size, batch_length), np.float32),
-                     is_first=np.zeros((batch_size, batch_length), np.float32),
-                     is_terminal=np.zeros((batch_size, batch_length), np.float32))
+        batch = {
+            key: np.zeros((batch_size, batch_length, *shape), np.uint8 if len(shape) == 3 else np.float32)
+            for key, shape in self.obs_shapes.items()
+        }
+        batch.update(
+            action=np.zeros((batch_size, batch_length, self.action_dim), np.float32),
+            reward=np.zeros((batch_size, batch_length), np.float32),
+            is_first=np.zeros((batch_size, batch_length), np.float32),
+            is_terminal=np.zeros((batch_size, batch_length), np.float32),
+        )
         batch["is_first"][:, 0] = 1.0
         data = self.world_model.preprocess(self.to_tensors(batch))
         amp = lambda: models.autocast(self.device, 32, precision)
@@ -180,7 +210,9 @@ class Dreamer(nn.Module):
                 model_loss, post, _ = self.world_model.loss(data)
             model_loss.backward()
             with amp():
-                actor_loss, critic_loss, _ = self.behavior.loss(self.world_model, {k: v.detach() for k, v in post.items()})
+                actor_loss, critic_loss, _ = self.behavior.loss(
+                    self.world_model, {k: v.detach() for k, v in post.items()}
+                )
             (actor_loss + critic_loss).backward()
             self.zero_grad(set_to_none=True)
 
@@ -195,12 +227,16 @@ class Dreamer(nn.Module):
         """Time the planning call from a posterior of a blank observation in bf16 and fp32 (where the
         hardware has native bf16) and set every planner to the choice (planner/precision.py)."""
         wm = self.world_model
-        start, _ = wm.rssm.obs_step(wm.rssm.initial(1), torch.zeros(1, self.action_dim, device=self.device),
-                                    torch.zeros(1, wm.encoder.out_dim, device=self.device),
-                                    torch.ones(1, device=self.device))
+        start, _ = wm.rssm.obs_step(
+            wm.rssm.initial(1),
+            torch.zeros(1, self.action_dim, device=self.device),
+            torch.zeros(1, wm.encoder.out_dim, device=self.device),
+            torch.ones(1, device=self.device),
+        )
         rollout = self.planner.rollout
-        call = lambda: rollout(wm.rssm, wm.heads["reward"], self.behavior.actor, start, self._entropy_fn,
-                               self._novelty_fn)
+        call = lambda: rollout(
+            wm.rssm, wm.heads["reward"], self.behavior.actor, start, self._entropy_fn, self._novelty_fn
+        )
         choice = planner_precision.choose(rollout, call, self.device)
         if self.eval_planner is not None:
             self.eval_planner.rollout.precision = choice[0]
@@ -221,17 +257,31 @@ class Dreamer(nn.Module):
         (``disag_log``; without ``expl_intr_scale``) -> ``[N]``."""
         return self.disagreement_model().novelty(self.world_model.rssm.get_feat(state), action).reshape(-1)
 
-    def plan(self, planner, post, prior, embed, step_in_episode: int, time_limit: int,
-             explore: bool = False) -> torch.Tensor:
+    def plan(
+        self, planner, post, prior, embed, step_in_episode: int, time_limit: int, explore: bool = False
+    ) -> torch.Tensor:
         """The planner's action for this step (it keeps its plan or replans) -> ``[1, A]``. The
         candidates come from the task actor, or from Plan2Explore's actor when ``explore`` (the
         schedule's exploration phase) and expl_behavior is plan2explore."""
         wm = self.world_model
-        actor = (self.explorer.behavior.actor if explore and isinstance(self.explorer, exploration.Plan2Explore)
-                 else self.behavior.actor)
-        return planner.act(wm.rssm, wm.heads["reward"], actor, post=post, prior=prior, embed=embed,
-                           step_in_episode=step_in_episode, time_limit=time_limit, is_first=step_in_episode == 0,
-                           entropy_fn=self._entropy_fn, novelty_fn=self._novelty_fn)
+        actor = (
+            self.explorer.behavior.actor
+            if explore and isinstance(self.explorer, exploration.Plan2Explore)
+            else self.behavior.actor
+        )
+        return planner.act(
+            wm.rssm,
+            wm.heads["reward"],
+            actor,
+            post=post,
+            prior=prior,
+            embed=embed,
+            step_in_episode=step_in_episode,
+            time_limit=time_limit,
+            is_first=step_in_episode == 0,
+            entropy_fn=self._entropy_fn,
+            novelty_fn=self._novelty_fn,
+        )
 
     def to_tensors(self, arrays: Mapping[str, np.ndarray]) -> dict[str, torch.Tensor]:
         return {k: torch.as_tensor(np.asarray(v), device=self.device) for k, v in arrays.items()}
@@ -295,11 +345,17 @@ class Dreamer(nn.Module):
             self.planner.load_state_dict(state)
 
     def _optimizers(self) -> dict[str, torch.optim.Optimizer]:
-        optimizers = {"model": self.world_model.optimizer, "actor": self.behavior.actor_opt,
-                      "critic": self.behavior.critic_opt}
+        optimizers = {
+            "model": self.world_model.optimizer,
+            "actor": self.behavior.actor_opt,
+            "critic": self.behavior.critic_opt,
+        }
         if isinstance(self.explorer, exploration.Plan2Explore):
-            optimizers.update(expl_ensemble=self.explorer.optimizer, expl_actor=self.explorer.behavior.actor_opt,
-                              expl_critic=self.explorer.behavior.critic_opt)
+            optimizers.update(
+                expl_ensemble=self.explorer.optimizer,
+                expl_actor=self.explorer.behavior.actor_opt,
+                expl_critic=self.explorer.behavior.critic_opt,
+            )
         if self.novelty is not None:
             optimizers["novelty_ensemble"] = self.novelty.optimizer
         return optimizers
@@ -310,4 +366,3 @@ class Dreamer(nn.Module):
     def load_optimizer_state(self, state: Mapping[str, Any]) -> None:
         for name, opt in self._optimizers().items():
             opt.load_state_dict(state[name])
-

@@ -20,7 +20,7 @@ from typing import Any, Iterable, Mapping
 
 from ruamel.yaml import YAML
 
-import storage   # save_config writes atomically; storage imports this module back for ConfigError
+import storage  # save_config writes atomically; storage imports this module back for ConfigError
 
 CONFIG_PATH = pathlib.Path(__file__).resolve().parent / "configs.yaml"
 
@@ -47,9 +47,7 @@ class Config(Mapping):
     """Read-only nested mapping with attribute access (``config.actor.lr``)."""
 
     def __init__(self, data: Mapping[str, Any]):
-        object.__setattr__(
-            self, "_data", {k: Config(v) if isinstance(v, Mapping) else v for k, v in data.items()}
-        )
+        object.__setattr__(self, "_data", {k: Config(v) if isinstance(v, Mapping) else v for k, v in data.items()})
 
     def __getattr__(self, name: str) -> Any:
         try:
@@ -143,9 +141,7 @@ def _check_type(key: str, value: Any, default: Any) -> Any:
     elif isinstance(default, dict):
         if isinstance(value, dict):
             return value
-    raise ConfigError(
-        f"config key '{key}' got {value!r} ({type(value).__name__}); expected {expected_type.__name__}"
-    )
+    raise ConfigError(f"config key '{key}' got {value!r} ({type(value).__name__}); expected {expected_type.__name__}")
 
 
 def _parse_value(text: str) -> Any:
@@ -204,7 +200,9 @@ def load_config(names: Iterable[str] = (), overrides: Iterable[str] = (), path=C
                 _merge(config[key], value, valid, "the command line", key + ".")
                 i += 2
                 continue
-            raise ConfigError(f"unknown config key '{key}' on the command line; closest valid names: {_closest(key, valid)}")
+            raise ConfigError(
+                f"unknown config key '{key}' on the command line; closest valid names: {_closest(key, valid)}"
+            )
         _set_nested(config, key, _check_type(key, value, valid[key]))
         i += 2
     check_ranges(config)
@@ -255,53 +253,116 @@ _PRECISION = (lambda v: v in (16, 32), "16 (bfloat16 autocast) or 32 (fp32)")
 # disag_offset < batch_length).
 RANGES: dict[str, tuple[Any, str]] = {
     # run and schedule [frames or steps]
-    "steps": _ABOVE_0, "eval_every": _ABOVE_0, "log_every": _ABOVE_0, "checkpoint_every": _ABOVE_0,
-    "video_every": (lambda v: v >= 0, "a number >= 0 (0 = off)"), "video_batch": _COUNT,
-    "eval_episode_num": _COUNT, "expl_until": (lambda v: v >= 0, "a number >= 0 (0 = always)"),
-    "time_budget": (_is_duration, DURATION_FORMS), "precision": _PRECISION,
-    "cpu_precision": (lambda v: v in ("auto", 16, 32),
-                      "auto (bf16 where the CPU has it natively and a timed update is faster), 16 (bfloat16 autocast) or 32 (fp32)"),
+    "steps": _ABOVE_0,
+    "eval_every": _ABOVE_0,
+    "log_every": _ABOVE_0,
+    "checkpoint_every": _ABOVE_0,
+    "video_every": (lambda v: v >= 0, "a number >= 0 (0 = off)"),
+    "video_batch": _COUNT,
+    "eval_episode_num": _COUNT,
+    "expl_until": (lambda v: v >= 0, "a number >= 0 (0 = always)"),
+    "time_budget": (_is_duration, DURATION_FORMS),
+    "precision": _PRECISION,
+    "cpu_precision": (
+        lambda v: v in ("auto", 16, 32),
+        "auto (bf16 where the CPU has it natively and a timed update is faster), 16 (bfloat16 autocast) or 32 (fp32)",
+    ),
     "logdir": (_logdir_ok, "a directory, or a path that does not exist yet (a run's own logdir resumes)"),
     # environment
-    "action_repeat": _COUNT, "time_limit": _ABOVE_0, "prefill": _COUNT_0,
-    "size": (lambda v: len(v) == 2 and all(isinstance(x, int) and not isinstance(x, bool) and x > 0 for x in v),
-             "two positive integers [height, width]"),
+    "action_repeat": _COUNT,
+    "time_limit": _ABOVE_0,
+    "prefill": _COUNT_0,
+    "size": (
+        lambda v: len(v) == 2 and all(isinstance(x, int) and not isinstance(x, bool) and x > 0 for x in v),
+        "two positive integers [height, width]",
+    ),
     # world model
-    "dyn_hidden": _COUNT, "dyn_deter": _COUNT, "dyn_stoch": _COUNT, "dyn_discrete": _COUNT_0, "dyn_rec_depth": _COUNT,
-    "units": _COUNT, "unimix_ratio": _RATE, "kl_free": (lambda v: v >= 0, "a number >= 0"),
-    "dyn_scale": (lambda v: v >= 0, "a number >= 0"), "rep_scale": (lambda v: v >= 0, "a number >= 0"),
-    "encoder.cnn_keys": _REGEX, "encoder.mlp_keys": _REGEX, "decoder.cnn_keys": _REGEX, "decoder.mlp_keys": _REGEX,
-    "encoder.cnn_depth": _COUNT, "decoder.cnn_depth": _COUNT, "encoder.minres": _COUNT, "decoder.minres": _COUNT,
-    "encoder.mlp_layers": _COUNT_0, "decoder.mlp_layers": _COUNT_0,
-    "encoder.mlp_units": _COUNT, "decoder.mlp_units": _COUNT,
+    "dyn_hidden": _COUNT,
+    "dyn_deter": _COUNT,
+    "dyn_stoch": _COUNT,
+    "dyn_discrete": _COUNT_0,
+    "dyn_rec_depth": _COUNT,
+    "units": _COUNT,
+    "unimix_ratio": _RATE,
+    "kl_free": (lambda v: v >= 0, "a number >= 0"),
+    "dyn_scale": (lambda v: v >= 0, "a number >= 0"),
+    "rep_scale": (lambda v: v >= 0, "a number >= 0"),
+    "encoder.cnn_keys": _REGEX,
+    "encoder.mlp_keys": _REGEX,
+    "decoder.cnn_keys": _REGEX,
+    "decoder.mlp_keys": _REGEX,
+    "encoder.cnn_depth": _COUNT,
+    "decoder.cnn_depth": _COUNT,
+    "encoder.minres": _COUNT,
+    "decoder.minres": _COUNT,
+    "encoder.mlp_layers": _COUNT_0,
+    "decoder.mlp_layers": _COUNT_0,
+    "encoder.mlp_units": _COUNT,
+    "decoder.mlp_units": _COUNT,
     "initial": _one_of("learned", "zeros"),
     # training
-    "batch_size": _COUNT, "batch_length": (lambda v: v >= 2, "an integer >= 2"), "train_ratio": _ABOVE_0,
-    "pretrain": _COUNT_0, "max_nonfinite_updates": _COUNT, "model_lr": _ABOVE_0, "dataset_size": _COUNT, "grad_clip": _ABOVE_0,
+    "batch_size": _COUNT,
+    "batch_length": (lambda v: v >= 2, "an integer >= 2"),
+    "train_ratio": _ABOVE_0,
+    "pretrain": _COUNT_0,
+    "max_nonfinite_updates": _COUNT,
+    "model_lr": _ABOVE_0,
+    "dataset_size": _COUNT,
+    "grad_clip": _ABOVE_0,
     # actor-critic
-    "discount": _RATE, "discount_lambda": _RATE, "imag_horizon": (lambda v: v >= 2, "an integer >= 2"),
-    "imag_gradient": _one_of("dynamics", "reinforce", "both"), "imag_gradient_mix": _RATE,
-    "actor.unimix_ratio": _RATE, "critic.lr": _ABOVE_0,
+    "discount": _RATE,
+    "discount_lambda": _RATE,
+    "imag_horizon": (lambda v: v >= 2, "an integer >= 2"),
+    "imag_gradient": _one_of("dynamics", "reinforce", "both"),
+    "imag_gradient_mix": _RATE,
+    "actor.unimix_ratio": _RATE,
+    "critic.lr": _ABOVE_0,
     # 0 freezes the actor at its initial weights (Adam moves nothing): the learning test's control
     "actor.lr": (lambda v: v >= 0, "a number >= 0 (0 = the actor never learns)"),
-    "actor.dist": _one_of("normal", "onehot"), "critic.slow_target_fraction": _RATE,
+    "actor.dist": _one_of("normal", "onehot"),
+    "critic.slow_target_fraction": _RATE,
     "critic.slow_target_update": _COUNT,
     # exploration
     "expl_behavior": _one_of("greedy", "random", "plan2explore"),
-    "disag_target": _one_of("stoch", "deter", "embed", "feat"), "disag_models": (lambda v: v >= 2, "an integer >= 2"),
-    "disag_offset": _COUNT_0, "disag_layers": _COUNT_0, "disag_units": _COUNT,
+    "disag_target": _one_of("stoch", "deter", "embed", "feat"),
+    "disag_models": (lambda v: v >= 2, "an integer >= 2"),
+    "disag_offset": _COUNT_0,
+    "disag_layers": _COUNT_0,
+    "disag_units": _COUNT,
     # planner
-    "plan_max_horizon": _COUNT, "plan_choices": _COUNT, "plan_entropy_source": _one_of("prior", "head", "disagreement"),
-    "plan_novelty_weight": (lambda v: v >= 0, "a number >= 0 (0 = no novelty term)"), "plan_precision": (lambda v: v in ("auto", 16, 32),
-                                              "auto (bf16 where native and faster), 16 (bfloat16 autocast) or 32 (fp32)"),
-    "meta_action_quant": (lambda v: v >= 2, "an integer >= 2"), "seq_length": _COUNT, "num_cells": _COUNT,
-    "lr": _ABOVE_0, "buffer_size": _COUNT, "buffer_minimum": _COUNT_0, "plan_train_every": _COUNT,
-    "plan_update_size": _COUNT_0, "num_epochs": _COUNT, "sub_batch_size": _COUNT, "clip_epsilon": _ABOVE_0,
-    "gamma": _RATE, "lmbda": _RATE, "entropy_eps": (lambda v: v >= 0, "a number >= 0"),
+    "plan_max_horizon": _COUNT,
+    "plan_choices": _COUNT,
+    "plan_entropy_source": _one_of("prior", "head", "disagreement"),
+    "plan_novelty_weight": (lambda v: v >= 0, "a number >= 0 (0 = no novelty term)"),
+    "plan_precision": (
+        lambda v: v in ("auto", 16, 32),
+        "auto (bf16 where native and faster), 16 (bfloat16 autocast) or 32 (fp32)",
+    ),
+    "meta_action_quant": (lambda v: v >= 2, "an integer >= 2"),
+    "seq_length": _COUNT,
+    "num_cells": _COUNT,
+    "lr": _ABOVE_0,
+    "buffer_size": _COUNT,
+    "buffer_minimum": _COUNT_0,
+    "plan_train_every": _COUNT,
+    "plan_update_size": _COUNT_0,
+    "num_epochs": _COUNT,
+    "sub_batch_size": _COUNT,
+    "clip_epsilon": _ABOVE_0,
+    "gamma": _RATE,
+    "lmbda": _RATE,
+    "entropy_eps": (lambda v: v >= 0, "a number >= 0"),
     # the model-free PPO baseline (scripts/ppo.py)
-    "ppo.rollout_length": _COUNT, "ppo.epochs": _COUNT, "ppo.minibatch_size": _COUNT,
-    "ppo.value_loss": _one_of("mse", "smooth_l1"), "ppo.gamma": _RATE, "ppo.lmbda": _RATE,
-    "ppo.mlp_layers": _COUNT, "ppo.mlp_units": _COUNT, "ppo.cnn_depth": _COUNT, "ppo.cnn_units": _COUNT,
+    "ppo.rollout_length": _COUNT,
+    "ppo.epochs": _COUNT,
+    "ppo.minibatch_size": _COUNT,
+    "ppo.value_loss": _one_of("mse", "smooth_l1"),
+    "ppo.gamma": _RATE,
+    "ppo.lmbda": _RATE,
+    "ppo.mlp_layers": _COUNT,
+    "ppo.mlp_units": _COUNT,
+    "ppo.cnn_depth": _COUNT,
+    "ppo.cnn_units": _COUNT,
 }
 
 

@@ -175,8 +175,9 @@ class BoundedNormal(GaussianLatent):
     """
 
     def __init__(self, raw_mean: torch.Tensor, raw_std: torch.Tensor, min_std: float, max_std: float):
-        super().__init__(torch.tanh(raw_mean.float()),
-                         (max_std - min_std) * torch.sigmoid(raw_std.float() + 2.0) + min_std)
+        super().__init__(
+            torch.tanh(raw_mean.float()), (max_std - min_std) * torch.sigmoid(raw_std.float() + 2.0) + min_std
+        )
 
     @staticmethod
     def bound(x: torch.Tensor) -> torch.Tensor:

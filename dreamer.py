@@ -21,11 +21,60 @@ import configuration
 import machine
 import replay as replay_lib
 import storage
-from agent import Dreamer, check_observation_keys, fit_to_env, maybe_compile  # noqa: F401  (re-exported)
-from checkpoints import (CHECKPOINT, config_differences, load_checkpoint, previous_checkpoint,  # noqa: F401
-                         read_checkpoint, trim_metrics, write_checkpoint)
-from loop import (STEP_KEYS, Schedule, StopFlag, TrainingLoop, disk_full, drop_stale_keys, empty_step,  # noqa: F401
-                  env_config, mark_done_if_finished, run_episodes, stack_episode, train)
+from agent import Dreamer, check_observation_keys, fit_to_env, maybe_compile
+from checkpoints import (
+    CHECKPOINT,
+    config_differences,
+    load_checkpoint,
+    previous_checkpoint,
+    read_checkpoint,
+    trim_metrics,
+    write_checkpoint,
+)
+from loop import (
+    STEP_KEYS,
+    Schedule,
+    StopFlag,
+    TrainingLoop,
+    disk_full,
+    drop_stale_keys,
+    empty_step,
+    env_config,
+    mark_done_if_finished,
+    run_episodes,
+    stack_episode,
+    train,
+)
+
+# what scripts and tests use as dreamer.<name>: the command line's own and the modules' re-exported
+__all__ = [
+    "Dreamer",
+    "check_observation_keys",
+    "fit_to_env",
+    "maybe_compile",
+    "CHECKPOINT",
+    "config_differences",
+    "load_checkpoint",
+    "previous_checkpoint",
+    "read_checkpoint",
+    "trim_metrics",
+    "write_checkpoint",
+    "STEP_KEYS",
+    "Schedule",
+    "StopFlag",
+    "TrainingLoop",
+    "disk_full",
+    "drop_stale_keys",
+    "empty_step",
+    "env_config",
+    "mark_done_if_finished",
+    "run_episodes",
+    "stack_episode",
+    "train",
+    "load_run",
+    "parse_args",
+    "main",
+]
 
 
 def _merge_defaults(base: dict, override: Mapping[str, Any]) -> dict:
@@ -36,8 +85,13 @@ def _merge_defaults(base: dict, override: Mapping[str, Any]) -> dict:
     return out
 
 
-def load_run(logdir: pathlib.Path, device: str = "cpu", overrides: Mapping[str, Any] | None = None,
-             need_episodes: bool = True, planner_state: bool = True):
+def load_run(
+    logdir: pathlib.Path,
+    device: str = "cpu",
+    overrides: Mapping[str, Any] | None = None,
+    need_episodes: bool = True,
+    planner_state: bool = True,
+):
     """A run directory, for analysis -> ``(config, agent with the checkpoint's weights in eval
     mode, episodes oldest first)``. Keys the run's config.yaml predates take today's defaults;
     ``overrides`` (top-level keys, e.g. ``{"eval_plan": True}``) replace the run's own; nothing is
@@ -48,10 +102,16 @@ def load_run(logdir: pathlib.Path, device: str = "cpu", overrides: Mapping[str, 
     for needed in ("config.yaml", CHECKPOINT):
         if not (logdir / needed).exists():
             raise configuration.ConfigError(f"{logdir} has no {needed}: is it a run directory (runs/.../<seed>)?")
-    import envs   # as train() does: the env modules load on demand
+    import envs  # as train() does: the env modules load on demand
 
-    config = configuration.Config({**_merge_defaults(configuration.load_config([], []).to_dict(),
-                                                     configuration.read_blocks(logdir / "config.yaml")), **(overrides or {})})
+    config = configuration.Config(
+        {
+            **_merge_defaults(
+                configuration.load_config([], []).to_dict(), configuration.read_blocks(logdir / "config.yaml")
+            ),
+            **(overrides or {}),
+        }
+    )
     env = envs.make_env(config.task, env_config(config, Schedule.from_config(config)), seed=config.seed)
     agent = Dreamer(env.observation_space, env.action_space, config, torch.device(device))
     env.close()
@@ -60,9 +120,10 @@ def load_run(logdir: pathlib.Path, device: str = "cpu", overrides: Mapping[str, 
         raise configuration.ConfigError(f"{logdir} has no readable checkpoint")
     try:
         agent.load_state_dict(found[1]["agent"])
-    except (KeyError, RuntimeError) as error:   # not this library's checkpoint, or another model's
-        raise configuration.ConfigError(f"{found[0]} does not fit the run's config.yaml ({type(error).__name__}: "
-                                        f"{str(error).splitlines()[0]})") from None
+    except (KeyError, RuntimeError) as error:  # not this library's checkpoint, or another model's
+        raise configuration.ConfigError(
+            f"{found[0]} does not fit the run's config.yaml ({type(error).__name__}: {str(error).splitlines()[0]})"
+        ) from None
     checkpoint = found[1]
     if planner_state:
         agent.load_planner_state(checkpoint.get("planner"))
@@ -73,10 +134,12 @@ def load_run(logdir: pathlib.Path, device: str = "cpu", overrides: Mapping[str, 
     return config, agent, episodes
 
 
-
 def parse_args(argv: list[str], description: str = __doc__):
-    parser = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter,
-                                     epilog="Any config key can be set as --key value (nested: --actor.lr 3e-5).")
+    parser = argparse.ArgumentParser(
+        description=description,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="Any config key can be set as --key value (nested: --actor.lr 3e-5).",
+    )
     parser.add_argument("--configs", nargs="*", default=[], help="named blocks of configs.yaml, merged in order")
     args, rest = parser.parse_known_args(argv)
     return configuration.load_config(args.configs, rest)

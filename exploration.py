@@ -82,8 +82,9 @@ def disagreement(preds: torch.Tensor, log: bool) -> torch.Tensor:
     return torch.log(spread.clamp_min(1e-8)) if log else spread
 
 
-def training_pairs(feat: torch.Tensor, target: torch.Tensor, action: torch.Tensor | None, is_first: torch.Tensor,
-                   offset: int):
+def training_pairs(
+    feat: torch.Tensor, target: torch.Tensor, action: torch.Tensor | None, is_first: torch.Tensor, offset: int
+):
     """The ensemble's training pairs from replayed sequences -> ``(inputs, targets, mask)``.
 
     ``feat [B, T, F]``, ``target [B, T, D]``, ``action [B, T, A]`` (the replay's convention: the
@@ -96,14 +97,16 @@ def training_pairs(feat: torch.Tensor, target: torch.Tensor, action: torch.Tenso
     length = feat.shape[1]
     n = length - (max(offset, 1) if action is not None else offset)
     if n <= 0:
-        raise configuration.ConfigError(f"disag_offset {offset} leaves no training pair in a sequence of {length} steps; "
-                                        f"use a disag_offset below batch_length")
+        raise configuration.ConfigError(
+            f"disag_offset {offset} leaves no training pair in a sequence of {length} steps; "
+            f"use a disag_offset below batch_length"
+        )
     inputs = feat[:, :n]
     if action is not None:
-        inputs = torch.cat([inputs, action[:, 1:n + 1]], -1)
-    targets = target[:, offset:offset + n]
+        inputs = torch.cat([inputs, action[:, 1 : n + 1]], -1)
+    targets = target[:, offset : offset + n]
     firsts = torch.cumsum(is_first.float(), 1)
-    mask = (firsts[:, offset:offset + n] - firsts[:, :n]) == 0
+    mask = (firsts[:, offset : offset + n] - firsts[:, :n]) == 0
     return inputs, targets, mask.float()
 
 
@@ -119,12 +122,13 @@ class Ensemble(nn.Module):
     uniform ``outscale`` 1 output), each member from its own draw.
     """
 
-    def __init__(self, models: int, in_dim: int, out_dim: int, layers: int, units: int, act: str = "SiLU",
-                 norm: bool = True):
+    def __init__(
+        self, models: int, in_dim: int, out_dim: int, layers: int, units: int, act: str = "SiLU", norm: bool = True
+    ):
         super().__init__()
         dims = [in_dim] + [units] * layers
         self.weights = nn.ParameterList()
-        self.biases = nn.ParameterList()    # hidden-layer biases, only without layer norm (as networks.MLP)
+        self.biases = nn.ParameterList()  # hidden-layer biases, only without layer norm (as networks.MLP)
         self.norm_scale = nn.ParameterList()
         self.norm_shift = nn.ParameterList()
         for fan_in, fan_out in zip(dims[:-1], dims[1:]):
@@ -182,17 +186,26 @@ class NoveltyEnsemble(nn.Module):
         # disag_models >= 2 (the reward is their std), disag_layers >= 0 and disag_units >= 1 are
         # checked with every key's range at config load (configuration.RANGES); this one spans two keys.
         if not 0 <= config.disag_offset < config.batch_length:
-            raise configuration.ConfigError(f"disag_offset must be in [0, batch_length) = [0, {config.batch_length}), "
-                                            f"got {config.disag_offset}")
+            raise configuration.ConfigError(
+                f"disag_offset must be in [0, batch_length) = [0, {config.batch_length}), got {config.disag_offset}"
+            )
         self.target = config.disag_target
         self.target_dim = target_size(config.disag_target, rssm, world_model.encoder.out_dim)
         self.action_cond = bool(config.disag_action_cond)
         in_dim = rssm.feat_dim + (action_dim if self.action_cond else 0)
-        self.ensemble = Ensemble(config.disag_models, in_dim, self.target_dim, config.disag_layers,
-                                 config.disag_units, config.act, config.norm)
+        self.ensemble = Ensemble(
+            config.disag_models,
+            in_dim,
+            self.target_dim,
+            config.disag_layers,
+            config.disag_units,
+            config.act,
+            config.norm,
+        )
         # The world model's optimiser settings, as dreamerv3-torch: model_lr, opt_eps, weight_decay, grad_clip.
-        self.optimizer = torch.optim.AdamW(self.ensemble.parameters(), lr=config.model_lr, eps=config.opt_eps,
-                                           weight_decay=config.weight_decay)
+        self.optimizer = torch.optim.AdamW(
+            self.ensemble.parameters(), lr=config.model_lr, eps=config.opt_eps, weight_decay=config.weight_decay
+        )
         self._grad_clip = config.grad_clip
         self._log, self._offset = bool(config.disag_log), int(config.disag_offset)
 
@@ -203,8 +216,9 @@ class NoveltyEnsemble(nn.Module):
         inputs = torch.cat([feats, actions], -1) if self.action_cond else feats
         return disagreement(self.ensemble(inputs), self._log)
 
-    def targets(self, world_model: models.WorldModel, post: Mapping[str, torch.Tensor],
-                data: Mapping[str, torch.Tensor]) -> torch.Tensor:
+    def targets(
+        self, world_model: models.WorldModel, post: Mapping[str, torch.Tensor], data: Mapping[str, torch.Tensor]
+    ) -> torch.Tensor:
         """The ``disag_target`` of every replayed step ``[B, T, D]``, detached."""
         with torch.no_grad():
             if self.target == "stoch":
@@ -217,19 +231,25 @@ class NoveltyEnsemble(nn.Module):
             # The world model does not hand its embedding out; re-encode (the updated encoder).
             return world_model.encoder(data)
 
-    def ensemble_loss(self, feat: torch.Tensor, target: torch.Tensor, action: torch.Tensor | None,
-                      is_first: torch.Tensor) -> torch.Tensor:
+    def ensemble_loss(
+        self, feat: torch.Tensor, target: torch.Tensor, action: torch.Tensor | None, is_first: torch.Tensor
+    ) -> torch.Tensor:
         """Unit-variance Gaussian NLL (without its constant) of the ``disag_offset``-ahead target,
         summed over target dimensions, averaged over members and valid pairs."""
-        inputs, targets, mask = training_pairs(feat.detach(), target.detach(),
-                                               action.detach() if action is not None else None, is_first,
-                                               self._offset)
-        preds = self.ensemble(inputs).float()                           # [M, B, n, D]
-        nll = 0.5 * (preds - targets.float().unsqueeze(0)).square().sum(-1)   # [M, B, n]
+        inputs, targets, mask = training_pairs(
+            feat.detach(), target.detach(), action.detach() if action is not None else None, is_first, self._offset
+        )
+        preds = self.ensemble(inputs).float()  # [M, B, n, D]
+        nll = 0.5 * (preds - targets.float().unsqueeze(0)).square().sum(-1)  # [M, B, n]
         return (nll * mask).sum() / (mask.sum().clamp_min(1.0) * preds.shape[0])
 
-    def train_ensemble(self, world_model: models.WorldModel, post: Mapping[str, torch.Tensor],
-                       data: Mapping[str, torch.Tensor], amp=contextlib.nullcontext) -> dict[str, torch.Tensor]:
+    def train_ensemble(
+        self,
+        world_model: models.WorldModel,
+        post: Mapping[str, torch.Tensor],
+        data: Mapping[str, torch.Tensor],
+        amp=contextlib.nullcontext,
+    ) -> dict[str, torch.Tensor]:
         """One ensemble step on the batch's detached posteriors ``[B, T]`` -> ``ensemble_loss``,
         ``ensemble_grad_norm``."""
         post = {k: v.detach() for k, v in post.items()}
@@ -239,12 +259,19 @@ class NoveltyEnsemble(nn.Module):
             loss = self.ensemble_loss(feat, target, data["action"] if self.action_cond else None, data["is_first"])
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        return {"ensemble_loss": loss.detach(),
-                "ensemble_grad_norm": models.clip_and_step(self.optimizer, self.ensemble.parameters(),
-                                                           self._grad_clip)}
+        return {
+            "ensemble_loss": loss.detach(),
+            "ensemble_grad_norm": models.clip_and_step(self.optimizer, self.ensemble.parameters(), self._grad_clip),
+        }
 
-    def update(self, world_model: models.WorldModel, post: Mapping[str, torch.Tensor],
-               data: Mapping[str, torch.Tensor], loss_fn=None, amp=contextlib.nullcontext) -> dict[str, torch.Tensor]:
+    def update(
+        self,
+        world_model: models.WorldModel,
+        post: Mapping[str, torch.Tensor],
+        data: Mapping[str, torch.Tensor],
+        loss_fn=None,
+        amp=contextlib.nullcontext,
+    ) -> dict[str, torch.Tensor]:
         """One ensemble step -> metrics, ``novelty_`` prefixed (``loss_fn`` is unused)."""
         return {f"novelty_{k}": v for k, v in self.train_ensemble(world_model, post, data, amp).items()}
 
@@ -258,7 +285,7 @@ class Plan2Explore(NoveltyEnsemble):
     """
 
     def __init__(self, world_model: models.WorldModel, action_dim: int, config):
-        super().__init__(world_model, action_dim, config)   # the ensemble and its optimiser
+        super().__init__(world_model, action_dim, config)  # the ensemble and its optimiser
         self.behavior = models.ImagBehavior(world_model.rssm.feat_dim, action_dim, config)
         self._intr_scale, self._extr_scale = float(config.expl_intr_scale), float(config.expl_extr_scale)
         # A plain callable, not a registered module: the reward head stays the world model's (and
@@ -279,8 +306,14 @@ class Plan2Explore(NoveltyEnsemble):
             return intrinsic + self._extr_scale * self._extrinsic(feats)
         return intrinsic
 
-    def update(self, world_model: models.WorldModel, post: Mapping[str, torch.Tensor],
-               data: Mapping[str, torch.Tensor], loss_fn=None, amp=contextlib.nullcontext) -> dict[str, torch.Tensor]:
+    def update(
+        self,
+        world_model: models.WorldModel,
+        post: Mapping[str, torch.Tensor],
+        data: Mapping[str, torch.Tensor],
+        loss_fn=None,
+        amp=contextlib.nullcontext,
+    ) -> dict[str, torch.Tensor]:
         """One ensemble step, then one exploration actor-critic step -> metrics (``expl_`` prefixed).
 
         ``post``: the world model's posteriors of the batch ``[B, T]`` (detached); ``data`` the

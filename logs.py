@@ -59,11 +59,20 @@ def encode_gif(frames: np.ndarray, fps: float = 10.0) -> bytes:
         raise ValueError(f"encode_gif needs uint8 frames [T, H, W, 3], got {frames.dtype} {frames.shape}")
     # A palette per frame by fast octree, no dithering: ~6x faster than Pillow's default median cut
     # with dithering, and flat regions stay flat, so the GIF compresses ~3x better.
-    images = [Image.fromarray(frame).quantize(256, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
-              for frame in frames]
+    images = [
+        Image.fromarray(frame).quantize(256, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
+        for frame in frames
+    ]
     buffer = io.BytesIO()
-    images[0].save(buffer, format="GIF", save_all=True, append_images=images[1:], loop=0,
-                   duration=max(20, int(round(1000.0 / fps))), optimize=False)
+    images[0].save(
+        buffer,
+        format="GIF",
+        save_all=True,
+        append_images=images[1:],
+        loop=0,
+        duration=max(20, int(round(1000.0 / fps))),
+        optimize=False,
+    )
     return buffer.getvalue()
 
 
@@ -93,8 +102,12 @@ class Logger:
         from tensorboard.compat.proto.summary_pb2 import Summary
 
         frames = np.asarray(frames)
-        image = Summary.Image(height=frames.shape[1], width=frames.shape[2], colorspace=frames.shape[3],
-                              encoded_image_string=encode_gif(frames, fps))
+        image = Summary.Image(
+            height=frames.shape[1],
+            width=frames.shape[2],
+            colorspace=frames.shape[3],
+            encoded_image_string=encode_gif(frames, fps),
+        )
         self._writer._get_file_writer().add_summary(Summary(value=[Summary.Value(tag=tag, image=image)]), int(step))
 
     def image(self, tag: str, image: np.ndarray, step: int) -> None:
@@ -149,13 +162,20 @@ class RunEta:
     (None), never an extrapolation of random-policy speed.
     """
 
-    def __init__(self, total_steps: int, prefill: int, updates_per_step: float, pretrain: int, warmup: int = 1,
-                 budget: float = math.inf):
-        self.budget = float(budget)   # training seconds the run may spend in all (time_budget; inf: none)
+    def __init__(
+        self,
+        total_steps: int,
+        prefill: int,
+        updates_per_step: float,
+        pretrain: int,
+        warmup: int = 1,
+        budget: float = math.inf,
+    ):
+        self.budget = float(budget)  # training seconds the run may spend in all (time_budget; inf: none)
         self.total_steps, self.prefill = int(total_steps), int(prefill)
         self.updates_per_step, self.pretrain = float(updates_per_step), int(pretrain)
         self.warmup = int(warmup)
-        self.step_seconds = self.update_seconds = 0.0   # summed measured costs, after the warm-up
+        self.step_seconds = self.update_seconds = 0.0  # summed measured costs, after the warm-up
         self.steps_measured = self.updates_measured = 0
         self._steps_seen = self._updates_seen = 0
 
@@ -182,8 +202,9 @@ class RunEta:
         return self.update_seconds / max(self.updates_measured, 1)
 
     def updates_left(self, step: int, pretrain_done: int) -> float:
-        return (max(self.total_steps - max(step, self.prefill), 0) * self.updates_per_step
-                + max(self.pretrain - pretrain_done, 0))
+        return max(self.total_steps - max(step, self.prefill), 0) * self.updates_per_step + max(
+            self.pretrain - pretrain_done, 0
+        )
 
     def remaining(self, step: int, pretrain_done: int) -> float | None:
         """Seconds still needed after policy step ``step``, or None before the costs are measured."""
@@ -208,17 +229,23 @@ class RunEta:
     def summary(self, device_type: str, step: int = 0, pretrain_done: int = 0, elapsed: float = 0.0) -> str:
         """The one line printed after the first updates; with a budget, which end comes first."""
         total = self.whole_run()
-        line = (f"estimated wall time of the whole run on this machine: {format_duration(total)} "
-                f"({self.updates_left(0, 0):,.0f} updates at {self.per_update():.2f} s, {self.total_steps:,} env "
-                f"steps at {1000 * self.per_step():.0f} ms; measured over {self.updates_measured} updates and "
-                f"{self.steps_measured} steps)")
+        line = (
+            f"estimated wall time of the whole run on this machine: {format_duration(total)} "
+            f"({self.updates_left(0, 0):,.0f} updates at {self.per_update():.2f} s, {self.total_steps:,} env "
+            f"steps at {1000 * self.per_step():.0f} ms; measured over {self.updates_measured} updates and "
+            f"{self.steps_measured} steps)"
+        )
         if self.budget < total:
             reach = self.steps_in(self.budget - elapsed, step, pretrain_done)
-            line += (f"; the time budget ({format_duration(self.budget)}) ends it first, at about step "
-                     f"{reach:,} of {self.total_steps:,}")
+            line += (
+                f"; the time budget ({format_duration(self.budget)}) ends it first, at about step "
+                f"{reach:,} of {self.total_steps:,}"
+            )
         elif device_type == "cpu" and total > 6 * 3600:
-            line += ("; on a CPU, a GPU (device auto) or a CPU-sized block (maze_small, cpu_bench) is the way to a "
-                     "shorter run, or set time_budget")
+            line += (
+                "; on a CPU, a GPU (device auto) or a CPU-sized block (maze_small, cpu_bench) is the way to a "
+                "shorter run, or set time_budget"
+            )
         return line
 
     def postfix(self, step: int, pretrain_done: int, elapsed: float = 0.0) -> str:
@@ -238,5 +265,12 @@ def progress_bar(total: int, initial: int):
     the random policy's."""
     from tqdm import tqdm
 
-    return tqdm(total=total, initial=initial, unit="step", dynamic_ncols=True, mininterval=1.0, smoothing=0.05,
-                bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}, {rate_fmt}{postfix}]")
+    return tqdm(
+        total=total,
+        initial=initial,
+        unit="step",
+        dynamic_ncols=True,
+        mininterval=1.0,
+        smoothing=0.05,
+        bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}, {rate_fmt}{postfix}]",
+    )

@@ -58,7 +58,7 @@ def _best_seconds(op, device: torch.device, repeats: int) -> float:
 def matmul_gflops(device: torch.device, size: int = 1024, repeats: int = 3) -> float:
     """The best of ``repeats`` fp32 ``size x size`` matrix products, in GFLOP/s, at this process's thread
     count (~0.1 s at 1024 on one core here; scripts/bench_update.py's 2048 figure is the floor's)."""
-    generator = torch.Generator(device).manual_seed(0)   # its own: a run's random stream stays as seeded
+    generator = torch.Generator(device).manual_seed(0)  # its own: a run's random stream stays as seeded
     a, b = (torch.randn(size, size, generator=generator, device=device) for _ in range(2))
     return 2 * size**3 / _best_seconds(lambda: a @ b, device, repeats) / 1e9
 
@@ -68,7 +68,7 @@ def copy_gbs(device: torch.device, megabytes: int = 32, repeats: int = 3) -> flo
     of traffic: more than a core's caches here): the speed of the elementwise, memory-bound part of an
     update, which the matmul rate does not show (small models' updates are half elementwise)."""
     source = torch.ones(megabytes * 2**20 // 4, device=device)
-    target = torch.empty_like(source)   # the warm-up copy faults its pages in
+    target = torch.empty_like(source)  # the warm-up copy faults its pages in
     return 2 * source.numel() * 4 / _best_seconds(lambda: target.copy_(source), device, repeats) / 1e9
 
 
@@ -76,6 +76,7 @@ def machine_record(device: torch.device) -> dict[str, Any]:
     """This machine as a run's wall time depends on it: CPU model, vector extensions, cores, threads,
     torch, the boot (runs with the same ``boot_id`` ran on one VM between two reboots), the fp32
     matmul rate now (:func:`matmul_gflops`) and the memory bandwidth (:func:`copy_gbs`)."""
+
     def read(path: str) -> str:
         try:
             return pathlib.Path(path).read_text()
@@ -83,17 +84,22 @@ def machine_record(device: torch.device) -> dict[str, Any]:
             return ""
 
     cpuinfo = read("/proc/cpuinfo")
-    model = re.search(r"^model name\s*:\s*(.+)$", cpuinfo, re.M)   # x86 Linux; others: platform's name
+    model = re.search(r"^model name\s*:\s*(.+)$", cpuinfo, re.M)  # x86 Linux; others: platform's name
     flags = re.search(r"^(?:flags|Features)\s*:\s*(.+)$", cpuinfo, re.M)
     flags = set(flags.group(1).split()) if flags else set()
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    record = {"time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "boot_id": read(
-                  "/proc/sys/kernel/random/boot_id").strip() or None,
-              "cpu": model.group(1).strip() if model else (platform.processor() or platform.machine() or None),
-              "isa": [f for f in _ISA_FLAGS if f in flags],
-              "cores": cores, "threads": torch.get_num_threads(), "torch": torch.__version__,
-              "device": str(device), "matmul_gflops": round(matmul_gflops(device), 2),
-              "copy_gbs": round(copy_gbs(device), 2)}
+    record = {
+        "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "boot_id": read("/proc/sys/kernel/random/boot_id").strip() or None,
+        "cpu": model.group(1).strip() if model else (platform.processor() or platform.machine() or None),
+        "isa": [f for f in _ISA_FLAGS if f in flags],
+        "cores": cores,
+        "threads": torch.get_num_threads(),
+        "torch": torch.__version__,
+        "device": str(device),
+        "matmul_gflops": round(matmul_gflops(device), 2),
+        "copy_gbs": round(copy_gbs(device), 2),
+    }
     if device.type == "cuda":
         record["gpu"] = torch.cuda.get_device_name(device)
     return record
@@ -108,7 +114,7 @@ def append_machine_record(logdir: pathlib.Path, device: torch.device, **info: An
     with open(path, "a+b") as f:
         if f.seek(0, os.SEEK_END) > 0:
             f.seek(-1, os.SEEK_END)
-            if f.read(1) != b"\n":   # the last line was cut short by a kill: start a line of our own
+            if f.read(1) != b"\n":  # the last line was cut short by a kill: start a line of our own
                 line = b"\n" + line
         f.write(line)
     return record
@@ -121,7 +127,7 @@ def read_machine_records(logdir: pathlib.Path) -> list[dict[str, Any]]:
         return []
     records = []
     for line in path.read_bytes().splitlines():
-        with contextlib.suppress(ValueError):   # a line a kill cut short (UnicodeDecodeError is one too)
+        with contextlib.suppress(ValueError):  # a line a kill cut short (UnicodeDecodeError is one too)
             records.append(json.loads(line.decode()))
     return [r for r in records if isinstance(r, dict)]
 
@@ -149,8 +155,12 @@ def set_deterministic(enabled: bool) -> None:
 
 
 def rng_state() -> dict[str, Any]:
-    return {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state(),
-            "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None}
+    return {
+        "python": random.getstate(),
+        "numpy": np.random.get_state(),
+        "torch": torch.get_rng_state(),
+        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
+    }
 
 
 def set_rng_state(state: Mapping[str, Any]) -> None:
@@ -168,7 +178,9 @@ def resolve_device(name: str) -> torch.device:
         name = "cuda" if torch.cuda.is_available() else "cpu"
     device = torch.device(name)
     if device.type == "cuda" and not torch.cuda.is_available():
-        raise configuration.ConfigError(f"device '{name}' requested but CUDA is not available; use --device cpu or auto")
+        raise configuration.ConfigError(
+            f"device '{name}' requested but CUDA is not available; use --device cpu or auto"
+        )
     if device.type == "cpu":
         torch.set_flush_denormal(True)
         keep_freed_memory()
@@ -193,11 +205,11 @@ def keep_freed_memory() -> bool:
         mallopt = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").mallopt
     except (OSError, AttributeError):
         return False
-    m_trim_threshold, m_mmap_max = -1, -4          # <malloc.h>; a threshold of -1 disables trimming
+    m_trim_threshold, m_mmap_max = -1, -4  # <malloc.h>; a threshold of -1 disables trimming
     return bool(mallopt(m_mmap_max, 0)) and bool(mallopt(m_trim_threshold, -1))
 
 
-PARENT_PID_ENV = "ETV_DIE_WITH_PARENT"   # set by scripts/run_experiments.py to its own pid
+PARENT_PID_ENV = "ETV_DIE_WITH_PARENT"  # set by scripts/run_experiments.py to its own pid
 
 
 def die_with_parent(environ: Mapping[str, str] = os.environ) -> bool:
@@ -213,7 +225,7 @@ def die_with_parent(environ: Mapping[str, str] = os.environ) -> bool:
     import ctypes
     import signal as _signal
 
-    pr_set_pdeathsig = 1   # <linux/prctl.h>
+    pr_set_pdeathsig = 1  # <linux/prctl.h>
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         if libc.prctl(pr_set_pdeathsig, int(_signal.SIGTERM), 0, 0, 0) != 0:
@@ -237,6 +249,7 @@ def resident_memory_bytes() -> int:
     except OSError:
         pass
     import resource
+
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return int(peak) * (1 if sys.platform == "darwin" else 1024)
 
@@ -248,7 +261,7 @@ class MemoryWatch:
 
     def __init__(self, factor: float):
         self.factor = float(factor)
-        self.baseline: tuple[int, int] | None = None   # (rss, replay bytes) at the first reading
+        self.baseline: tuple[int, int] | None = None  # (rss, replay bytes) at the first reading
         self.warned = False
 
     def check(self, rss: int, replay_bytes: int, step: int) -> str | None:
@@ -260,8 +273,10 @@ class MemoryWatch:
         limit = self.factor * self.baseline[0] + max(0, replay_bytes - self.baseline[1])
         if rss > limit:
             self.warned = True
-            return (f"warning: resident memory {rss / 2**30:.2f} GiB at step {step} is over {self.factor:g}x its "
-                    f"{self.baseline[0] / 2**30:.2f} GiB after prefill (plus the replay's growth, "
-                    f"{(replay_bytes - self.baseline[1]) / 2**30:.2f} GiB): a leak? memory_rss_gib in metrics.jsonl "
-                    f"has the curve (memory_warn_factor sets the bar)")
+            return (
+                f"warning: resident memory {rss / 2**30:.2f} GiB at step {step} is over {self.factor:g}x its "
+                f"{self.baseline[0] / 2**30:.2f} GiB after prefill (plus the replay's growth, "
+                f"{(replay_bytes - self.baseline[1]) / 2**30:.2f} GiB): a leak? memory_rss_gib in metrics.jsonl "
+                f"has the curve (memory_warn_factor sets the bar)"
+            )
         return None

@@ -18,8 +18,9 @@ import networks
 # --------------------------------------------------------------------------- pure math
 
 
-def balanced_kl_loss(rep_kl: torch.Tensor, dyn_kl: torch.Tensor, free: float, dyn_scale: float,
-                     rep_scale: float) -> torch.Tensor:
+def balanced_kl_loss(
+    rep_kl: torch.Tensor, dyn_kl: torch.Tensor, free: float, dyn_scale: float, rep_scale: float
+) -> torch.Tensor:
     """DreamerV3's KL balancing with free bits: dyn_scale * max(free, dyn) + rep_scale * max(free, rep).
 
     Clipping below at ``free`` nats removes the gradient of a term once it is small enough, so the
@@ -104,36 +105,68 @@ class WorldModel(nn.Module):
         super().__init__()
         self.encoder = networks.MultiEncoder(obs_shapes, config.encoder)
         self.rssm = networks.RSSM(
-            config.dyn_stoch, config.dyn_deter, config.dyn_hidden, config.dyn_discrete, action_dim,
-            self.encoder.out_dim, config.dyn_rec_depth, config.act, config.norm, config.unimix_ratio,
-            config.initial, config.dyn_mean_act, config.dyn_std_act, config.dyn_min_std)
+            config.dyn_stoch,
+            config.dyn_deter,
+            config.dyn_hidden,
+            config.dyn_discrete,
+            action_dim,
+            self.encoder.out_dim,
+            config.dyn_rec_depth,
+            config.act,
+            config.norm,
+            config.unimix_ratio,
+            config.initial,
+            config.dyn_mean_act,
+            config.dyn_std_act,
+            config.dyn_min_std,
+        )
         feat = self.rssm.feat_dim
         unknown = set(config.grad_heads) - {"decoder", "reward", "cont", "entropy"}
         if unknown:
             raise ValueError(f"grad_heads names unknown heads {sorted(unknown)}; valid: decoder, reward, cont, entropy")
-        self.heads = nn.ModuleDict({
-            "decoder": networks.MultiDecoder(feat, obs_shapes, config.decoder),
-            "reward": networks.TwoHotHead(feat, config.reward_head.layers, config.units, config.act, config.norm,
-                                          config.reward_head.outscale),
-            "cont": networks.BernoulliHead(feat, config.cont_head.layers, config.units, config.act, config.norm,
-                                           config.cont_head.outscale),
-            # Predicts, from h_t alone, the information the step's observation will bring:
-            # KL(q(z_t | h_t, x_t) || p(z_t | h_t)) in nats. The planner can score it instead of
-            # H(p(z_t | h_t)) (plan_entropy_source: head). Only h_t is its input because only h_t
-            # exists at planning time.
-            "entropy": networks.TwoHotHead(config.dyn_deter, config.entropy_head.layers, config.units, config.act,
-                                           config.norm, config.entropy_head.outscale),
-        })
+        self.heads = nn.ModuleDict(
+            {
+                "decoder": networks.MultiDecoder(feat, obs_shapes, config.decoder),
+                "reward": networks.TwoHotHead(
+                    feat, config.reward_head.layers, config.units, config.act, config.norm, config.reward_head.outscale
+                ),
+                "cont": networks.BernoulliHead(
+                    feat, config.cont_head.layers, config.units, config.act, config.norm, config.cont_head.outscale
+                ),
+                # Predicts, from h_t alone, the information the step's observation will bring:
+                # KL(q(z_t | h_t, x_t) || p(z_t | h_t)) in nats. The planner can score it instead of
+                # H(p(z_t | h_t)) (plan_entropy_source: head). Only h_t is its input because only h_t
+                # exists at planning time.
+                "entropy": networks.TwoHotHead(
+                    config.dyn_deter,
+                    config.entropy_head.layers,
+                    config.units,
+                    config.act,
+                    config.norm,
+                    config.entropy_head.outscale,
+                ),
+            }
+        )
         self.grad_heads = tuple(config.grad_heads)
-        self.loss_scales = {"reward": config.reward_head.loss_scale, "cont": config.cont_head.loss_scale,
-                            "entropy": config.entropy_head.loss_scale}
+        self.loss_scales = {
+            "reward": config.reward_head.loss_scale,
+            "cont": config.cont_head.loss_scale,
+            "entropy": config.entropy_head.loss_scale,
+        }
         self._kl = (config.kl_free, config.dyn_scale, config.rep_scale)
-        self.optimizer = torch.optim.AdamW(self.parameters(), lr=config.model_lr, eps=config.opt_eps,
-                                           weight_decay=config.weight_decay)
+        self.optimizer = torch.optim.AdamW(
+            self.parameters(), lr=config.model_lr, eps=config.opt_eps, weight_decay=config.weight_decay
+        )
         self._grad_clip = config.grad_clip
         # the observation keys some network reads; preprocess converts no other uint8 key
-        self._read_keys = frozenset({*self.encoder.cnn_shapes, *self.encoder.mlp_shapes,
-                                     *self.heads["decoder"].cnn_shapes, *self.heads["decoder"].mlp_shapes})
+        self._read_keys = frozenset(
+            {
+                *self.encoder.cnn_shapes,
+                *self.encoder.mlp_shapes,
+                *self.heads["decoder"].cnn_shapes,
+                *self.heads["decoder"].mlp_shapes,
+            }
+        )
 
     def preprocess(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """uint8 images -> floats in [0, 1]; ``cont = 1 - is_terminal`` when the batch has it.
@@ -173,9 +206,12 @@ class WorldModel(nn.Module):
                 losses[name] = -head(head_feat).log_prob(target) * self.loss_scales[name]
         model_loss = (sum(losses.values()) + kl_loss).mean()
         metrics = {f"{k}_loss": v.mean() for k, v in losses.items()}
-        metrics.update(kl=rep_kl.mean(), kl_loss=kl_loss.mean(),
-                       prior_entropy=self.rssm.get_dist(prior).entropy().mean(),
-                       posterior_entropy=self.rssm.get_dist(post).entropy().mean())
+        metrics.update(
+            kl=rep_kl.mean(),
+            kl_loss=kl_loss.mean(),
+            prior_entropy=self.rssm.get_dist(prior).entropy().mean(),
+            posterior_entropy=self.rssm.get_dist(post).entropy().mean(),
+        )
         return model_loss, post, metrics
 
     @torch.no_grad()
@@ -224,23 +260,46 @@ class ImagBehavior(nn.Module):
     def __init__(self, feat_dim: int, action_dim: int, config):
         super().__init__()
         actor, critic = config.actor, config.critic
-        self.actor = networks.ActorHead(feat_dim, action_dim, actor.layers, config.units, config.act, config.norm,
-                                        actor.dist, actor.min_std, actor.max_std, actor.unimix_ratio, actor.outscale)
+        self.actor = networks.ActorHead(
+            feat_dim,
+            action_dim,
+            actor.layers,
+            config.units,
+            config.act,
+            config.norm,
+            actor.dist,
+            actor.min_std,
+            actor.max_std,
+            actor.unimix_ratio,
+            actor.outscale,
+        )
         if actor.std != ("learned" if actor.dist == "normal" else "none"):
-            raise ValueError(f"actor.std must be 'learned' for the normal actor and 'none' for onehot, got '{actor.std}'")
-        self.critic = networks.TwoHotHead(feat_dim, critic.layers, config.units, config.act, config.norm,
-                                          critic.outscale)
+            raise ValueError(
+                f"actor.std must be 'learned' for the normal actor and 'none' for onehot, got '{actor.std}'"
+            )
+        self.critic = networks.TwoHotHead(
+            feat_dim, critic.layers, config.units, config.act, config.norm, critic.outscale
+        )
         self.slow_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.return_norm = ReturnNormalizer()
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=actor.lr, eps=actor.eps)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=critic.lr, eps=critic.eps)
         if config.imag_gradient not in ("dynamics", "reinforce", "both"):
             raise ValueError(f"imag_gradient must be dynamics, reinforce or both, got '{config.imag_gradient}'")
-        self._cfg = dict(horizon=config.imag_horizon, discount=config.discount, lam=config.discount_lambda,
-                         gradient=config.imag_gradient, mix=config.imag_gradient_mix, entropy=actor.entropy,
-                         actor_clip=actor.grad_clip, critic_clip=critic.grad_clip, slow=critic.slow_target,
-                         slow_every=critic.slow_target_update, slow_fraction=critic.slow_target_fraction,
-                         normalise=config.reward_EMA)
+        self._cfg = dict(
+            horizon=config.imag_horizon,
+            discount=config.discount,
+            lam=config.discount_lambda,
+            gradient=config.imag_gradient,
+            mix=config.imag_gradient_mix,
+            entropy=actor.entropy,
+            actor_clip=actor.grad_clip,
+            critic_clip=critic.grad_clip,
+            slow=critic.slow_target,
+            slow_every=critic.slow_target_update,
+            slow_fraction=critic.slow_target_fraction,
+            normalise=config.reward_EMA,
+        )
         self.updates = 0  # a Python int so the slow-critic schedule needs no device sync
 
     def get_extra_state(self):
@@ -279,13 +338,13 @@ class ImagBehavior(nn.Module):
         with frozen(world_model, self.critic):
             feats, actions, log_probs, entropies = self.imagine(world_model.rssm, start, c["horizon"])
             if reward_fn is None:
-                reward = world_model.heads["reward"](feats).mode()        # [H, N, 1]
+                reward = world_model.heads["reward"](feats).mode()  # [H, N, 1]
             else:
-                reward = reward_fn(feats, actions)                         # [H, N, 1]
-            cont = world_model.heads["cont"](feats).mean()                # [H, N, 1]
-            value = self.critic(feats).mode()                              # [H, N, 1]
+                reward = reward_fn(feats, actions)  # [H, N, 1]
+            cont = world_model.heads["cont"](feats).mean()  # [H, N, 1]
+            value = self.critic(feats).mode()  # [H, N, 1]
         discount = c["discount"] * cont
-        target = lambda_returns(reward[1:], value[1:], discount[1:], c["lam"])   # [H-1, N, 1]
+        target = lambda_returns(reward[1:], value[1:], discount[1:], c["lam"])  # [H-1, N, 1]
         weights = torch.cumprod(torch.cat([torch.ones_like(discount[:1]), discount[:-1]], 0), 0).detach()
         if c["normalise"]:
             _, scale = self.return_norm.update(target)
@@ -297,8 +356,9 @@ class ImagBehavior(nn.Module):
         else:
             reinforce = log_probs[:-1].unsqueeze(-1) * advantage.detach()
             # imag_gradient_mix weighs the dynamics gradient, as in dreamerv3-torch and DreamerV2.
-            actor_objective = reinforce if c["gradient"] == "reinforce" else (
-                c["mix"] * advantage + (1.0 - c["mix"]) * reinforce)
+            actor_objective = (
+                reinforce if c["gradient"] == "reinforce" else (c["mix"] * advantage + (1.0 - c["mix"]) * reinforce)
+            )
         actor_loss = -(weights[:-1] * (actor_objective + c["entropy"] * entropies[:-1].unsqueeze(-1))).mean()
 
         critic_dist = self.critic(feats[:-1].detach())
@@ -306,21 +366,33 @@ class ImagBehavior(nn.Module):
         if c["slow"]:
             critic_nll = critic_nll - critic_dist.log_prob(self.slow_critic(feats[:-1].detach()).mode().detach())
         critic_loss = (weights[:-1].squeeze(-1) * critic_nll).mean()
-        metrics = dict(actor_loss=actor_loss.detach(), critic_loss=critic_loss.detach(),
-                       actor_entropy=entropies.mean().detach(), imag_reward=reward.mean().detach(),
-                       imag_return=target.mean().detach(), imag_value=value.mean().detach(),
-                       return_scale=scale.detach(), return_p05=self.return_norm.ema[0].clone(),
-                       return_p95=self.return_norm.ema[1].clone())
+        metrics = dict(
+            actor_loss=actor_loss.detach(),
+            critic_loss=critic_loss.detach(),
+            actor_entropy=entropies.mean().detach(),
+            imag_reward=reward.mean().detach(),
+            imag_return=target.mean().detach(),
+            imag_value=value.mean().detach(),
+            return_scale=scale.detach(),
+            return_p05=self.return_norm.ema[0].clone(),
+            return_p95=self.return_norm.ema[1].clone(),
+        )
         if self.actor.continuous:
             # The trap of a bounded Gaussian actor: a tanh mean at the bound passes almost no gradient
             # back, so once most states sit there the mode rarely recovers (results/cpu/sizing.md).
             with torch.no_grad():
-                mode = self.actor(feats[0].detach()).mode()                 # [N, A]: at the posterior starts
+                mode = self.actor(feats[0].detach()).mode()  # [N, A]: at the posterior starts
             metrics["actor_mode_saturated"] = (mode.abs() > 0.95).float().mean()
         return actor_loss, critic_loss, metrics
 
-    def train_step(self, world_model: WorldModel, start: Mapping[str, torch.Tensor], loss_fn=None,
-                   amp=contextlib.nullcontext, reward_fn=None):
+    def train_step(
+        self,
+        world_model: WorldModel,
+        start: Mapping[str, torch.Tensor],
+        loss_fn=None,
+        amp=contextlib.nullcontext,
+        reward_fn=None,
+    ):
         with amp():
             actor_loss, critic_loss, metrics = (loss_fn or self.loss)(world_model, start, reward_fn)
         self.actor_opt.zero_grad(set_to_none=True)

@@ -71,8 +71,17 @@ def activation(name: str) -> type[nn.Module]:
 class MLP(nn.Module):
     """``layers`` x (Linear -> LayerNorm -> act), then a Linear to ``out_dim`` (if given)."""
 
-    def __init__(self, in_dim: int, out_dim: int | None, layers: int, units: int, act="SiLU",
-                 norm=True, outscale=1.0, symlog_inputs=False):
+    def __init__(
+        self,
+        in_dim: int,
+        out_dim: int | None,
+        layers: int,
+        units: int,
+        act="SiLU",
+        norm=True,
+        outscale=1.0,
+        symlog_inputs=False,
+    ):
         super().__init__()
         blocks: list[nn.Module] = []
         dim = in_dim
@@ -121,8 +130,20 @@ class BernoulliHead(nn.Module):
 class ActorHead(nn.Module):
     """Policy head: ``normal`` (bounded Gaussian, continuous) or ``onehot`` (discrete, unimix)."""
 
-    def __init__(self, in_dim: int, action_dim: int, layers: int, units: int, act: str, norm: bool,
-                 dist: str, min_std: float, max_std: float, unimix_ratio: float, outscale: float):
+    def __init__(
+        self,
+        in_dim: int,
+        action_dim: int,
+        layers: int,
+        units: int,
+        act: str,
+        norm: bool,
+        dist: str,
+        min_std: float,
+        max_std: float,
+        unimix_ratio: float,
+        outscale: float,
+    ):
         super().__init__()
         if dist not in ("normal", "onehot"):
             raise ValueError(f"actor.dist must be normal or onehot, got '{dist}'")
@@ -188,8 +209,18 @@ class ConvDecoder(nn.Module):
     ``[..., feat]`` -> mean image ``[..., H, W, C]`` (centred on 0.5).
     """
 
-    def __init__(self, feat_dim: int, out_shape: Sequence[int], depth: int, act: str, norm: bool,
-                 kernel_size: int, minres: int, sigmoid: bool, outscale: float):
+    def __init__(
+        self,
+        feat_dim: int,
+        out_shape: Sequence[int],
+        depth: int,
+        act: str,
+        norm: bool,
+        kernel_size: int,
+        minres: int,
+        sigmoid: bool,
+        outscale: float,
+    ):
         super().__init__()
         height, width, channels = out_shape
         stages = int(round(math.log2(height / minres)))
@@ -202,8 +233,9 @@ class ConvDecoder(nn.Module):
         for i in range(stages):
             last = i == stages - 1
             out_ch = channels if last else in_ch // 2
-            conv = nn.ConvTranspose2d(in_ch, out_ch, kernel_size, 2, padding=(kernel_size - 2) // 2,
-                                      bias=last or not norm)
+            conv = nn.ConvTranspose2d(
+                in_ch, out_ch, kernel_size, 2, padding=(kernel_size - 2) // 2, bias=last or not norm
+            )
             if last:
                 init_output_(conv, outscale)
             else:
@@ -247,12 +279,15 @@ class MultiEncoder(nn.Module):
         if self.cnn_shapes:
             first = next(iter(self.cnn_shapes.values()))
             channels = sum(s[-1] for s in self.cnn_shapes.values())
-            self.cnn = ConvEncoder((*first[:2], channels), cfg.cnn_depth, cfg.act, cfg.norm, cfg.kernel_size, cfg.minres)
+            self.cnn = ConvEncoder(
+                (*first[:2], channels), cfg.cnn_depth, cfg.act, cfg.norm, cfg.kernel_size, cfg.minres
+            )
             self.out_dim += self.cnn.out_dim
         if self.mlp_shapes:
             in_dim = sum(max(1, math.prod(s)) for s in self.mlp_shapes.values())
-            self.mlp = MLP(in_dim, None, cfg.mlp_layers, cfg.mlp_units, cfg.act, cfg.norm,
-                           symlog_inputs=cfg.symlog_inputs)
+            self.mlp = MLP(
+                in_dim, None, cfg.mlp_layers, cfg.mlp_units, cfg.act, cfg.norm, symlog_inputs=cfg.symlog_inputs
+            )
             self.out_dim += self.mlp.out_dim
 
     def forward(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
@@ -279,14 +314,25 @@ class MultiDecoder(nn.Module):
         super().__init__()
         self.cnn_shapes, self.mlp_shapes = select_keys(shapes, cfg.cnn_keys, cfg.mlp_keys)
         if cfg.image_dist != "mse" or cfg.vector_dist not in VECTOR_DISTS:
-            raise ValueError(f"decoder.image_dist must be mse and decoder.vector_dist one of {', '.join(VECTOR_DISTS)}, "
-                             f"got {cfg.image_dist} and {cfg.vector_dist}")
+            raise ValueError(
+                f"decoder.image_dist must be mse and decoder.vector_dist one of {', '.join(VECTOR_DISTS)}, "
+                f"got {cfg.image_dist} and {cfg.vector_dist}"
+            )
         self._vector_dist = cfg.vector_dist
         if self.cnn_shapes:
             first = next(iter(self.cnn_shapes.values()))
             channels = sum(s[-1] for s in self.cnn_shapes.values())
-            self.cnn = ConvDecoder(feat_dim, (*first[:2], channels), cfg.cnn_depth, cfg.act, cfg.norm,
-                                   cfg.kernel_size, cfg.minres, cfg.cnn_sigmoid, cfg.outscale)
+            self.cnn = ConvDecoder(
+                feat_dim,
+                (*first[:2], channels),
+                cfg.cnn_depth,
+                cfg.act,
+                cfg.norm,
+                cfg.kernel_size,
+                cfg.minres,
+                cfg.cnn_sigmoid,
+                cfg.outscale,
+            )
         if self.mlp_shapes:
             self._sizes = [max(1, math.prod(s)) for s in self.mlp_shapes.values()]
             self.mlp = MLP(feat_dim, sum(self._sizes), cfg.mlp_layers, cfg.mlp_units, cfg.act, cfg.norm, cfg.outscale)
@@ -341,9 +387,23 @@ class RSSM(nn.Module):
     The planner uses exactly ``initial``, ``obs_step``, ``img_step``, ``get_feat`` and ``get_dist``.
     """
 
-    def __init__(self, stoch: int, deter: int, hidden: int, discrete: int, action_dim: int, embed_dim: int,
-                 rec_depth: int = 1, act: str = "SiLU", norm: bool = True, unimix: float = 0.01,
-                 initial: str = "learned", mean_act: str = "none", std_act: str = "sigmoid2", min_std: float = 0.1):
+    def __init__(
+        self,
+        stoch: int,
+        deter: int,
+        hidden: int,
+        discrete: int,
+        action_dim: int,
+        embed_dim: int,
+        rec_depth: int = 1,
+        act: str = "SiLU",
+        norm: bool = True,
+        unimix: float = 0.01,
+        initial: str = "learned",
+        mean_act: str = "none",
+        std_act: str = "sigmoid2",
+        min_std: float = 0.1,
+    ):
         super().__init__()
         if initial not in ("learned", "zeros"):
             raise ValueError(f"initial must be learned or zeros, got '{initial}'")
@@ -387,8 +447,11 @@ class RSSM(nn.Module):
         mean, std = raw.chunk(2, -1)
         if self._mean_act == "tanh5":
             mean = 5.0 * torch.tanh(mean / 5.0)
-        std = {"softplus": lambda s: F.softplus(s), "sigmoid": torch.sigmoid,
-               "sigmoid2": lambda s: 2.0 * torch.sigmoid(s / 2.0)}[self._std_act](std) + self._min_std
+        std = {
+            "softplus": lambda s: F.softplus(s),
+            "sigmoid": torch.sigmoid,
+            "sigmoid2": lambda s: 2.0 * torch.sigmoid(s / 2.0),
+        }[self._std_act](std) + self._min_std
         return {"mean": mean, "std": std}
 
     def get_dist(self, state: Mapping[str, torch.Tensor]):
@@ -398,7 +461,9 @@ class RSSM(nn.Module):
 
     def get_feat(self, state: Mapping[str, torch.Tensor]) -> torch.Tensor:
         stoch = state["stoch"]
-        return torch.cat([stoch.reshape(*stoch.shape[: stoch.dim() - (2 if self.discrete else 1)], -1), state["deter"]], -1)
+        return torch.cat(
+            [stoch.reshape(*stoch.shape[: stoch.dim() - (2 if self.discrete else 1)], -1), state["deter"]], -1
+        )
 
     def prior_stats(self, deter: torch.Tensor) -> State:
         """The prior's distribution parameters p(z | h) for ``deter [..., D]`` (no sample)."""
@@ -432,8 +497,9 @@ class RSSM(nn.Module):
             deter = self.cell(x, deter)
         return deter
 
-    def _reset(self, prev_state: Mapping[str, torch.Tensor], prev_action: torch.Tensor, is_first: torch.Tensor,
-               init: State):
+    def _reset(
+        self, prev_state: Mapping[str, torch.Tensor], prev_action: torch.Tensor, is_first: torch.Tensor, init: State
+    ):
         """Where ``is_first [B]`` is set, replace the state by ``init`` and zero the action."""
         first = is_first.bool()
         state = {}
@@ -449,8 +515,14 @@ class RSSM(nn.Module):
         state["deter"] = deter
         return state
 
-    def obs_step(self, prev_state: Mapping[str, torch.Tensor], prev_action: torch.Tensor, embed: torch.Tensor,
-                 is_first: torch.Tensor, sample: bool = True) -> tuple[State, State]:
+    def obs_step(
+        self,
+        prev_state: Mapping[str, torch.Tensor],
+        prev_action: torch.Tensor,
+        embed: torch.Tensor,
+        is_first: torch.Tensor,
+        sample: bool = True,
+    ) -> tuple[State, State]:
         """Filter one observation: ``embed [B, E]`` -> ``(posterior, prior)`` states ``[B]``.
 
         The prior's ``stoch`` is its mode: only the posterior is sampled, so a step draws the same
@@ -461,8 +533,9 @@ class RSSM(nn.Module):
         post = self._posterior(deter, self.obs_embed(embed), sample)
         return post, self._prior_from_deter(deter, sample=False)
 
-    def observe(self, embed: torch.Tensor, action: torch.Tensor, is_first: torch.Tensor,
-                state: State | None = None) -> tuple[State, State]:
+    def observe(
+        self, embed: torch.Tensor, action: torch.Tensor, is_first: torch.Tensor, state: State | None = None
+    ) -> tuple[State, State]:
         """Filter sequences ``embed [B, T, E]``, ``action [B, T, A]`` (the action that led to each
         step), ``is_first [B, T]`` -> ``(posterior, prior)`` with ``[B, T, ...]`` tensors.
 

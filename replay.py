@@ -47,8 +47,8 @@ class Replay:
             raise ValueError(f"dataset_size must be positive, got {capacity}")
         self.capacity = int(capacity)
         self._arrays: dict[str, np.ndarray] = {}
-        self._next = 0       # physical index of the next write
-        self._size = 0       # number of valid steps
+        self._next = 0  # physical index of the next write
+        self._size = 0  # number of valid steps
         self.total_added = 0
 
     def __len__(self) -> int:
@@ -130,8 +130,11 @@ def load_episodes(directory: pathlib.Path, max_steps: int | None = None) -> list
             quarantine = directory / DAMAGED
             quarantine.mkdir(exist_ok=True)
             path.rename(quarantine / path.name)
-            print(f"warning: cannot read replay episode {path.name} ({type(error).__name__}: {error}); moved it to "
-                  f"{quarantine} and going on without it", file=sys.stderr)
+            print(
+                f"warning: cannot read replay episode {path.name} ({type(error).__name__}: {error}); moved it to "
+                f"{quarantine} and going on without it",
+                file=sys.stderr,
+            )
             continue
         total += len(episode["reward"])
         if max_steps is not None and total > max_steps and episodes:
@@ -146,8 +149,9 @@ def episode_batch(episode: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
     return {k: v[None] for k, v in episode.items() if k not in EPISODE_ONLY_KEYS}
 
 
-def sample_windows(episodes: list[Mapping[str, np.ndarray]], count: int, length: int,
-                   rng: np.random.Generator) -> dict[str, np.ndarray] | None:
+def sample_windows(
+    episodes: list[Mapping[str, np.ndarray]], count: int, length: int, rng: np.random.Generator
+) -> dict[str, np.ndarray] | None:
     """``count`` windows of ``length`` steps, each from a random episode long enough and a random
     start -> ``{key: [count, length, ...]}`` (episode-only keys left out), or None when no episode
     is that long. For analysis and videos; training samples from :class:`Replay`."""
@@ -158,5 +162,5 @@ def sample_windows(episodes: list[Mapping[str, np.ndarray]], count: int, length:
     for _ in range(count):
         episode = long_enough[rng.integers(len(long_enough))]
         start = rng.integers(0, len(episode["reward"]) - length + 1)
-        picks.append({k: v[start:start + length] for k, v in episode.items() if k not in EPISODE_ONLY_KEYS})
+        picks.append({k: v[start : start + length] for k, v in episode.items() if k not in EPISODE_ONLY_KEYS})
     return {k: np.stack([p[k] for p in picks]) for k in picks[0]}

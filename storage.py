@@ -49,7 +49,7 @@ def atomic_write_bytes(path: pathlib.Path, data: bytes, keep_previous: pathlib.P
             link.unlink()
         try:
             os.link(path, link)
-        except OSError:   # a filesystem without hard links
+        except OSError:  # a filesystem without hard links
             shutil.copy2(path, link)
         os.replace(link, keep_previous)
     os.replace(tmp, path)
@@ -106,16 +106,21 @@ class LogdirLock:
                 if pid and pid != os.getpid() and _process_alive(pid):
                     if time.monotonic() < deadline:
                         if not told:
-                            print(f"waiting up to {wait:.0f} s for process {pid} to leave {self.path.parent}",
-                                  file=sys.stderr, flush=True)
+                            print(
+                                f"waiting up to {wait:.0f} s for process {pid} to leave {self.path.parent}",
+                                file=sys.stderr,
+                                flush=True,
+                            )
                             told = True
                         time.sleep(0.5)
                         attempts = 0
                         continue
-                    raise configuration.ConfigError(f"{self.path.parent} is in use by process {pid} (its lock file {self.path}); "
-                                                    f"stop it first, or use another --logdir") from None
+                    raise configuration.ConfigError(
+                        f"{self.path.parent} is in use by process {pid} (its lock file {self.path}); "
+                        f"stop it first, or use another --logdir"
+                    ) from None
                 with contextlib.suppress(FileNotFoundError):
-                    self.path.unlink()   # left by a process that is gone: take it over
+                    self.path.unlink()  # left by a process that is gone: take it over
                 continue
             with os.fdopen(fd, "w") as f:
                 f.write(f"{os.getpid()}\n")

@@ -20,14 +20,56 @@ Replacing one here (a test's ``monkeypatch.setattr(tools, ...)``) changes only t
 the module that holds it.
 """
 
-from configuration import (CONFIG_PATH, DURATION_FORMS, NULLABLE_TYPES, RANGES, WORD_OR_INT_KEYS,  # noqa: F401
-                           Config, ConfigError, RunError, check_ranges, load_config, parse_duration, read_blocks,
-                           save_config)
-from logs import (Logger, MetricAccumulator, RunEta, Timer, encode_gif, format_duration,  # noqa: F401
-                  progress_bar)
-from machine import (CUBLAS_WORKSPACE, MACHINE_RECORD, PARENT_PID_ENV, MemoryWatch, append_machine_record,  # noqa: F401
-                     copy_gbs, die_with_parent, keep_freed_memory, machine_record, matmul_gflops,
-                     read_machine_records, resident_memory_bytes, resolve_device, rng_state, set_deterministic,
-                     set_rng_state, set_seed)
-from storage import (DONE_MARKER, LogdirLock, atomic_torch_save, atomic_write_bytes, is_disk_full,  # noqa: F401
-                     read_done_marker, remove_stale_temp_files, write_done_marker)
+from configuration import (
+    CONFIG_PATH,
+    DURATION_FORMS,
+    NULLABLE_TYPES,
+    RANGES,
+    WORD_OR_INT_KEYS,  # noqa: F401
+    Config,
+    ConfigError,
+    RunError,
+    check_ranges,
+    load_config,
+    parse_duration,
+    read_blocks,
+    save_config,
+)
+from logs import (
+    Logger,
+    MetricAccumulator,
+    RunEta,
+    Timer,
+    encode_gif,
+    format_duration,  # noqa: F401
+    progress_bar,
+)
+from machine import (
+    CUBLAS_WORKSPACE,
+    MACHINE_RECORD,
+    PARENT_PID_ENV,
+    MemoryWatch,
+    append_machine_record,  # noqa: F401
+    copy_gbs,
+    die_with_parent,
+    keep_freed_memory,
+    machine_record,
+    matmul_gflops,
+    read_machine_records,
+    resident_memory_bytes,
+    resolve_device,
+    rng_state,
+    set_deterministic,
+    set_rng_state,
+    set_seed,
+)
+from storage import (
+    DONE_MARKER,
+    LogdirLock,
+    atomic_torch_save,
+    atomic_write_bytes,
+    is_disk_full,  # noqa: F401
+    read_done_marker,
+    remove_stale_temp_files,
+    write_done_marker,
+)

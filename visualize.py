@@ -36,10 +36,10 @@ import torch
 from envs import maze_layout
 from planner.candidates import CandidateRollout
 
-CONTEXT = 5             # observed steps before the open-loop prediction starts (DreamerV3's value)
-EPISODE_FRAMES = 256    # the episode video shows at most this many steps from the start (GIF size)
-MIN_WIDTH = 96          # plan and episode frames are upscaled (nearest) to at least this width
-REPLAN_KEY = "plan_replan"   # per-step flag in a planning run's episode files (replay.EPISODE_ONLY_KEYS)
+CONTEXT = 5  # observed steps before the open-loop prediction starts (DreamerV3's value)
+EPISODE_FRAMES = 256  # the episode video shows at most this many steps from the start (GIF size)
+MIN_WIDTH = 96  # plan and episode frames are upscaled (nearest) to at least this width
+REPLAN_KEY = "plan_replan"  # per-step flag in a planning run's episode files (replay.EPISODE_ONLY_KEYS)
 REPLAN_COLOUR = (255, 150, 0)
 BORDER = 2
 FPS = 10.0
@@ -74,25 +74,28 @@ def openloop_grid(truth: np.ndarray, pred: np.ndarray) -> np.ndarray:
     ``video_pred`` layout)."""
     truth, pred = np.asarray(truth, np.float32), np.asarray(pred, np.float32)
     if truth.shape != pred.shape or truth.ndim != 5:
-        raise ValueError(f"openloop_grid needs truth and pred of one shape [B, T, H, W, C], got {truth.shape} "
-                         f"and {pred.shape}")
+        raise ValueError(
+            f"openloop_grid needs truth and pred of one shape [B, T, H, W, C], got {truth.shape} and {pred.shape}"
+        )
     error = (pred - truth + 1.0) / 2.0
-    grid = np.concatenate([truth, pred, error], 2)          # [B, T, 3H, W, C]
+    grid = np.concatenate([truth, pred, error], 2)  # [B, T, 3H, W, C]
     B, T, H3, W, C = grid.shape
     grid = grid.transpose(1, 2, 0, 3, 4).reshape(T, H3, B * W, C)
     return to_uint8(grid)
 
 
-def mark_frames(frames: np.ndarray, marked: np.ndarray, colour=REPLAN_COLOUR, width: int = BORDER,
-                unmarked=(40, 40, 40)) -> np.ndarray:
+def mark_frames(
+    frames: np.ndarray, marked: np.ndarray, colour=REPLAN_COLOUR, width: int = BORDER, unmarked=(40, 40, 40)
+) -> np.ndarray:
     """Pad every frame of ``[T, H, W, 3]`` by a ``width``-pixel border: ``colour`` where
     ``marked[t]``, ``unmarked`` elsewhere -> ``[T, H + 2 width, W + 2 width, 3]``."""
     frames = np.asarray(frames)
     T, H, W, _ = frames.shape
     out = np.empty((T, H + 2 * width, W + 2 * width, 3), np.uint8)
-    out[:] = np.where(np.asarray(marked, bool)[:, None, None, None], np.array(colour, np.uint8),
-                      np.array(unmarked, np.uint8))
-    out[:, width:width + H, width:width + W] = frames
+    out[:] = np.where(
+        np.asarray(marked, bool)[:, None, None, None], np.array(colour, np.uint8), np.array(unmarked, np.uint8)
+    )
+    out[:, width : width + H, width : width + W] = frames
     return out
 
 
@@ -115,8 +118,16 @@ def _x_positions(count: int, width: int, margin: int = 1) -> np.ndarray:
     return np.round(margin + np.arange(count) * (width - 1 - 2 * margin) / max(1, count - 1)).astype(int)
 
 
-def curve_strip(values: np.ndarray, width: int, height: int, low: float, high: float, colour,
-                label: str = "", background=(20, 20, 20)) -> np.ndarray:
+def curve_strip(
+    values: np.ndarray,
+    width: int,
+    height: int,
+    low: float,
+    high: float,
+    colour,
+    label: str = "",
+    background=(20, 20, 20),
+) -> np.ndarray:
     """A small line chart ``[height, width, 3]`` of ``values [T]`` on the y-range [low, high]."""
     from PIL import Image, ImageDraw
 
@@ -144,8 +155,14 @@ def with_cursor(strip: np.ndarray, count: int, colour=(255, 255, 255)) -> np.nda
     return frames
 
 
-def line_plot(values: np.ndarray, width: int = 360, height: int = 180, title: str = "",
-              marks: np.ndarray | None = None, colour=(31, 119, 180)) -> np.ndarray:
+def line_plot(
+    values: np.ndarray,
+    width: int = 360,
+    height: int = 180,
+    title: str = "",
+    marks: np.ndarray | None = None,
+    colour=(31, 119, 180),
+) -> np.ndarray:
     """A line plot ``uint8 [height, width, 3]`` of ``values [T]`` against the step, with the title,
     the y-range and the step count written on it; ``marks [T]`` (bool) become ticks at the bottom."""
     from PIL import Image, ImageDraw
@@ -163,7 +180,7 @@ def line_plot(values: np.ndarray, width: int = 360, height: int = 180, title: st
         xs = left + 1 + np.arange(len(values)) * (right - left - 2) / max(1, len(values) - 1)
         ys = bottom - 1 - (values - low) / (high - low) * (bottom - top - 2)
         if marks is not None:
-            for x in xs[np.asarray(marks, bool)[:len(xs)]]:
+            for x in xs[np.asarray(marks, bool)[: len(xs)]]:
                 draw.line([(x, bottom - 4), (x, bottom)], fill=REPLAN_COLOUR)
         if len(values) > 1:
             draw.line(list(zip(xs.tolist(), ys.tolist())), fill=colour, width=1)
@@ -193,8 +210,9 @@ def first_visit_steps(maps: np.ndarray) -> np.ndarray:
     white) or under the agent's marker (``AGENT_COLOUR``, drawn over the cells the step just
     marked). Cells under the heading line show their colour again one step later."""
     maps = np.asarray(maps)
-    visited = ((maps == np.array(maze_layout.VISITED_COLOUR, np.uint8)).all(-1)
-               | (maps == np.array(maze_layout.AGENT_COLOUR, np.uint8)).all(-1))
+    visited = (maps == np.array(maze_layout.VISITED_COLOUR, np.uint8)).all(-1) | (
+        maps == np.array(maze_layout.AGENT_COLOUR, np.uint8)
+    ).all(-1)
     return np.where(visited.any(0), visited.argmax(0), -1).astype(np.int64)
 
 
@@ -225,7 +243,7 @@ def _scale_for(width: int) -> int:
     return max(1, -(-MIN_WIDTH // max(1, width)))
 
 
-VIEW_WIDTH = 256        # a GIF a person looks at (scripts/evaluate.py --video) is at least this wide
+VIEW_WIDTH = 256  # a GIF a person looks at (scripts/evaluate.py --video) is at least this wide
 
 
 def viewable(frames: np.ndarray, width: int = VIEW_WIDTH) -> np.ndarray:
@@ -247,8 +265,13 @@ def _stack_rows(rows: list[np.ndarray], axis: int) -> np.ndarray:
     return np.concatenate(padded, axis)
 
 
-def plan_frames(frames: Mapping[str, np.ndarray], rewards: np.ndarray, entropies: np.ndarray,
-                scores: np.ndarray, names=("best", "worst")) -> np.ndarray:
+def plan_frames(
+    frames: Mapping[str, np.ndarray],
+    rewards: np.ndarray,
+    entropies: np.ndarray,
+    scores: np.ndarray,
+    names=("best", "worst"),
+) -> np.ndarray:
     """Two candidates side by side -> video ``uint8 [H, ...]``.
 
     ``frames[key] [2, H, h, w, 3]`` in [0, 1] (candidate, step), ``rewards, entropies [2, H]`` and
@@ -272,8 +295,13 @@ def plan_frames(frames: Mapping[str, np.ndarray], rewards: np.ndarray, entropies
     return _stack_rows([columns[0], gap, columns[1]], 2)
 
 
-def episode_frames(episode: Mapping[str, np.ndarray], keys: list[str], entropy: np.ndarray | None = None,
-                   replans: np.ndarray | None = None, max_frames: int | None = EPISODE_FRAMES) -> np.ndarray:
+def episode_frames(
+    episode: Mapping[str, np.ndarray],
+    keys: list[str],
+    entropy: np.ndarray | None = None,
+    replans: np.ndarray | None = None,
+    max_frames: int | None = EPISODE_FRAMES,
+) -> np.ndarray:
     """An episode's observations -> video ``uint8 [T', ...]`` (``T' = min(T, max_frames)``; None:
     all): the image ``keys`` side by side, upscaled, each step framed by an orange border where
     ``replans[t]`` (the planner replanned at that observation), and the prior entropy ``[T]`` as a
@@ -286,8 +314,9 @@ def episode_frames(episode: Mapping[str, np.ndarray], keys: list[str], entropy: 
     video = mark_frames(images, marked)
     if entropy is not None:
         shown = np.asarray(entropy[:count], np.float64)
-        strip = curve_strip(shown, video.shape[2], 28, float(shown.min()), float(shown.max()), (100, 160, 255),
-                            "prior entropy")
+        strip = curve_strip(
+            shown, video.shape[2], 28, float(shown.min()), float(shown.max()), (100, 160, 255), "prior entropy"
+        )
         video = _stack_rows([video, with_cursor(strip, count)], 1)
     return video
 
@@ -304,8 +333,9 @@ def image_keys(agent) -> list[str]:
 def preserved_rng(device: torch.device):
     """Sampling inside (open-loop priors, candidate actions) leaves torch's RNG as it was, so a run
     logs the same losses with videos on or off."""
-    devices = [device.index if device.index is not None else torch.cuda.current_device()] \
-        if device.type == "cuda" else []
+    devices = (
+        [device.index if device.index is not None else torch.cuda.current_device()] if device.type == "cuda" else []
+    )
     with torch.random.fork_rng(devices=devices):
         yield
 
@@ -317,8 +347,10 @@ def open_loop_videos(agent, batch: Mapping[str, np.ndarray], context: int = CONT
     data = wm.preprocess(agent.to_tensors(batch))
     context = min(context, data["action"].shape[1] - 1)
     predicted = wm.open_loop(data, context)
-    return {key: openloop_grid(data[key].float().cpu().numpy(), predicted[key].float().cpu().numpy())
-            for key in image_keys(agent)}
+    return {
+        key: openloop_grid(data[key].float().cpu().numpy(), predicted[key].float().cpu().numpy())
+        for key in image_keys(agent)
+    }
 
 
 @torch.no_grad()
@@ -329,7 +361,7 @@ def posterior(agent, sequence: Mapping[str, np.ndarray]) -> tuple[dict[str, torc
     needed = [*agent.obs_shapes, "action", "is_first"]
     data = wm.preprocess(agent.to_tensors({k: np.asarray(sequence[k])[None] for k in needed}))
     length = data["action"].shape[1]
-    embed = torch.cat([wm.encoder({k: v[:, s:s + 256] for k, v in data.items()}) for s in range(0, length, 256)], 1)
+    embed = torch.cat([wm.encoder({k: v[:, s : s + 256] for k, v in data.items()}) for s in range(0, length, 256)], 1)
     return wm.rssm.observe(embed, data["action"], data["is_first"])
 
 
@@ -345,24 +377,34 @@ def plan_video(agent, config, sequence: Mapping[str, np.ndarray], start_step: in
     # copied its current plan out of them when it made it), scored as Dreamer.plan scores it: the
     # entropy source (None: H(p(z|h)); plan_entropy_source head: the entropy head) and, where the
     # agent has one, the novelty term.
-    rollout = agent.planner.rollout if agent.planner is not None else CandidateRollout(
-        config.plan_choices, config.plan_max_horizon, config.plan_reward_weight, config.plan_entropy_weight,
-        cuda_graph=False)
+    rollout = (
+        agent.planner.rollout
+        if agent.planner is not None
+        else CandidateRollout(
+            config.plan_choices,
+            config.plan_max_horizon,
+            config.plan_reward_weight,
+            config.plan_entropy_weight,
+            cuda_graph=False,
+        )
+    )
     extra = {"novelty_fn": agent._novelty_fn} if getattr(agent, "_novelty_fn", None) is not None else {}
-    result = rollout(wm.rssm, wm.heads["reward"], agent.behavior.actor, start, getattr(agent, "_entropy_fn", None),
-                     **extra)
+    result = rollout(
+        wm.rssm, wm.heads["reward"], agent.behavior.actor, start, getattr(agent, "_entropy_fn", None), **extra
+    )
     scores = result.scores.clone()
     pick = torch.stack([result.best.clone(), scores.argmin()])
-    feats = result.feats.index_select(1, pick).clone().transpose(0, 1)          # [2, H, F]
+    feats = result.feats.index_select(1, pick).clone().transpose(0, 1)  # [2, H, F]
     decoded = wm.heads["decoder"](feats)
     frames = {key: decoded[key].mode().float().cpu().numpy() for key in image_keys(agent)}
-    take = lambda x: x.index_select(1, pick).clone().transpose(0, 1).float().cpu().numpy()   # [2, H]
+    take = lambda x: x.index_select(1, pick).clone().transpose(0, 1).float().cpu().numpy()  # [2, H]
     return plan_frames(frames, take(result.rewards), take(result.entropies), scores[pick].cpu().numpy())
 
 
 @torch.no_grad()
-def episode_visuals(agent, episode: Mapping[str, np.ndarray], max_frames: int | None = EPISODE_FRAMES
-                    ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+def episode_visuals(
+    agent, episode: Mapping[str, np.ndarray], max_frames: int | None = EPISODE_FRAMES
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """A finished episode -> ``(videos, images)``: ``episode/video``, ``episode/prior_entropy`` and,
     with a ``map`` key, ``episode/first_visit``."""
     _, prior = posterior(agent, episode)
@@ -383,8 +425,13 @@ def episode_visuals(agent, episode: Mapping[str, np.ndarray], max_frames: int | 
     return videos, images
 
 
-def collect(agent, config, batch: Mapping[str, np.ndarray] | None, episode: Mapping[str, np.ndarray] | None,
-            max_frames: int | None = EPISODE_FRAMES) -> dict[str, dict[str, np.ndarray]]:
+def collect(
+    agent,
+    config,
+    batch: Mapping[str, np.ndarray] | None,
+    episode: Mapping[str, np.ndarray] | None,
+    max_frames: int | None = EPISODE_FRAMES,
+) -> dict[str, dict[str, np.ndarray]]:
     """Every picture -> ``{"videos": {tag: [T, H, W, 3]}, "images": {tag: [H, W, 3]}}``.
 
     ``batch``: replayed sequences ``{key: [B, T, ...]}`` for the open-loop videos; its first
@@ -394,7 +441,7 @@ def collect(agent, config, batch: Mapping[str, np.ndarray] | None, episode: Mapp
     videos: dict[str, np.ndarray] = {}
     images: dict[str, np.ndarray] = {}
     with preserved_rng(agent.device):
-        if batch is not None and image_keys(agent):   # vector-only tasks: the episode plot only
+        if batch is not None and image_keys(agent):  # vector-only tasks: the episode plot only
             videos.update({f"openloop/{k}": v for k, v in open_loop_videos(agent, batch).items()})
             if agent.planner is not None:
                 videos["plan/candidates"] = plan_video(agent, config, {k: v[0] for k, v in batch.items()})

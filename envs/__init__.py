@@ -75,8 +75,13 @@ def make_env(task: str, env_config: Mapping[str, Any], seed: int):
     elif suite == "crafter":
         from envs import crafter
 
-        env = crafter.Crafter(name, size=tuple(env_config["size"]), seed=seed, length=env_config.get("time_limit"),
-                              **env_config.get("crafter", {}))
+        env = crafter.Crafter(
+            name,
+            size=tuple(env_config["size"]),
+            seed=seed,
+            length=env_config.get("time_limit"),
+            **env_config.get("crafter", {}),
+        )
     elif suite == "gym":
         # Any registered gymnasium id, e.g. gym_Pendulum-v1 or gym_tests.synthetic:PushRight-v0.
         from envs import gym_suite
@@ -93,7 +98,9 @@ def make_env(task: str, env_config: Mapping[str, Any], seed: int):
         from envs import maze
 
         if name:
-            raise UnknownTaskError(f"unknown task '{task}': the maze suite has one task, 'maze' (set maze.porosity etc.)")
+            raise UnknownTaskError(
+                f"unknown task '{task}': the maze suite has one task, 'maze' (set maze.porosity etc.)"
+            )
         height, width = env_config["size"]
         if height != width:
             raise ValueError(f"the maze renders square images; got size {env_config['size']}")

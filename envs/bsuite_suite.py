@@ -24,15 +24,16 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-DEEP_SEA_MAPPING_SEED = 42   # bsuite's deep_sea sweep uses this mapping seed for every size
+DEEP_SEA_MAPPING_SEED = 42  # bsuite's deep_sea sweep uses this mapping seed for every size
 
 
 def _sweep():
     try:
         from bsuite import sweep
-    except ImportError as error:   # pragma: no cover - the suite's dependency is missing
-        raise ImportError("the bsuite suite needs the bsuite package: pip install -e '.[bsuite]' "
-                          "(or pip install bsuite)") from error
+    except ImportError as error:  # pragma: no cover - the suite's dependency is missing
+        raise ImportError(
+            "the bsuite suite needs the bsuite package: pip install -e '.[bsuite]' (or pip install bsuite)"
+        ) from error
     return sweep
 
 
@@ -60,9 +61,11 @@ def resolve(name: str) -> tuple[str, dict[str, Any], str]:
             return "deep_sea", kwargs, same[0] if same else f"deep_sea{sweep.SEPARATOR}size{size}"
         experiment = name
     close = difflib.get_close_matches(experiment, experiments, n=3)
-    raise UnknownTaskError(f"unknown bsuite task '{name}': use bsuite_<experiment>/<index> with experiment one of "
-                           f"{', '.join(experiments)} (e.g. bsuite_deep_sea/0), or bsuite_deep_sea_<size>"
-                           + (f"; closest: {', '.join(close)}" if close else ""))
+    raise UnknownTaskError(
+        f"unknown bsuite task '{name}': use bsuite_<experiment>/<index> with experiment one of "
+        f"{', '.join(experiments)} (e.g. bsuite_deep_sea/0), or bsuite_deep_sea_<size>"
+        + (f"; closest: {', '.join(close)}" if close else "")
+    )
 
 
 class BSuite(gym.Env):
@@ -87,8 +90,9 @@ class BSuite(gym.Env):
             self._logger = csv_logging.Logger(self.bsuite_id, str(csv_dir), overwrite=True)
             self._env = wrappers.Logging(self._raw, self._logger)
         obs_spec, action_spec = self._raw.observation_spec(), self._raw.action_spec()
-        self.observation_space = spaces.Dict({"vector": spaces.Box(-np.inf, np.inf, (int(np.prod(obs_spec.shape)),),
-                                                                   dtype=np.float32)})
+        self.observation_space = spaces.Dict(
+            {"vector": spaces.Box(-np.inf, np.inf, (int(np.prod(obs_spec.shape)),), dtype=np.float32)}
+        )
         self.action_space = spaces.Discrete(int(action_spec.num_values))
 
     @property
@@ -132,7 +136,7 @@ class BSuite(gym.Env):
             for key, value in state["log"].items():
                 setattr(self._env, key, value)
             self._logger._data = [dict(row) for row in state.get("rows", [])]
-            if self._logger._data:   # the CSV as of the checkpoint (rows a killed run wrote after it go)
+            if self._logger._data:  # the CSV as of the checkpoint (rows a killed run wrote after it go)
                 import pandas as pd
 
                 pd.DataFrame(self._logger._data).to_csv(self._logger._save_path, index=False)

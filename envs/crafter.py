@@ -46,11 +46,28 @@ TASKS = ("reward", "noreward")
 # Crafter 1.8's 22 achievements, listed here so the score functions need no crafter install; the
 # env checks at construction that the installed crafter has exactly these.
 ACHIEVEMENTS = (
-    "collect_coal", "collect_diamond", "collect_drink", "collect_iron", "collect_sapling",
-    "collect_stone", "collect_wood", "defeat_skeleton", "defeat_zombie", "eat_cow", "eat_plant",
-    "make_iron_pickaxe", "make_iron_sword", "make_stone_pickaxe", "make_stone_sword",
-    "make_wood_pickaxe", "make_wood_sword", "place_furnace", "place_plant", "place_stone",
-    "place_table", "wake_up",
+    "collect_coal",
+    "collect_diamond",
+    "collect_drink",
+    "collect_iron",
+    "collect_sapling",
+    "collect_stone",
+    "collect_wood",
+    "defeat_skeleton",
+    "defeat_zombie",
+    "eat_cow",
+    "eat_plant",
+    "make_iron_pickaxe",
+    "make_iron_sword",
+    "make_stone_pickaxe",
+    "make_stone_sword",
+    "make_wood_pickaxe",
+    "make_wood_sword",
+    "place_furnace",
+    "place_plant",
+    "place_stone",
+    "place_table",
+    "wake_up",
 )
 
 _SEED_MODULUS = 2**31 - 1  # crafter seeds numpy's RandomState with values below this
@@ -183,8 +200,9 @@ class Crafter(gym.Env):
         if task not in TASKS:
             from envs import UnknownTaskError
 
-            raise UnknownTaskError(f"unknown Crafter task '{task}': valid tasks are {', '.join(TASKS)} "
-                             f"(e.g. crafter_reward)")
+            raise UnknownTaskError(
+                f"unknown Crafter task '{task}': valid tasks are {', '.join(TASKS)} (e.g. crafter_reward)"
+            )
         crafter = _import_crafter()
         if tuple(crafter.constants.achievements) != ACHIEVEMENTS:
             raise ImportError(
@@ -196,8 +214,12 @@ class Crafter(gym.Env):
             seed = int(np.random.SeedSequence().entropy % _SEED_MODULUS)
         # crafter renders a (size[0], size[1]) canvas and transposes it, so its size is (width, height).
         self._env = crafter.Env(
-            area=tuple(area), view=tuple(view), size=(width, height),
-            reward=task == "reward", length=length or 0, seed=int(seed) % _SEED_MODULUS,
+            area=tuple(area),
+            view=tuple(view),
+            size=(width, height),
+            reward=task == "reward",
+            length=length or 0,
+            seed=int(seed) % _SEED_MODULUS,
         )
         world = self._env._world
         world.__class__ = _insertion_order_world(type(world))  # only reset() differs

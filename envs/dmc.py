@@ -24,8 +24,17 @@ DOMAIN_ALIASES = {"cup": "ball_in_cup", "pointmass": "point_mass"}
 class DeepMindControl(gym.Env):
     metadata = {"render_modes": []}
 
-    def __init__(self, name: str, action_repeat: int = 2, size=(64, 64), camera: int | None = None,
-                 proprio: bool = False, render_fast: bool = False, render: bool = True, seed: int | None = None):
+    def __init__(
+        self,
+        name: str,
+        action_repeat: int = 2,
+        size=(64, 64),
+        camera: int | None = None,
+        proprio: bool = False,
+        render_fast: bool = False,
+        render: bool = True,
+        seed: int | None = None,
+    ):
         gl.choose_mujoco_gl()
         from dm_control import suite
 
@@ -49,8 +58,9 @@ class DeepMindControl(gym.Env):
             self._env.physics.model.light_castshadow[:] = 0
         spec = self._env.action_spec()
         # The task's own bounds; the factory's NormalizeActions exposes them as [-1, 1].
-        self.action_space = spaces.Box(spec.minimum.astype(np.float32), spec.maximum.astype(np.float32),
-                                       spec.shape, dtype=np.float32)
+        self.action_space = spaces.Box(
+            spec.minimum.astype(np.float32), spec.maximum.astype(np.float32), spec.shape, dtype=np.float32
+        )
         obs_spaces = {"image": spaces.Box(0, 255, (*self._size, 3), dtype=np.uint8)} if render else {}
         if proprio:
             for key, value in self._env.observation_spec().items():
@@ -62,15 +72,17 @@ class DeepMindControl(gym.Env):
         valid = [f"{d}_{t}" for d, t in suite.ALL_TASKS]
         for alias, domain in DOMAIN_ALIASES.items():
             if name.startswith(alias + "_"):
-                name = domain + name[len(alias):]
+                name = domain + name[len(alias) :]
         for domain, task in suite.ALL_TASKS:
             if name == f"{domain}_{task}":
                 return domain, task
         from envs import UnknownTaskError
 
         close = difflib.get_close_matches(name, valid, n=3)
-        raise UnknownTaskError(f"unknown DMC task 'dmc_{name}'; closest: {', '.join('dmc_' + c for c in close) or 'none'}"
-                         f" (all: dm_control.suite.ALL_TASKS)")
+        raise UnknownTaskError(
+            f"unknown DMC task 'dmc_{name}'; closest: {', '.join('dmc_' + c for c in close) or 'none'}"
+            f" (all: dm_control.suite.ALL_TASKS)"
+        )
 
     def _obs(self, time_step) -> dict[str, np.ndarray]:
         obs = {"image": self.render_frame()} if self._render else {}
@@ -83,7 +95,9 @@ class DeepMindControl(gym.Env):
         try:
             return np.ascontiguousarray(self._env.physics.render(*self._size, camera_id=self._camera))
         except Exception as error:
-            raise gl.HeadlessGLError(f"MuJoCo could not render ({type(error).__name__}: {error}); {gl.INSTALL_HINT}") from error
+            raise gl.HeadlessGLError(
+                f"MuJoCo could not render ({type(error).__name__}: {error}); {gl.INSTALL_HINT}"
+            ) from error
 
     def reset(self, seed: int | None = None, options=None):
         super().reset(seed=seed)

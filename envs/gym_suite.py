@@ -31,8 +31,17 @@ from gymnasium import spaces
 from envs import UnknownTaskError
 
 # Keys the loop and the replay write next to the observations: an env may not use them.
-RESERVED_KEYS = ("action", "reward", "is_first", "is_last", "is_terminal", "discount", "cont", "logprob",
-                 "plan_replan")   # the last: visualize.REPLAN_KEY, stored per step by planning runs
+RESERVED_KEYS = (
+    "action",
+    "reward",
+    "is_first",
+    "is_last",
+    "is_terminal",
+    "discount",
+    "cont",
+    "logprob",
+    "plan_replan",
+)  # the last: visualize.REPLAN_KEY, stored per step by planning runs
 SUPPORTED = "Box, Discrete, or a Dict of them"
 
 
@@ -41,8 +50,12 @@ class UnsupportedSpaceError(UnknownTaskError):
 
 
 def is_image(space: spaces.Space) -> bool:
-    return (isinstance(space, spaces.Box) and space.dtype == np.uint8 and len(space.shape) == 3
-            and space.shape[-1] in (1, 3))
+    return (
+        isinstance(space, spaces.Box)
+        and space.dtype == np.uint8
+        and len(space.shape) == 3
+        and space.shape[-1] in (1, 3)
+    )
 
 
 def _resize(image: np.ndarray, size: Sequence[int]) -> np.ndarray:
@@ -53,7 +66,7 @@ def _resize(image: np.ndarray, size: Sequence[int]) -> np.ndarray:
     height, width = size
     channels = image.shape[-1]
     resized = Image.fromarray(image[..., 0] if channels == 1 else image).resize((width, height), Image.BILINEAR)
-    return np.array(resized, dtype=np.uint8).reshape(height, width, channels)   # a writable copy
+    return np.array(resized, dtype=np.uint8).reshape(height, width, channels)  # a writable copy
 
 
 class DictObservation(gymnasium.ObservationWrapper):
@@ -70,7 +83,8 @@ class DictObservation(gymnasium.ObservationWrapper):
             if clash:
                 raise UnsupportedSpaceError(
                     f"task '{task}': observation keys {clash} clash with the keys the replay writes "
-                    f"({', '.join(RESERVED_KEYS)}); rename them in the env (or wrap it)")
+                    f"({', '.join(RESERVED_KEYS)}); rename them in the env (or wrap it)"
+                )
         else:
             named = {"image" if is_image(space) else "vector": space}
         self._converters, converted = {}, {}
@@ -82,8 +96,13 @@ class DictObservation(gymnasium.ObservationWrapper):
     def _converter(self, space: spaces.Space, what: str):
         """``space`` -> ``(function raw value -> array, the array's Box)``."""
         # In a Dict, any uint8 [H, W, C] is an image (the maze's map has more than 3 channels).
-        if is_image(space) or self._is_dict and isinstance(space, spaces.Box) and space.dtype == np.uint8 \
-                and len(space.shape) == 3:
+        if (
+            is_image(space)
+            or self._is_dict
+            and isinstance(space, spaces.Box)
+            and space.dtype == np.uint8
+            and len(space.shape) == 3
+        ):
             resize = space.shape[-1] in (1, 3)
             shape = (*self._size, space.shape[-1]) if resize else space.shape
             convert = (lambda x: _resize(np.asarray(x, np.uint8), self._size)) if resize else np.asarray
@@ -98,11 +117,12 @@ class DictObservation(gymnasium.ObservationWrapper):
             return (lambda x: np.asarray(x, np.float32).reshape(shape)), spaces.Box(low, high, shape, np.float32)
         raise UnsupportedSpaceError(
             f"{what} is {type(space).__name__} ({space}); supported: {SUPPORTED} (wrap the env in a "
-            f"gymnasium.ObservationWrapper that returns one of these)")
+            f"gymnasium.ObservationWrapper that returns one of these)"
+        )
 
     def observation(self, observation):
         if not self._is_dict:
-            (key, convert), = self._converters.items()
+            ((key, convert),) = self._converters.items()
             return {key: convert(observation)}
         return {key: convert(observation[key]) for key, convert in self._converters.items()}
 
@@ -111,8 +131,10 @@ def _import_module(module: str, task: str) -> None:
     try:
         importlib.import_module(module)
     except ModuleNotFoundError as error:
-        raise UnknownTaskError(f"task '{task}': cannot import module '{module}' ({error}); install it, or check "
-                               f"the name before ':' (gym_<module>:<id>)") from error
+        raise UnknownTaskError(
+            f"task '{task}': cannot import module '{module}' ({error}); install it, or check "
+            f"the name before ':' (gym_<module>:<id>)"
+        ) from error
 
 
 def make(name: str, size: Sequence[int], task: str, render_mode: str | None = None) -> gymnasium.Env:
@@ -128,17 +150,23 @@ def make(name: str, size: Sequence[int], task: str, render_mode: str | None = No
         hint = f" Did you mean {', '.join(close)}?" if close else ""
         raise UnknownTaskError(
             f"task '{task}': gymnasium has no env '{env_id}' registered (gym_<id>, or gym_<module>:<id> to import "
-            f"the module that registers it first).{hint}")
+            f"the module that registers it first).{hint}"
+        )
     try:
         env = gymnasium.make(env_id, disable_env_checker=True, **({"render_mode": render_mode} if render_mode else {}))
     except gymnasium.error.Error as error:
         raise UnknownTaskError(f"task '{task}': gymnasium cannot make '{env_id}': {error}") from error
     action = env.action_space
-    if not isinstance(action, (spaces.Box, spaces.Discrete)) or isinstance(action, spaces.Box) and len(action.shape) != 1:
+    if (
+        not isinstance(action, (spaces.Box, spaces.Discrete))
+        or isinstance(action, spaces.Box)
+        and len(action.shape) != 1
+    ):
         env.close()
         raise UnsupportedSpaceError(
             f"task '{task}': the action space is {type(action).__name__} ({action}); supported: a 1-d Box or "
-            f"Discrete (wrap the env in a gymnasium.ActionWrapper that takes one of these)")
+            f"Discrete (wrap the env in a gymnasium.ActionWrapper that takes one of these)"
+        )
     try:
         return DictObservation(env, size, task)
     except UnsupportedSpaceError:

@@ -325,8 +325,12 @@ class MazeExplorer(gym.Env):
                 raise ValueError(f"maze.{key} = {value!r}: must be {need}")
 
         check(int(num_rows) >= 1 and int(num_cols) >= 1, "num_rows/num_cols", (num_rows, num_cols), ">= 1")
-        check(int(num_rows) * int(num_cols) >= len(BOX_COLOURS) + 1, "num_rows*num_cols", (num_rows, num_cols),
-              f">= {len(BOX_COLOURS) + 1} (a start cell and three goal cells)")
+        check(
+            int(num_rows) * int(num_cols) >= len(BOX_COLOURS) + 1,
+            "num_rows*num_cols",
+            (num_rows, num_cols),
+            f">= {len(BOX_COLOURS) + 1} (a start cell and three goal cells)",
+        )
         check(room_size > 2 * 0.6, "room_size", room_size, "> 1.2 (the agent and the boxes must fit)")
         check(0.0 <= porosity <= 1.0, "porosity", porosity, "in [0, 1]")
         check(int(time_limit) >= 1, "time_limit", time_limit, ">= 1")

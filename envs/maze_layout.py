@@ -58,9 +58,7 @@ def interior_walls(num_rows: int, num_cols: int) -> list[Opening]:
     return walls
 
 
-def generate_maze(
-    rng: np.random.Generator, num_rows: int, num_cols: int, porosity: float = 0.0
-) -> frozenset[Opening]:
+def generate_maze(rng: np.random.Generator, num_rows: int, num_cols: int, porosity: float = 0.0) -> frozenset[Opening]:
     """A random maze as a set of openings.
 
     Recursive backtracking (an iterative depth-first search from cell ``(0, 0)`` that steps to a
@@ -188,7 +186,9 @@ def mark_visited(visited: np.ndarray, row: int, col: int, blur: int) -> int:
     return delta
 
 
-def world_to_map(x: float, z: float, extent: tuple[float, float, float, float], shape: tuple[int, int]) -> tuple[float, float]:
+def world_to_map(
+    x: float, z: float, extent: tuple[float, float, float, float], shape: tuple[int, int]
+) -> tuple[float, float]:
     """Continuous map coordinates ``(v, u)`` (row, col in pixel units) of world point ``(x, z)``.
 
     ``extent`` is ``(min_x, max_x, min_z, max_z)`` of the maze; it spans the whole map.
@@ -204,7 +204,9 @@ def map_cell(v: float, u: float, shape: tuple[int, int]) -> tuple[int, int]:
     return min(max(int(math.floor(v)), 0), shape[0] - 1), min(max(int(math.floor(u)), 0), shape[1] - 1)
 
 
-def draw_agent(map_image: np.ndarray, v: float, u: float, heading: float, marker_radius: int = 1, heading_length: int = 4) -> np.ndarray:
+def draw_agent(
+    map_image: np.ndarray, v: float, u: float, heading: float, marker_radius: int = 1, heading_length: int = 4
+) -> np.ndarray:
     """Draw the agent (a ``(2 r + 1)``-square in ``AGENT_COLOUR``) and its heading in place.
 
     ``heading`` is MiniWorld's ``agent.dir`` (radians, counter-clockwise seen from above; 0 faces

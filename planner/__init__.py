@@ -46,9 +46,22 @@ from . import candidates, meta, ppo
 from .candidates import CandidateRollout, plan_scores, select_plan
 from .meta import META_REWARD_MODES, MetaBuffer, MetaHead, meta_rewards, replan_draw, replan_probability
 
-__all__ = ["Planner", "PLANNER_KEYS", "META_REWARD_MODES", "CandidateRollout", "MetaBuffer", "MetaHead",
-           "plan_scores", "select_plan", "meta_rewards", "replan_draw", "replan_probability", "candidates",
-           "meta", "ppo"]
+__all__ = [
+    "Planner",
+    "PLANNER_KEYS",
+    "META_REWARD_MODES",
+    "CandidateRollout",
+    "MetaBuffer",
+    "MetaHead",
+    "plan_scores",
+    "select_plan",
+    "meta_rewards",
+    "replan_draw",
+    "replan_probability",
+    "candidates",
+    "meta",
+    "ppo",
+]
 
 # The planner's config keys and their types (names from the paper's listing, "plan_behavior").
 # The values live in configs.yaml only (one source of truth, with a comment per key); the planner
@@ -57,18 +70,37 @@ __all__ = ["Planner", "PLANNER_KEYS", "META_REWARD_MODES", "CandidateRollout", "
 # paper, so it is left out rather than guessed.
 PLANNER_KEYS: dict[str, type] = {
     # candidate imagination and scoring
-    "plan_max_horizon": int, "plan_choices": int, "plan_reward_weight": float, "plan_entropy_weight": float,
-    "plan_novelty_weight": float,   # beyond the paper: a third score term (its future-work remark on novelty)
-    "plan_mpc": bool, "plan_cuda_graph": bool, "plan_precision": str,   # 32, 16 or auto (planner/precision.py)
+    "plan_max_horizon": int,
+    "plan_choices": int,
+    "plan_reward_weight": float,
+    "plan_entropy_weight": float,
+    "plan_novelty_weight": float,  # beyond the paper: a third score term (its future-work remark on novelty)
+    "plan_mpc": bool,
+    "plan_cuda_graph": bool,
+    "plan_precision": str,  # 32, 16 or auto (planner/precision.py)
     # meta-head (PPO) policy and its reward
-    "meta_action_quant": int, "seq_length": int, "rew_multiplier": float, "ent_multiplier": float,
-    "num_cells": int, "lr": float, "meta_return_norm": bool,
+    "meta_action_quant": int,
+    "seq_length": int,
+    "rew_multiplier": float,
+    "ent_multiplier": float,
+    "num_cells": int,
+    "lr": float,
+    "meta_return_norm": bool,
     # meta-head training
-    "buffer_size": int, "buffer_minimum": int, "plan_train_every": int, "plan_update_size": int,
-    "num_epochs": int, "sub_batch_size": int, "clip_epsilon": float, "gamma": float, "lmbda": float,
+    "buffer_size": int,
+    "buffer_minimum": int,
+    "plan_train_every": int,
+    "plan_update_size": int,
+    "num_epochs": int,
+    "sub_batch_size": int,
+    "clip_epsilon": float,
+    "gamma": float,
+    "lmbda": float,
     "entropy_eps": float,
     # beyond the paper's listing: what keeps one PPO update from collapsing the meta policy
-    "meta_obs_norm": bool, "meta_target_kl": float, "meta_max_grad_norm": float,
+    "meta_obs_norm": bool,
+    "meta_target_kl": float,
+    "meta_max_grad_norm": float,
 }
 
 
@@ -78,13 +110,15 @@ def resolve_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
     build ``cfg`` from configs.yaml (``configuration.load_config``), which holds the values."""
     missing = [key for key in PLANNER_KEYS if key not in cfg]
     if missing:
-        raise ValueError(f"planner config lacks {', '.join(missing)}; pass the run's config "
-                         f"(configuration.load_config, from configs.yaml) or every key of planner.PLANNER_KEYS")
+        raise ValueError(
+            f"planner config lacks {', '.join(missing)}; pass the run's config "
+            f"(configuration.load_config, from configs.yaml) or every key of planner.PLANNER_KEYS"
+        )
     out = {}
     for key, kind in PLANNER_KEYS.items():
         value = cfg[key]
         try:
-            if key == "plan_precision":   # a number, or the word auto
+            if key == "plan_precision":  # a number, or the word auto
                 value = value if value == "auto" else int(float(value))
             elif kind is bool:
                 if not isinstance(value, bool):
@@ -100,21 +134,33 @@ def resolve_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
         except (TypeError, ValueError):
             raise ValueError(f"planner config key '{key}' got {value!r}; expected {kind.__name__}") from None
         out[key] = value
-    positive = ("plan_max_horizon", "plan_choices", "meta_action_quant", "seq_length", "num_cells", "buffer_size",
-                "plan_train_every", "num_epochs", "sub_batch_size")
+    positive = (
+        "plan_max_horizon",
+        "plan_choices",
+        "meta_action_quant",
+        "seq_length",
+        "num_cells",
+        "buffer_size",
+        "plan_train_every",
+        "num_epochs",
+        "sub_batch_size",
+    )
     for key in positive:
         if out[key] < 1:
             raise ValueError(f"planner config key '{key}' must be at least 1, got {out[key]}")
     if out["meta_action_quant"] < 2:
         raise ValueError(f"meta_action_quant must be at least 2, got {out['meta_action_quant']}")
     if out["buffer_size"] <= out["seq_length"] or out["buffer_size"] < out["buffer_minimum"]:
-        raise ValueError(f"buffer_size ({out['buffer_size']}) must exceed seq_length ({out['seq_length']}) and "
-                         f"be at least buffer_minimum ({out['buffer_minimum']})")
+        raise ValueError(
+            f"buffer_size ({out['buffer_size']}) must exceed seq_length ({out['seq_length']}) and "
+            f"be at least buffer_minimum ({out['buffer_minimum']})"
+        )
     if out["plan_update_size"] < 0 or out["buffer_minimum"] < 0:
         raise ValueError("plan_update_size and buffer_minimum must be >= 0")
     if out["plan_precision"] not in (16, 32, "auto"):
-        raise ValueError(f"planner config key 'plan_precision' must be 32 (fp32), 16 (bfloat16) or auto, "
-                         f"got {out['plan_precision']}")
+        raise ValueError(
+            f"planner config key 'plan_precision' must be 32 (fp32), 16 (bfloat16) or auto, got {out['plan_precision']}"
+        )
     for key in ("meta_target_kl", "meta_max_grad_norm"):
         if not out[key] >= 0.0:
             raise ValueError(f"planner config key '{key}' must be >= 0 (0 = off), got {out[key]}")
@@ -169,35 +215,49 @@ class Planner:
     ``feat_dim`` = ``rssm.feat_dim``, ``embed_dim`` = the encoder's output size, ``action_dim`` A.
     """
 
-    def __init__(self, cfg: Mapping[str, Any], feat_dim: int, embed_dim: int, action_dim: int,
-                 device: torch.device | str = "cpu"):
+    def __init__(
+        self, cfg: Mapping[str, Any], feat_dim: int, embed_dim: int, action_dim: int, device: torch.device | str = "cpu"
+    ):
         self.cfg = c = resolve_config(cfg)
         self.device = torch.device(device)
         self.feat_dim, self.embed_dim, self.action_dim = int(feat_dim), int(embed_dim), int(action_dim)
         self.horizon, self.mpc, self.quant = c["plan_max_horizon"], c["plan_mpc"], c["meta_action_quant"]
-        self.rollout = CandidateRollout(c["plan_choices"], c["plan_max_horizon"], c["plan_reward_weight"],
-                                        c["plan_entropy_weight"], c["plan_novelty_weight"],
-                                        cuda_graph=c["plan_cuda_graph"],
-                                        # auto: fp32 until planner.precision.choose() has measured
-                                        precision=32 if c["plan_precision"] == "auto" else c["plan_precision"])
+        self.rollout = CandidateRollout(
+            c["plan_choices"],
+            c["plan_max_horizon"],
+            c["plan_reward_weight"],
+            c["plan_entropy_weight"],
+            c["plan_novelty_weight"],
+            cuda_graph=c["plan_cuda_graph"],
+            # auto: fp32 until planner.precision.choose() has measured
+            precision=32 if c["plan_precision"] == "auto" else c["plan_precision"],
+        )
         self.obs_dim = meta.observation_dim(self.embed_dim, self.feat_dim, self.action_dim)
         if self.mpc:
             self.head, self.buffer = None, None
         else:
-            self.head = MetaHead(self.obs_dim, self.quant, c["num_cells"], c["lr"], self.device,
-                                 return_norm=c["meta_return_norm"], obs_norm=c["meta_obs_norm"])
-            self.buffer = MetaBuffer(c["buffer_size"], self.obs_dim, c["seq_length"], c["rew_multiplier"],
-                                     c["ent_multiplier"], self.device)
+            self.head = MetaHead(
+                self.obs_dim,
+                self.quant,
+                c["num_cells"],
+                c["lr"],
+                self.device,
+                return_norm=c["meta_return_norm"],
+                obs_norm=c["meta_obs_norm"],
+            )
+            self.buffer = MetaBuffer(
+                c["buffer_size"], self.obs_dim, c["seq_length"], c["rew_multiplier"], c["ent_multiplier"], self.device
+            )
         # the current plan
         self.plan_actions = torch.zeros(self.horizon, self.action_dim, device=self.device)
         self.plan_final_feat = torch.zeros(1, self.feat_dim, device=self.device)
-        self.plan_pos = 0            # plan actions already executed
+        self.plan_pos = 0  # plan actions already executed
         self.plan_active = False
         self._no_plan_feat = torch.zeros(1, self.feat_dim, device=self.device)
-        self._pending: dict[str, Any] | None = None   # the transition act() opened, waiting for record()
+        self._pending: dict[str, Any] | None = None  # the transition act() opened, waiting for record()
         # training schedule
         self._last_train: int | None = None
-        self._trained_until: int | None = None   # the last PPO update's window stop (a global buffer index)
+        self._trained_until: int | None = None  # the last PPO update's window stop (a global buffer index)
         self.updates = 0
         # metrics
         self._episode = self._new_episode()
@@ -211,10 +271,22 @@ class Planner:
     # ------------------------------------------------------------------ acting
 
     @torch.no_grad()
-    def act(self, rssm, reward_head: Callable, actor: Callable, *, post: Mapping[str, torch.Tensor],
-            prior: Mapping[str, torch.Tensor] | None, embed: torch.Tensor, greedy_action: torch.Tensor | None = None,
-            step_in_episode: int, time_limit: int, is_first: bool, entropy_fn: Callable | None = None,
-            novelty_fn: Callable | None = None) -> torch.Tensor:
+    def act(
+        self,
+        rssm,
+        reward_head: Callable,
+        actor: Callable,
+        *,
+        post: Mapping[str, torch.Tensor],
+        prior: Mapping[str, torch.Tensor] | None,
+        embed: torch.Tensor,
+        greedy_action: torch.Tensor | None = None,
+        step_in_episode: int,
+        time_limit: int,
+        is_first: bool,
+        entropy_fn: Callable | None = None,
+        novelty_fn: Callable | None = None,
+    ) -> torch.Tensor:
         """Keep or replace the plan, then return its next action ``[1, A]`` (a fresh tensor).
 
         ``post``/``prior``: the posterior and prior states ``[1]`` of this step (``rssm.obs_step``;
@@ -239,18 +311,27 @@ class Planner:
             replan_prob, signal = 1.0, True
         else:
             if prior is None:
-                raise ValueError("Planner.act needs the prior state of this step (rssm.obs_step's second output) "
-                                 "for the meta-head's entropy term")
+                raise ValueError(
+                    "Planner.act needs the prior state of this step (rssm.obs_step's second output) "
+                    "for the meta-head's entropy term"
+                )
             if greedy_action is None:
                 greedy_action = actor(feat).mode()
-            obs = meta.meta_observation(embed, feat, step_in_episode / max(1, time_limit), greedy_action,
-                                        self.plan_pos / self.horizon if in_plan else 0.0, in_plan,
-                                        self.plan_final_feat if in_plan else self._no_plan_feat)
+            obs = meta.meta_observation(
+                embed,
+                feat,
+                step_in_episode / max(1, time_limit),
+                greedy_action,
+                self.plan_pos / self.horizon if in_plan else 0.0,
+                in_plan,
+                self.plan_final_feat if in_plan else self._no_plan_feat,
+            )
             dist = self.head.policy(obs)
             index = dist.sample()
             entropy = rssm.get_dist(prior).entropy().reshape(-1)[:1].float()
             index_f, log_prob, prior_entropy = torch.cat(
-                [index.float().reshape(1), dist.log_prob(index).reshape(1), entropy]).tolist()  # the one sync
+                [index.float().reshape(1), dist.log_prob(index).reshape(1), entropy]
+            ).tolist()  # the one sync
             index_i = int(index_f)
             replan_prob = replan_probability(index_i, self.quant)
             signal = bool(replan_draw(replan_prob, torch.rand(()).item()))
@@ -270,7 +351,7 @@ class Planner:
             self._episode["replans"] += 1
             self._episode["forced"] += int(forced)
         self._episode["probs"].append(float(replan_prob))
-        action = self.plan_actions[self.plan_pos:self.plan_pos + 1].clone()
+        action = self.plan_actions[self.plan_pos : self.plan_pos + 1].clone()
         self.plan_pos += 1
         # The paper's `implemented` flag: whether the meta-head sent a replan signal. A forced
         # replan (episode start, plan used up) happens whatever it chose: that step is stored
@@ -285,8 +366,16 @@ class Planner:
             raise RuntimeError("Planner.record called without a preceding Planner.act")
         transition, self._pending = self._pending, None
         if self.buffer is not None:
-            self.buffer.add(transition["obs"], transition["action"], transition["log_prob"], transition["implemented"],
-                            transition["forced"], transition["entropy"], float(reward), bool(done))
+            self.buffer.add(
+                transition["obs"],
+                transition["action"],
+                transition["log_prob"],
+                transition["implemented"],
+                transition["forced"],
+                transition["entropy"],
+                float(reward),
+                bool(done),
+            )
         if done:
             self._end_episode()
 
@@ -313,10 +402,15 @@ class Planner:
             mean, std, peak = _stats(episode["probs"])
             length_mean, length_std, length_max = _stats(episode["lengths"] or [0])
             self._finished_episode = {
-                "plan_replan_prob_mean": mean, "plan_replan_prob_std": std, "plan_replan_prob_max": peak,
-                "plan_replans": float(episode["replans"]), "plan_forced_replans": float(episode["forced"]),
+                "plan_replan_prob_mean": mean,
+                "plan_replan_prob_std": std,
+                "plan_replan_prob_max": peak,
+                "plan_replans": float(episode["replans"]),
+                "plan_forced_replans": float(episode["forced"]),
                 "plan_replan_rate": episode["replans"] / len(episode["probs"]),
-                "plan_length_mean": length_mean, "plan_length_std": length_std, "plan_length_max": float(length_max),
+                "plan_length_mean": length_mean,
+                "plan_length_std": length_std,
+                "plan_length_max": float(length_max),
             }
         self._episode = self._new_episode()
 
@@ -344,11 +438,21 @@ class Planner:
             return {}
         start = time.perf_counter()
         window = self.buffer.update_window(c["plan_update_size"], self._trained_until)
-        metrics = meta.train_meta_head(self.head, self.buffer, window, c["gamma"], c["lmbda"],
-                                       c["num_epochs"], c["sub_batch_size"], c["clip_epsilon"], c["entropy_eps"],
-                                       should_stop=should_stop, target_kl=c["meta_target_kl"] or None,
-                                       max_grad_norm=c["meta_max_grad_norm"] or None)
-        seconds = time.perf_counter() - start   # ppo_update ends with a host sync
+        metrics = meta.train_meta_head(
+            self.head,
+            self.buffer,
+            window,
+            c["gamma"],
+            c["lmbda"],
+            c["num_epochs"],
+            c["sub_batch_size"],
+            c["clip_epsilon"],
+            c["entropy_eps"],
+            should_stop=should_stop,
+            target_kl=c["meta_target_kl"] or None,
+            max_grad_norm=c["meta_max_grad_norm"] or None,
+        )
+        seconds = time.perf_counter() - start  # ppo_update ends with a host sync
         self._last_train, self._trained_until = env_steps, window[1]
         self.updates += 1
         self._ppo_seconds.append(seconds)
@@ -367,8 +471,11 @@ class Planner:
         out: dict[str, float] = {}
         seconds = self._latency.take()
         if seconds:
-            out.update(plan_latency_median=statistics.median(seconds), plan_latency_mean=sum(seconds) / len(seconds),
-                       plan_calls=float(len(seconds)))
+            out.update(
+                plan_latency_median=statistics.median(seconds),
+                plan_latency_mean=sum(seconds) / len(seconds),
+                plan_calls=float(len(seconds)),
+            )
         if self._summary_count:
             values = (self._summary_sum / self._summary_count).tolist()
             skip = () if self.rollout.novelty_weight else candidates.NOVELTY_SUMMARY_NAMES
@@ -378,21 +485,40 @@ class Planner:
         if self._ppo_seconds:
             out["plan_ppo_seconds"] = statistics.median(self._ppo_seconds)
             out["plan_ppo_updates"] = float(len(self._ppo_seconds))
-            for key in ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction", "reward_mean",
-                        "explained_variance", "value_target_mean", "value_target_std", "policy_fraction",
-                        "return_norm_mean", "return_norm_std", "entropy_final", "approx_kl_final",
-                        "policy_steps", "kl_stopped", "kl_move"):
+            for key in (
+                "policy_loss",
+                "value_loss",
+                "entropy",
+                "approx_kl",
+                "clip_fraction",
+                "reward_mean",
+                "explained_variance",
+                "value_target_mean",
+                "value_target_std",
+                "policy_fraction",
+                "return_norm_mean",
+                "return_norm_std",
+                "entropy_final",
+                "approx_kl_final",
+                "policy_steps",
+                "kl_stopped",
+                "kl_move",
+            ):
                 values = [m[key] for m in self._ppo_metrics if key in m and not math.isnan(m[key])]
                 if values:
                     out[f"meta_{key}"] = sum(values) / len(values)
             # the extremes over the window's updates: one collapsing update is invisible in a mean
-            finals = [m["approx_kl_final"] for m in self._ppo_metrics if not math.isnan(m.get("approx_kl_final", math.nan))]
+            finals = [
+                m["approx_kl_final"] for m in self._ppo_metrics if not math.isnan(m.get("approx_kl_final", math.nan))
+            ]
             if finals:
                 out["meta_approx_kl_final_max"] = max(finals)
             moves = [m["kl_move"] for m in self._ppo_metrics if not math.isnan(m.get("kl_move", math.nan))]
             if moves:
                 out["meta_kl_move_max"] = max(moves)
-            entropies = [m["entropy_final"] for m in self._ppo_metrics if not math.isnan(m.get("entropy_final", math.nan))]
+            entropies = [
+                m["entropy_final"] for m in self._ppo_metrics if not math.isnan(m.get("entropy_final", math.nan))
+            ]
             if entropies:
                 out["meta_entropy_final_min"] = min(entropies)
             self._ppo_seconds, self._ppo_metrics = [], []
@@ -412,10 +538,19 @@ class Planner:
         instead of up to 1.5 GB. Resuming from it trains exactly as the uninterrupted run would.
         """
         state: dict[str, Any] = {
-            "sizes": {"feat_dim": self.feat_dim, "embed_dim": self.embed_dim, "action_dim": self.action_dim,
-                      "plan_max_horizon": self.horizon, "plan_mpc": self.mpc},
-            "plan": {"actions": self.plan_actions.cpu().clone(), "final_feat": self.plan_final_feat.cpu().clone(),
-                     "pos": self.plan_pos, "active": self.plan_active},
+            "sizes": {
+                "feat_dim": self.feat_dim,
+                "embed_dim": self.embed_dim,
+                "action_dim": self.action_dim,
+                "plan_max_horizon": self.horizon,
+                "plan_mpc": self.mpc,
+            },
+            "plan": {
+                "actions": self.plan_actions.cpu().clone(),
+                "final_feat": self.plan_final_feat.cpu().clone(),
+                "pos": self.plan_pos,
+                "active": self.plan_active,
+            },
             "counters": {"last_train": self._last_train, "updates": self.updates, "trained_until": self._trained_until},
             "episode": {k: (list(v) if isinstance(v, list) else v) for k, v in self._episode.items()},
         }
@@ -423,19 +558,32 @@ class Planner:
             state["meta_head"] = self.head.state_dict()
             state["meta_optimizers"] = self.head.optimizer_state()
             c = self.cfg
-            keep = None if full_buffer or c["plan_update_size"] == 0 else (
-                max(c["plan_update_size"], c["plan_train_every"] + c["seq_length"], c["buffer_minimum"])
-                + c["seq_length"] + 1)
+            keep = (
+                None
+                if full_buffer or c["plan_update_size"] == 0
+                else (
+                    max(c["plan_update_size"], c["plan_train_every"] + c["seq_length"], c["buffer_minimum"])
+                    + c["seq_length"]
+                    + 1
+                )
+            )
             state["buffer"] = self.buffer.state_dict(keep)
         return state
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         """Restore :meth:`state_dict`. A transition opened by ``act`` but never recorded is dropped."""
-        mine = {"feat_dim": self.feat_dim, "embed_dim": self.embed_dim, "action_dim": self.action_dim,
-                "plan_max_horizon": self.horizon, "plan_mpc": self.mpc}
+        mine = {
+            "feat_dim": self.feat_dim,
+            "embed_dim": self.embed_dim,
+            "action_dim": self.action_dim,
+            "plan_max_horizon": self.horizon,
+            "plan_mpc": self.mpc,
+        }
         if dict(state["sizes"]) != mine:
-            raise ValueError(f"planner checkpoint was made with {dict(state['sizes'])}, this planner has {mine}; "
-                             f"resume with the run's own config")
+            raise ValueError(
+                f"planner checkpoint was made with {dict(state['sizes'])}, this planner has {mine}; "
+                f"resume with the run's own config"
+            )
         plan = state["plan"]
         self.plan_actions.copy_(plan["actions"].to(self.device))
         self.plan_final_feat.copy_(plan["final_feat"].to(self.device))
@@ -451,8 +599,11 @@ class Planner:
             if self.head.obs_norm is not None and not any(k.startswith("obs_norm.") for k in head_state):
                 # a checkpoint from before meta_obs_norm (or from a run with it off): the statistics
                 # start from the stored transitions at the next update, as in a fresh run
-                print("planner: the checkpoint's meta-head has no observation statistics; they start "
-                      "from the stored transitions at the next PPO update", file=sys.stderr)
+                print(
+                    "planner: the checkpoint's meta-head has no observation statistics; they start "
+                    "from the stored transitions at the next PPO update",
+                    file=sys.stderr,
+                )
                 head_state.update({f"obs_norm.{k}": v for k, v in self.head.obs_norm.state_dict().items()})
             elif self.head.obs_norm is None:
                 head_state = {k: v for k, v in head_state.items() if not k.startswith("obs_norm.")}

@@ -43,17 +43,34 @@ import torch
 State = Mapping[str, torch.Tensor]
 
 # Names of the summary vector's entries (RolloutResult.summary), in order.
-SUMMARY_NAMES = ("chosen_score", "chosen_entropy", "chosen_reward", "candidate_score", "candidate_entropy",
-                 "candidate_reward", "candidate_score_std", "candidate_entropy_std", "candidate_reward_std",
-                 "candidate_mode_distance", "chosen_mode_rank", "chosen_novelty", "candidate_novelty",
-                 "candidate_novelty_std")
+SUMMARY_NAMES = (
+    "chosen_score",
+    "chosen_entropy",
+    "chosen_reward",
+    "candidate_score",
+    "candidate_entropy",
+    "candidate_reward",
+    "candidate_score_std",
+    "candidate_entropy_std",
+    "candidate_reward_std",
+    "candidate_mode_distance",
+    "chosen_mode_rank",
+    "chosen_novelty",
+    "candidate_novelty",
+    "candidate_novelty_std",
+)
 # The entries that are only meaningful when the score has a novelty term (novelty_weight != 0).
 NOVELTY_SUMMARY_NAMES = ("chosen_novelty", "candidate_novelty", "candidate_novelty_std")
 
 
-def plan_scores(rewards: torch.Tensor, entropies: torch.Tensor, reward_weight: float = 1.0,
-                entropy_weight: float = 1.0, novelties: torch.Tensor | None = None,
-                novelty_weight: float = 0.0) -> torch.Tensor:
+def plan_scores(
+    rewards: torch.Tensor,
+    entropies: torch.Tensor,
+    reward_weight: float = 1.0,
+    entropy_weight: float = 1.0,
+    novelties: torch.Tensor | None = None,
+    novelty_weight: float = 0.0,
+) -> torch.Tensor:
     """``sum_h (reward_weight * rewards[h] + entropy_weight * entropies[h] + novelty_weight *
     novelties[h])``: ``[H, N] -> [N]``; without ``novelties`` (or with ``novelty_weight`` 0) the
     paper's two-term score."""
@@ -84,8 +101,18 @@ class RolloutResult:
     candidates and its std across them (0 without a novelty term)).
     """
 
-    __slots__ = ("actions", "feats", "rewards", "entropies", "novelties", "scores", "best", "plan_actions",
-                 "final_feat", "summary")
+    __slots__ = (
+        "actions",
+        "feats",
+        "rewards",
+        "entropies",
+        "novelties",
+        "scores",
+        "best",
+        "plan_actions",
+        "final_feat",
+        "summary",
+    )
 
     def __init__(self, **buffers: torch.Tensor):
         for name in self.__slots__:
@@ -104,8 +131,16 @@ class CandidateRollout:
     on CUDA (True), or always run eagerly (False). ``precision``: 32, or 16 for bfloat16 autocast.
     """
 
-    def __init__(self, num_candidates: int, horizon: int, reward_weight: float = 1.0, entropy_weight: float = 1.0,
-                 novelty_weight: float = 0.0, cuda_graph: bool = True, precision: int = 32):
+    def __init__(
+        self,
+        num_candidates: int,
+        horizon: int,
+        reward_weight: float = 1.0,
+        entropy_weight: float = 1.0,
+        novelty_weight: float = 0.0,
+        cuda_graph: bool = True,
+        precision: int = 32,
+    ):
         if num_candidates < 1 or horizon < 1:
             raise ValueError(f"plan_choices ({num_candidates}) and plan_max_horizon ({horizon}) must be at least 1")
         if precision not in (16, 32):
@@ -115,17 +150,24 @@ class CandidateRollout:
         self.reward_weight, self.entropy_weight = float(reward_weight), float(entropy_weight)
         self.novelty_weight = float(novelty_weight)
         self.cuda_graph = cuda_graph
-        self._key = None            # what the buffers (and the graph) were built for
+        self._key = None  # what the buffers (and the graph) were built for
         self._buffers: dict[str, torch.Tensor] = {}
         self._graph = None
         self._static_start: dict[str, torch.Tensor] = {}
         self.graph_failed = False
-        self.graphed = False        # whether the last call replayed a CUDA graph
+        self.graphed = False  # whether the last call replayed a CUDA graph
 
     # ------------------------------------------------------------------ public
 
-    def __call__(self, rssm, reward_head: Callable, actor: Callable, start: State,
-                 entropy_fn: Callable | None = None, novelty_fn: Callable | None = None) -> RolloutResult:
+    def __call__(
+        self,
+        rssm,
+        reward_head: Callable,
+        actor: Callable,
+        start: State,
+        entropy_fn: Callable | None = None,
+        novelty_fn: Callable | None = None,
+    ) -> RolloutResult:
         """Score functions of one imagined step, ``fn(state, action, next_state) -> [N]`` with
         ``state`` s_h and ``next_state`` s_{h+1} = ``rssm.img_step(s_h, a_h)`` (state dicts ``[N]``)
         and ``action`` a_h ``[N, A]``: ``entropy_fn`` the uncertainty term (default: the prior
@@ -133,8 +175,10 @@ class CandidateRollout:
         when ``novelty_weight`` is not 0). On CUDA the graph captured on the first call keeps the
         functions of that call: pass the same ones every time."""
         if self.novelty_weight != 0.0 and novelty_fn is None:
-            raise ValueError(f"novelty_weight is {self.novelty_weight}: the rollout needs a novelty_fn(state, action, "
-                             f"next_state) -> [N] (plan_novelty_weight needs the agent's disagreement ensemble)")
+            raise ValueError(
+                f"novelty_weight is {self.novelty_weight}: the rollout needs a novelty_fn(state, action, "
+                f"next_state) -> [N] (plan_novelty_weight needs the agent's disagreement ensemble)"
+            )
         self._entropy_fn = entropy_fn or (lambda state, action, next_state: rssm.get_dist(next_state).entropy())
         self._novelty_fn = novelty_fn
         with self._no_grad():
@@ -181,6 +225,7 @@ class CandidateRollout:
         """What a graph depends on: the modules, where their weights live (a graph reads fixed
         addresses; optimiser steps and load_state_dict write in place, ``.to()`` does not) and the
         start state's layout."""
+
         def where(module):
             first = next(module.parameters(), None) if hasattr(module, "parameters") else None
             return id(module), None if first is None else (first.data_ptr(), first.dtype)
@@ -193,7 +238,9 @@ class CandidateRollout:
         single row, run with the RNG state saved and restored so it draws nothing."""
         H, N = self.horizon, self.num_candidates
         device = next(iter(start.values())).device
-        cuda = [device.index if device.index is not None else torch.cuda.current_device()] if device.type == "cuda" else []
+        cuda = (
+            [device.index if device.index is not None else torch.cuda.current_device()] if device.type == "cuda" else []
+        )
         with torch.random.fork_rng(devices=cuda):
             feat = rssm.get_feat(start)
             action = actor(feat).sample()
@@ -203,7 +250,10 @@ class CandidateRollout:
         self._buffers = {
             "actions": empty(H, N, action.shape[-1], dtype=action.dtype),
             "feats": empty(H, N, next_feat.shape[-1], dtype=next_feat.dtype),
-            "rewards": empty(H, N), "entropies": empty(H, N), "novelties": empty(H, N), "scores": empty(N),
+            "rewards": empty(H, N),
+            "entropies": empty(H, N),
+            "novelties": empty(H, N),
+            "scores": empty(N),
             "best": torch.zeros((), device=device, dtype=torch.long),
             "plan_actions": empty(H, action.shape[-1], dtype=action.dtype),
             "final_feat": empty(next_feat.shape[-1], dtype=next_feat.dtype),
@@ -223,7 +273,7 @@ class CandidateRollout:
         H, N = self.horizon, self.num_candidates
         state = {k: v.expand(N, *v.shape[1:]) for k, v in start.items()}
         feat = rssm.get_feat(state)
-        start_mode = actor(feat[:1]).mode()        # [1, A]: what the actor alone would do
+        start_mode = actor(feat[:1]).mode()  # [1, A]: what the actor alone would do
         novelty = self.novelty_weight != 0.0
         for h in range(H):
             action = actor(feat).sample()
@@ -236,23 +286,45 @@ class CandidateRollout:
                 b["novelties"][h].copy_(self._novelty_fn(state, action, next_state).reshape(N))
             state = next_state
         b["rewards"].copy_(reward_head(b["feats"].reshape(H * N, -1)).mode().reshape(H, N))
-        b["scores"].copy_(plan_scores(b["rewards"], b["entropies"], self.reward_weight, self.entropy_weight,
-                                      b["novelties"] if novelty else None, self.novelty_weight))
+        b["scores"].copy_(
+            plan_scores(
+                b["rewards"],
+                b["entropies"],
+                self.reward_weight,
+                self.entropy_weight,
+                b["novelties"] if novelty else None,
+                self.novelty_weight,
+            )
+        )
         best = select_plan(b["scores"])
         b["best"].copy_(best)
         pick = best.reshape(1)
         b["plan_actions"].copy_(b["actions"].index_select(1, pick).squeeze(1))
         b["final_feat"].copy_(b["feats"][H - 1].index_select(0, pick).squeeze(0))
-        chosen = torch.stack([b["scores"].index_select(0, pick).squeeze(0),
-                              b["entropies"].index_select(1, pick).mean(),
-                              b["rewards"].index_select(1, pick).mean()])
+        chosen = torch.stack(
+            [
+                b["scores"].index_select(0, pick).squeeze(0),
+                b["entropies"].index_select(1, pick).mean(),
+                b["rewards"].index_select(1, pick).mean(),
+            ]
+        )
         means = torch.stack([b["scores"].mean(), b["entropies"].mean(), b["rewards"].mean()])
-        spreads = torch.stack([b["scores"].std(correction=0), b["entropies"].mean(0).std(correction=0),
-                               b["rewards"].mean(0).std(correction=0)])
-        mode_distance = (b["actions"][0].float() - start_mode.float()).norm(dim=-1)       # [N]
+        spreads = torch.stack(
+            [
+                b["scores"].std(correction=0),
+                b["entropies"].mean(0).std(correction=0),
+                b["rewards"].mean(0).std(correction=0),
+            ]
+        )
+        mode_distance = (b["actions"][0].float() - start_mode.float()).norm(dim=-1)  # [N]
         closer = (mode_distance < mode_distance.index_select(0, pick)).float().mean()
-        novelties = torch.stack([b["novelties"].index_select(1, pick).mean(), b["novelties"].mean(),
-                                 b["novelties"].mean(0).std(correction=0)])
+        novelties = torch.stack(
+            [
+                b["novelties"].index_select(1, pick).mean(),
+                b["novelties"].mean(),
+                b["novelties"].mean(0).std(correction=0),
+            ]
+        )
         b["summary"].copy_(torch.cat([chosen, means, spreads, torch.stack([mode_distance.mean(), closer]), novelties]))
 
     def _capture(self, rssm, reward_head: Callable, actor: Callable, start: State) -> None:
@@ -261,7 +333,7 @@ class CandidateRollout:
             side = torch.cuda.Stream()
             side.wait_stream(torch.cuda.current_stream())
             with torch.cuda.stream(side):
-                for _ in range(2):   # warm-up: cuBLAS handles, allocator, lazy inits
+                for _ in range(2):  # warm-up: cuBLAS handles, allocator, lazy inits
                     self._run(rssm, reward_head, actor, self._static_start)
             torch.cuda.current_stream().wait_stream(side)
             graph = torch.cuda.CUDAGraph()
@@ -271,8 +343,9 @@ class CandidateRollout:
         except Exception as error:  # an optimisation only: fall back to eager, once and loudly
             self.graph_failed = True
             self._graph = None
-            warnings.warn(f"planner: CUDA graph capture failed ({type(error).__name__}: {error}); "
-                          f"planning runs eagerly")
+            warnings.warn(
+                f"planner: CUDA graph capture failed ({type(error).__name__}: {error}); planning runs eagerly"
+            )
             torch.cuda.synchronize()
             self._allocate(rssm, actor, start)
 
@@ -284,8 +357,14 @@ class CandidateRollout:
         return bool(self._buffers)
 
 
-def rescore_fp32(rssm, reward_head: Callable, start: State, result: RolloutResult, reward_weight: float = 1.0,
-                 entropy_weight: float = 1.0) -> dict[str, torch.Tensor]:
+def rescore_fp32(
+    rssm,
+    reward_head: Callable,
+    start: State,
+    result: RolloutResult,
+    reward_weight: float = 1.0,
+    entropy_weight: float = 1.0,
+) -> dict[str, torch.Tensor]:
     """Score a finished rollout's candidates again in fp32, along the same trajectories.
 
     The rollout's sampled actions ``result.actions`` and latents (the ``stoch`` part of
@@ -304,14 +383,18 @@ def rescore_fp32(rssm, reward_head: Callable, start: State, result: RolloutResul
         feats = result.feats.float()
         entropies = torch.empty(H, N, device=feats.device)
         for h in range(H):
-            state = rssm.img_step(state, result.actions[h].float(), sample=False)   # draws nothing
+            state = rssm.img_step(state, result.actions[h].float(), sample=False)  # draws nothing
             entropies[h] = rssm.get_dist(state).entropy().reshape(N)
-            stoch = feats[h, :, :rssm.stoch_flat]                 # the latent the rollout sampled
+            stoch = feats[h, :, : rssm.stoch_flat]  # the latent the rollout sampled
             state["stoch"] = stoch.reshape(N, rssm.stoch, rssm.discrete) if rssm.discrete else stoch
             feats[h] = rssm.get_feat(state)
         rewards = reward_head(feats.reshape(H * N, -1)).mode().reshape(H, N)
         scores = plan_scores(rewards, entropies, reward_weight, entropy_weight)
         best = select_plan(scores)
         chosen = result.best
-        return {"scores": scores, "score_error": result.scores - scores, "agree": (best == chosen).float(),
-                "regret": scores[best] - scores[chosen]}
+        return {
+            "scores": scores,
+            "score_error": result.scores - scores,
+            "agree": (best == chosen).float(),
+            "regret": scores[best] - scores[chosen],
+        }

@@ -36,10 +36,10 @@ POLICY_OUT_GAIN = 0.01
 
 # Meta-reward presets (paper, meta-reward ablation): (rew_multiplier, ent_multiplier).
 META_REWARD_MODES: dict[str, tuple[float, float]] = {
-    "default": (1.0, 1.0),       # the paper's listing: reward + entropy
-    "entropy": (0.0, 1.0),       # entropy only
-    "reward": (1.0, 0.0),        # reward only
-    "mix": (0.5, 0.5),           # 50/50 mixture
+    "default": (1.0, 1.0),  # the paper's listing: reward + entropy
+    "entropy": (0.0, 1.0),  # entropy only
+    "reward": (1.0, 0.0),  # reward only
+    "mix": (0.5, 0.5),  # 50/50 mixture
 }
 
 
@@ -64,8 +64,15 @@ def replan_draw(replan_prob: torch.Tensor | float, u: torch.Tensor | float) -> t
     return u < replan_prob
 
 
-def meta_observation(embed: torch.Tensor, feat: torch.Tensor, step_fraction: float, greedy_action: torch.Tensor,
-                     plan_fraction: float, in_plan: bool, plan_final_feat: torch.Tensor) -> torch.Tensor:
+def meta_observation(
+    embed: torch.Tensor,
+    feat: torch.Tensor,
+    step_fraction: float,
+    greedy_action: torch.Tensor,
+    plan_fraction: float,
+    in_plan: bool,
+    plan_final_feat: torch.Tensor,
+) -> torch.Tensor:
     """The PPO observation ``[1, E + F + 1 + A + 1 + 1 + F]`` (paper, Method, in this order).
 
     ``embed [1, E]``, ``feat [1, F]`` (posterior), ``greedy_action [1, A]``,
@@ -81,8 +88,14 @@ def observation_dim(embed_dim: int, feat_dim: int, action_dim: int) -> int:
     return embed_dim + 2 * feat_dim + action_dim + 3
 
 
-def meta_rewards(base_rewards: np.ndarray, entropies: np.ndarray, dones: np.ndarray, seq_length: int,
-                 rew_multiplier: float = 1.0, ent_multiplier: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+def meta_rewards(
+    base_rewards: np.ndarray,
+    entropies: np.ndarray,
+    dones: np.ndarray,
+    seq_length: int,
+    rew_multiplier: float = 1.0,
+    ent_multiplier: float = 1.0,
+) -> tuple[np.ndarray, np.ndarray]:
     """Sequence-level meta rewards (paper, Eq. meta_reward) for a time-ordered record ``[T]``.
 
         r_meta_t = (L / 2) * sum_{t' = t .. t + L} (rew_multiplier * r_base_t' + ent_multiplier * H_t')
@@ -211,11 +224,11 @@ class RunningNorm(nn.Module):
         total = float(self.count) + n
         delta = batch_mean - self.mean
         self.mean.add_(delta * (n / total))
-        self.m2.add_(batch_m2 + delta ** 2 * (float(self.count) * n / total))
+        self.m2.add_(batch_m2 + delta**2 * (float(self.count) * n / total))
         self.count.fill_(total)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if float(self.count) == 0:   # nothing seen yet: the identity (acting before the first update)
+        if float(self.count) == 0:  # nothing seen yet: the identity (acting before the first update)
             return x
         return ((x - self.mean) / (self.var + self.eps).sqrt()).clamp(-self.clip, self.clip)
 
@@ -230,8 +243,16 @@ class MetaHead(nn.Module):
     reach them). Off in the paper.
     """
 
-    def __init__(self, obs_dim: int, quant: int, num_cells: int, lr: float, device: torch.device | str = "cpu",
-                 return_norm: bool = False, obs_norm: bool = False):
+    def __init__(
+        self,
+        obs_dim: int,
+        quant: int,
+        num_cells: int,
+        lr: float,
+        device: torch.device | str = "cpu",
+        return_norm: bool = False,
+        obs_norm: bool = False,
+    ):
         super().__init__()
         self.quant = quant
         self.actor = CategoricalPolicy(obs_dim, quant, num_cells).to(device)
@@ -284,8 +305,15 @@ class MetaBuffer:
     :attr:`ready_until` has one.
     """
 
-    def __init__(self, capacity: int, obs_dim: int, seq_length: int, rew_multiplier: float, ent_multiplier: float,
-                 device: torch.device | str = "cpu"):
+    def __init__(
+        self,
+        capacity: int,
+        obs_dim: int,
+        seq_length: int,
+        rew_multiplier: float,
+        ent_multiplier: float,
+        device: torch.device | str = "cpu",
+    ):
         if capacity <= seq_length:
             raise ValueError(f"buffer_size ({capacity}) must exceed seq_length ({seq_length})")
         if seq_length < 1:
@@ -301,9 +329,9 @@ class MetaBuffer:
         self.reward = np.zeros(self.capacity, np.float32)
         self.done = np.zeros(self.capacity, np.float32)
         self.meta_reward = np.full(self.capacity, np.nan, np.float32)
-        self.total = 0          # transitions ever added
-        self.ready_until = 0    # global index: every transition below it has its meta reward
-        self.valid_from = 0     # global index of the oldest stored transition a checkpoint restored
+        self.total = 0  # transitions ever added
+        self.ready_until = 0  # global index: every transition below it has its meta reward
+        self.valid_from = 0  # global index of the oldest stored transition a checkpoint restored
 
     # ------------------------------------------------------------------ sizes
 
@@ -321,8 +349,17 @@ class MetaBuffer:
 
     # ------------------------------------------------------------------ writing
 
-    def add(self, obs: torch.Tensor, action: int, log_prob: float, implemented: bool, forced: bool,
-            entropy: float, reward: float, done: bool) -> None:
+    def add(
+        self,
+        obs: torch.Tensor,
+        action: int,
+        log_prob: float,
+        implemented: bool,
+        forced: bool,
+        entropy: float,
+        reward: float,
+        done: bool,
+    ) -> None:
         row = self.total % self.capacity
         self.obs[row].copy_(obs.reshape(-1))
         self.action[row] = action
@@ -396,18 +433,29 @@ class MetaBuffer:
         first = self.oldest if keep is None else max(self.oldest, self.total - int(keep))
         rows = self.rows(first, self.total)
         index = torch.as_tensor(rows, device=self.obs.device)
-        return {"obs": self.obs[index].cpu(), "action": self.action[rows].copy(),
-                "log_prob": self.log_prob[rows].copy(), "implemented": self.implemented[rows].copy(),
-                "forced": self.forced[rows].copy(),
-                "entropy": self.entropy[rows].copy(), "reward": self.reward[rows].copy(),
-                "done": self.done[rows].copy(), "meta_reward": self.meta_reward[rows].copy(),
-                "first": first, "total": self.total, "ready_until": self.ready_until, "capacity": self.capacity}
+        return {
+            "obs": self.obs[index].cpu(),
+            "action": self.action[rows].copy(),
+            "log_prob": self.log_prob[rows].copy(),
+            "implemented": self.implemented[rows].copy(),
+            "forced": self.forced[rows].copy(),
+            "entropy": self.entropy[rows].copy(),
+            "reward": self.reward[rows].copy(),
+            "done": self.done[rows].copy(),
+            "meta_reward": self.meta_reward[rows].copy(),
+            "first": first,
+            "total": self.total,
+            "ready_until": self.ready_until,
+            "capacity": self.capacity,
+        }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         if int(state["capacity"]) != self.capacity or state["obs"].shape[1:] != self.obs.shape[1:]:
-            raise ValueError(f"planner buffer checkpoint has capacity {state['capacity']} and obs "
-                             f"{tuple(state['obs'].shape[1:])}; this planner has {self.capacity} and "
-                             f"{tuple(self.obs.shape[1:])} (changed buffer_size or model sizes?)")
+            raise ValueError(
+                f"planner buffer checkpoint has capacity {state['capacity']} and obs "
+                f"{tuple(state['obs'].shape[1:])}; this planner has {self.capacity} and "
+                f"{tuple(self.obs.shape[1:])} (changed buffer_size or model sizes?)"
+            )
         self.total, self.ready_until = int(state["total"]), int(state["ready_until"])
         self.valid_from = int(state["first"])
         rows = self.rows(self.oldest, self.total)
@@ -421,10 +469,20 @@ class MetaBuffer:
 # --------------------------------------------------------------------------- training
 
 
-def train_meta_head(head: MetaHead, buffer: MetaBuffer, window: tuple[int, int], gamma: float, lmbda: float,
-                    num_epochs: int, sub_batch_size: int, clip_epsilon: float, entropy_eps: float,
-                    should_stop=None, target_kl: float | None = None,
-                    max_grad_norm: float | None = None) -> dict[str, float]:
+def train_meta_head(
+    head: MetaHead,
+    buffer: MetaBuffer,
+    window: tuple[int, int],
+    gamma: float,
+    lmbda: float,
+    num_epochs: int,
+    sub_batch_size: int,
+    clip_epsilon: float,
+    entropy_eps: float,
+    should_stop=None,
+    target_kl: float | None = None,
+    max_grad_norm: float | None = None,
+) -> dict[str, float]:
     """One PPO update of ``head`` on the ready transitions of ``window``, a global range
     ``[start, stop)`` (:meth:`MetaBuffer.update_window`).
 
@@ -446,8 +504,9 @@ def train_meta_head(head: MetaHead, buffer: MetaBuffer, window: tuple[int, int],
     """
     start, stop = window
     if not buffer.oldest <= start <= stop <= buffer.ready_until:
-        raise ValueError(f"window [{start}, {stop}) is not within the ready transitions "
-                         f"[{buffer.oldest}, {buffer.ready_until})")
+        raise ValueError(
+            f"window [{start}, {stop}) is not within the ready transitions [{buffer.oldest}, {buffer.ready_until})"
+        )
     if stop <= start:
         return {}
     device = buffer.obs.device
@@ -464,37 +523,58 @@ def train_meta_head(head: MetaHead, buffer: MetaBuffer, window: tuple[int, int],
         values = head.value(obs)
         if stop < buffer.total:
             bootstrap = head.value(buffer.obs[stop % buffer.capacity].unsqueeze(0))
-        else:   # every stored transition is ready, so the newest one ended an episode
+        else:  # every stored transition is ready, so the newest one ended an episode
             bootstrap = torch.zeros(1, device=device)
     next_values = torch.cat([values[1:], bootstrap])
     rewards = torch.as_tensor(buffer.meta_reward[rows], device=device)
     advantages, returns = ppo.gae(rewards, values, next_values, done.to(device), gamma, lmbda)
     targets = returns
-    if head.return_stats is not None:   # the critic learns standardised returns
+    if head.return_stats is not None:  # the critic learns standardised returns
         head.return_stats.update(returns)
         targets = (returns - head.return_stats.mean) / head.return_stats.std
     policy_mask = torch.as_tensor(1.0 - buffer.forced[rows], device=device)
-    batch = {"obs": obs, "action": torch.as_tensor(buffer.action[rows], device=device),
-             "log_prob": torch.as_tensor(buffer.log_prob[rows], device=device),
-             "advantage": advantages, "return": targets, "policy_mask": policy_mask}
+    batch = {
+        "obs": obs,
+        "action": torch.as_tensor(buffer.action[rows], device=device),
+        "log_prob": torch.as_tensor(buffer.log_prob[rows], device=device),
+        "advantage": advantages,
+        "return": targets,
+        "policy_mask": policy_mask,
+    }
     # PPO sees the standardised observations (the statistics fixed above); the critic's targets
     # are already in its own units, so it is called bare.
     batch["obs"] = head.normalize(obs)
-    metrics = ppo.ppo_update(head.actor, head.critic, (head.actor_opt, head.critic_opt), batch, num_epochs,
-                             sub_batch_size, clip_epsilon, entropy_eps, should_stop=should_stop,
-                             target_kl=target_kl, max_grad_norm=max_grad_norm,
-                             policy_parameters=list(head.actor.parameters()))
+    metrics = ppo.ppo_update(
+        head.actor,
+        head.critic,
+        (head.actor_opt, head.critic_opt),
+        batch,
+        num_epochs,
+        sub_batch_size,
+        clip_epsilon,
+        entropy_eps,
+        should_stop=should_stop,
+        target_kl=target_kl,
+        max_grad_norm=max_grad_norm,
+        policy_parameters=list(head.actor.parameters()),
+    )
     with torch.no_grad():
         after = head.actor(batch["obs"])
         new_log_prob = after.log_prob(batch["action"])
         mask = policy_mask if float(policy_mask.sum()) > 0 else None
-        metrics.update(entropy_final=float(ppo.masked_mean(after.entropy(), mask)),
-                       approx_kl_final=float(ppo.masked_mean(batch["log_prob"] - new_log_prob, mask)))
-    metrics.update(batch_size=float(stop - start), reward_mean=float(rewards.mean()),
-                   advantage_std=float(advantages.std(unbiased=False)) if advantages.numel() > 1 else 0.0,
-                   explained_variance=ppo.explained_variance(values, returns),
-                   value_target_mean=float(returns.mean()), value_target_std=float(returns.std(unbiased=False)),
-                   policy_fraction=float(policy_mask.mean()))
+        metrics.update(
+            entropy_final=float(ppo.masked_mean(after.entropy(), mask)),
+            approx_kl_final=float(ppo.masked_mean(batch["log_prob"] - new_log_prob, mask)),
+        )
+    metrics.update(
+        batch_size=float(stop - start),
+        reward_mean=float(rewards.mean()),
+        advantage_std=float(advantages.std(unbiased=False)) if advantages.numel() > 1 else 0.0,
+        explained_variance=ppo.explained_variance(values, returns),
+        value_target_mean=float(returns.mean()),
+        value_target_std=float(returns.std(unbiased=False)),
+        policy_fraction=float(policy_mask.mean()),
+    )
     if head.return_stats is not None:
         metrics.update(return_norm_mean=float(head.return_stats.mean), return_norm_std=float(head.return_stats.std))
     return metrics

@@ -26,8 +26,14 @@ from torch import nn
 # --------------------------------------------------------------------------- pure math
 
 
-def gae(rewards: torch.Tensor, values: torch.Tensor, next_values: torch.Tensor, dones: torch.Tensor,
-        gamma: float, lmbda: float) -> tuple[torch.Tensor, torch.Tensor]:
+def gae(
+    rewards: torch.Tensor,
+    values: torch.Tensor,
+    next_values: torch.Tensor,
+    dones: torch.Tensor,
+    gamma: float,
+    lmbda: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Generalised advantage estimation, time-major ``[T, ...]`` -> ``(advantages, returns)``.
 
     ``rewards[t]`` is the reward of the transition out of step t, ``values[t]`` the critic's value
@@ -45,8 +51,10 @@ def gae(rewards: torch.Tensor, values: torch.Tensor, next_values: torch.Tensor, 
     """
     shape = values.shape
     if not (rewards.shape == next_values.shape == dones.shape == shape):
-        raise ValueError(f"gae: rewards {tuple(rewards.shape)}, values {tuple(shape)}, next_values "
-                         f"{tuple(next_values.shape)} and dones {tuple(dones.shape)} must have one shape")
+        raise ValueError(
+            f"gae: rewards {tuple(rewards.shape)}, values {tuple(shape)}, next_values "
+            f"{tuple(next_values.shape)} and dones {tuple(dones.shape)} must have one shape"
+        )
     to_np = lambda x: x.detach().to("cpu", torch.float64).numpy()
     reward, value, next_value = to_np(rewards), to_np(values), to_np(next_values)
     cont = 1.0 - to_np(dones.float())
@@ -67,8 +75,13 @@ def masked_mean(x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tens
     return (x * mask).sum() / mask.sum().clamp(min=1.0)
 
 
-def clipped_ppo_loss(new_log_prob: torch.Tensor, old_log_prob: torch.Tensor, advantage: torch.Tensor,
-                     clip_epsilon: float, mask: torch.Tensor | None = None) -> torch.Tensor:
+def clipped_ppo_loss(
+    new_log_prob: torch.Tensor,
+    old_log_prob: torch.Tensor,
+    advantage: torch.Tensor,
+    clip_epsilon: float,
+    mask: torch.Tensor | None = None,
+) -> torch.Tensor:
     """PPO's clipped surrogate, as a loss to minimise (scalar):
 
         ratio = exp(new_log_prob - old_log_prob)
@@ -159,15 +172,25 @@ def adam(parameters, lr: float, **kwargs) -> torch.optim.Adam:
 Optimizers = torch.optim.Optimizer | Sequence[torch.optim.Optimizer]
 
 
-def ppo_update(actor: Callable[[torch.Tensor], torch.distributions.Distribution], critic: Callable[[torch.Tensor], torch.Tensor],
-               optimizer: Optimizers, batch: Mapping[str, torch.Tensor], num_epochs: int, sub_batch_size: int,
-               clip_epsilon: float, entropy_eps: float, critic_coef: float = 1.0, value_loss_kind: str = "smooth_l1",
-               normalize_advantage: bool = True, max_grad_norm: float | None = None,
-               parameters: Sequence[torch.Tensor] | None = None,
-               generator: torch.Generator | None = None,
-               should_stop: Callable[[], bool] | None = None,
-               target_kl: float | None = None,
-               policy_parameters: Sequence[torch.Tensor] | None = None) -> dict[str, float]:
+def ppo_update(
+    actor: Callable[[torch.Tensor], torch.distributions.Distribution],
+    critic: Callable[[torch.Tensor], torch.Tensor],
+    optimizer: Optimizers,
+    batch: Mapping[str, torch.Tensor],
+    num_epochs: int,
+    sub_batch_size: int,
+    clip_epsilon: float,
+    entropy_eps: float,
+    critic_coef: float = 1.0,
+    value_loss_kind: str = "smooth_l1",
+    normalize_advantage: bool = True,
+    max_grad_norm: float | None = None,
+    parameters: Sequence[torch.Tensor] | None = None,
+    generator: torch.Generator | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    target_kl: float | None = None,
+    policy_parameters: Sequence[torch.Tensor] | None = None,
+) -> dict[str, float]:
     """Minibatch epochs of clipped PPO on one batch -> mean metrics over all minibatches.
 
     ``batch`` holds flat ``[B, ...]`` tensors: ``obs``, ``action``, ``log_prob`` (of the action
@@ -220,7 +243,7 @@ def ppo_update(actor: Callable[[torch.Tensor], torch.distributions.Distribution]
         raise ValueError("ppo_update got an empty batch")
     device = batch["obs"].device
     sub = max(1, min(int(sub_batch_size), size))
-    sums = torch.zeros(5, device=device)     # policy, value, entropy, approx KL, clip fraction
+    sums = torch.zeros(5, device=device)  # policy, value, entropy, approx KL, clip fraction
     value_sum = torch.zeros((), device=device)
     count = policy_count = 0
     policy_on, stopped = True, False
@@ -228,13 +251,13 @@ def ppo_update(actor: Callable[[torch.Tensor], torch.distributions.Distribution]
     kl_move = math.nan
     if use_target:
         with torch.no_grad():
-            reference = actor(batch["obs"])     # the policy before this update, at every state
+            reference = actor(batch["obs"])  # the policy before this update, at every state
     for epoch in range(num_epochs):
         if epoch and should_stop is not None and should_stop():
             break
         order = torch.randperm(size, generator=generator).to(device)
         for start in range(0, size, sub):
-            index = order[start:start + sub]
+            index = order[start : start + sub]
             obs = batch["obs"][index]
             mask = batch["policy_mask"][index] if "policy_mask" in batch else None
             value = value_loss(critic(obs), batch["return"][index], value_loss_kind)
@@ -251,17 +274,27 @@ def ppo_update(actor: Callable[[torch.Tensor], torch.distributions.Distribution]
                 kl = masked_mean(-log_ratio, mask)
                 if use_target:
                     with torch.no_grad():
-                        kl_move = float(masked_mean(torch.distributions.kl_divergence(
-                            _index_distribution(reference, index), dist), mask))
+                        kl_move = float(
+                            masked_mean(
+                                torch.distributions.kl_divergence(_index_distribution(reference, index), dist), mask
+                            )
+                        )
                 if use_target and kl_move > target_kl:
-                    policy_on, stopped = False, True    # this minibatch trains the critic only
+                    policy_on, stopped = False, True  # this minibatch trains the critic only
                 else:
                     policy = clipped_ppo_loss(new_log_prob, old_log_prob, advantage, clip_epsilon, mask=mask)
                     loss = policy + critic_coef * value + entropy_bonus(entropy, entropy_eps, mask=mask)
                     with torch.no_grad():
                         clipped = ((log_ratio.exp() - 1.0).abs() > clip_epsilon).float()
-                        last_sums = torch.stack([policy.detach(), value.detach(), masked_mean(entropy.detach(), mask),
-                                                 kl, masked_mean(clipped, mask)])
+                        last_sums = torch.stack(
+                            [
+                                policy.detach(),
+                                value.detach(),
+                                masked_mean(entropy.detach(), mask),
+                                kl,
+                                masked_mean(clipped, mask),
+                            ]
+                        )
                         sums += last_sums
                     policy_count += 1
             if loss is None:
@@ -275,12 +308,13 @@ def ppo_update(actor: Callable[[torch.Tensor], torch.distributions.Distribution]
             if rollback:
                 saved = [p.detach().clone() for p in policy_parameters]
             for opt in optimizers:
-                opt.step()    # Adam skips parameters without a gradient (the actor's, once stopped)
+                opt.step()  # Adam skips parameters without a gradient (the actor's, once stopped)
             if rollback:
                 with torch.no_grad():
-                    after = masked_mean(torch.distributions.kl_divergence(reference, actor(batch["obs"])),
-                                        batch.get("policy_mask"))
-                    if float(after) > target_kl:   # this step overshot: undo it, the policy is done
+                    after = masked_mean(
+                        torch.distributions.kl_divergence(reference, actor(batch["obs"])), batch.get("policy_mask")
+                    )
+                    if float(after) > target_kl:  # this step overshot: undo it, the policy is done
                         for p, old_value in zip(policy_parameters, saved):
                             p.copy_(old_value)
                         policy_on, stopped = False, True
@@ -302,7 +336,9 @@ def ppo_update(actor: Callable[[torch.Tensor], torch.distributions.Distribution]
     return metrics
 
 
-def _index_distribution(dist: torch.distributions.Distribution, index: torch.Tensor) -> torch.distributions.Distribution:
+def _index_distribution(
+    dist: torch.distributions.Distribution, index: torch.Tensor
+) -> torch.distributions.Distribution:
     """The batch entries ``index`` of a distribution over ``[B]`` states (Categorical, Normal and
     Independent wrappers of them: the kinds PPO heads here use)."""
     if isinstance(dist, torch.distributions.Categorical):
@@ -310,8 +346,9 @@ def _index_distribution(dist: torch.distributions.Distribution, index: torch.Ten
     if isinstance(dist, torch.distributions.Normal):
         return torch.distributions.Normal(dist.loc[index], dist.scale[index])
     if isinstance(dist, torch.distributions.Independent):
-        return torch.distributions.Independent(_index_distribution(dist.base_dist, index),
-                                               dist.reinterpreted_batch_ndims)
+        return torch.distributions.Independent(
+            _index_distribution(dist.base_dist, index), dist.reinterpreted_batch_ndims
+        )
     raise TypeError(f"target_kl supports Categorical, Normal and Independent policies, got {type(dist).__name__}")
 
 

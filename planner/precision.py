@@ -34,7 +34,7 @@ def cpu_flags(cpuinfo: str) -> set[str]:
 def read_cpuinfo() -> str:
     try:
         return pathlib.Path("/proc/cpuinfo").read_text()
-    except OSError:   # not Linux: no flags, so fp32
+    except OSError:  # not Linux: no flags, so fp32
         return ""
 
 
@@ -52,7 +52,7 @@ def native_bf16(device: torch.device, cpuinfo: str | None = None) -> tuple[bool,
 
 
 def median_seconds(call: Callable[[], object], repeats: int) -> float:
-    call()   # warm-up: buffers, weight casts
+    call()  # warm-up: buffers, weight casts
     times = []
     for _ in range(repeats):
         started = time.perf_counter()
@@ -61,8 +61,14 @@ def median_seconds(call: Callable[[], object], repeats: int) -> float:
     return statistics.median(times)
 
 
-def choose(rollout, plan_call: Callable[[], object], device: torch.device, cpuinfo: str | None = None,
-           repeats: int = 3, margin: float = 0.9) -> tuple[int, str]:
+def choose(
+    rollout,
+    plan_call: Callable[[], object],
+    device: torch.device,
+    cpuinfo: str | None = None,
+    repeats: int = 3,
+    margin: float = 0.9,
+) -> tuple[int, str]:
     """The precision for ``rollout`` (a :class:`planner.candidates.CandidateRollout`) -> ``(16 or 32,
     the reason in words)``; ``plan_call()`` runs one planning call with ``rollout`` at its current
     precision. ``rollout.precision`` is left at the choice."""
@@ -85,8 +91,9 @@ def choose(rollout, plan_call: Callable[[], object], device: torch.device, cpuin
     return 32, f"fp32: {reason}, but {timing} (bf16 must be {1 - margin:.0%} faster)"
 
 
-def choose_update(time_update: Callable[[int], float], device: torch.device, cpuinfo: str | None = None,
-                  margin: float = 0.9) -> tuple[int, str]:
+def choose_update(
+    time_update: Callable[[int], float], device: torch.device, cpuinfo: str | None = None, margin: float = 0.9
+) -> tuple[int, str]:
     """``cpu_precision: auto`` for the update on a CPU -> ``(16 or 32, the reason in words)``.
 
     ``time_update(precision)`` returns the seconds of one update-like call (forward and backward)

@@ -55,8 +55,19 @@ import tools  # noqa: E402
 import visualize  # noqa: E402
 from planner import candidates  # noqa: E402
 
-SECTIONS = ("env", "observe", "actor", "planning_call", "meta_head", "update", "episodes_to_disk", "logging",
-            "checkpoint", "evaluation", "other")
+SECTIONS = (
+    "env",
+    "observe",
+    "actor",
+    "planning_call",
+    "meta_head",
+    "update",
+    "episodes_to_disk",
+    "logging",
+    "checkpoint",
+    "evaluation",
+    "other",
+)
 
 
 class SectionClock:
@@ -65,7 +76,7 @@ class SectionClock:
     def __init__(self):
         self.seconds: dict[str, float] = defaultdict(float)
         self.calls: dict[str, int] = defaultdict(int)
-        self._stack: list[list] = []          # [name, start of its current slice]
+        self._stack: list[list] = []  # [name, start of its current slice]
         self.enabled = False
 
     @contextlib.contextmanager
@@ -120,13 +131,20 @@ class TimedEnv:
 @contextlib.contextmanager
 def instrumented(clock: SectionClock):
     """Wrap the loop's functions for the duration, and put them back after."""
-    targets = [(dreamer.Dreamer, "observe", "observe"), (dreamer.Dreamer, "act", "actor"),
-               (candidates.CandidateRollout, "__call__", "planning_call"),
-               (planner_lib.Planner, "act", "meta_head"), (planner_lib.Planner, "maybe_train", "meta_head"),
-               (dreamer.Dreamer, "update", "update"), (replay_lib.Replay, "sample", "update"),
-               (replay_lib, "save_episode", "episodes_to_disk"), (tools.Logger, "write", "logging"),
-               (checkpoints, "write_checkpoint", "checkpoint"), (loop, "run_episodes", "evaluation"),
-               (visualize, "log_run", "logging")]     # log_run: videos and images (video_every)
+    targets = [
+        (dreamer.Dreamer, "observe", "observe"),
+        (dreamer.Dreamer, "act", "actor"),
+        (candidates.CandidateRollout, "__call__", "planning_call"),
+        (planner_lib.Planner, "act", "meta_head"),
+        (planner_lib.Planner, "maybe_train", "meta_head"),
+        (dreamer.Dreamer, "update", "update"),
+        (replay_lib.Replay, "sample", "update"),
+        (replay_lib, "save_episode", "episodes_to_disk"),
+        (tools.Logger, "write", "logging"),
+        (checkpoints, "write_checkpoint", "checkpoint"),
+        (loop, "run_episodes", "evaluation"),
+        (visualize, "log_run", "logging"),
+    ]  # log_run: videos and images (video_every)
     for optional in ("video", "image"):
         if hasattr(tools.Logger, optional):
             targets.append((tools.Logger, optional, "logging"))
@@ -156,34 +174,44 @@ def measure(blocks: list[str], overrides: list[str], steps: int, warmup: int) ->
             clock.enabled = True
             with clock.section("other"):
                 began = time.perf_counter()
-                counters = dreamer.train(tools.load_config(
-                    blocks, [*base, "--steps", str((start + steps) * config.action_repeat)]))
+                counters = dreamer.train(
+                    tools.load_config(blocks, [*base, "--steps", str((start + steps) * config.action_repeat)])
+                )
                 total = time.perf_counter() - began
             clock.enabled = False
     done = counters["step"] - start
     seconds = {name: clock.seconds.get(name, 0.0) for name in SECTIONS}
     plan_seconds = seconds["planning_call"] + seconds["meta_head"]
-    return {"steps": done, "seconds": total, "steps_per_s": done / total, "sections_s": seconds,
-            "share": {name: s / total for name, s in seconds.items()},
-            "calls": dict(clock.calls), "planner_ms_per_step": 1e3 * plan_seconds / max(done, 1),
-            "planning_calls": clock.calls.get("planning_call", 0),
-            "planning_call_ms": 1e3 * seconds["planning_call"] / max(clock.calls.get("planning_call", 0), 1),
-            "updates": counters["updates"]}
+    return {
+        "steps": done,
+        "seconds": total,
+        "steps_per_s": done / total,
+        "sections_s": seconds,
+        "share": {name: s / total for name, s in seconds.items()},
+        "calls": dict(clock.calls),
+        "planner_ms_per_step": 1e3 * plan_seconds / max(done, 1),
+        "planning_calls": clock.calls.get("planning_call", 0),
+        "planning_call_ms": 1e3 * seconds["planning_call"] / max(clock.calls.get("planning_call", 0), 1),
+        "updates": counters["updates"],
+    }
 
 
 def markdown(results: dict[str, dict]) -> str:
     modes = list(results)
-    lines = ["| section | " + " | ".join(f"{m} s | {m} share" for m in modes) + " |",
-             "|---|" + "---|---|" * len(modes)]
+    lines = ["| section | " + " | ".join(f"{m} s | {m} share" for m in modes) + " |", "|---|" + "---|---|" * len(modes)]
     for name in SECTIONS:
         cells = [f"{results[m]['sections_s'][name]:.1f} | {100 * results[m]['share'][name]:.1f}%" for m in modes]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines.append("| **total** | " + " | ".join(f"{results[m]['seconds']:.1f} | 100%" for m in modes) + " |")
     lines.append("| env steps/s | " + " | ".join(f"{results[m]['steps_per_s']:.2f} | " for m in modes) + " |")
-    lines.append("| planner ms / env step | " + " | ".join(
-        f"{results[m]['planner_ms_per_step']:.1f} | " for m in modes) + " |")
-    lines.append("| planning calls (ms each) | " + " | ".join(
-        f"{results[m]['planning_calls']} ({results[m]['planning_call_ms']:.1f}) | " for m in modes) + " |")
+    lines.append(
+        "| planner ms / env step | " + " | ".join(f"{results[m]['planner_ms_per_step']:.1f} | " for m in modes) + " |"
+    )
+    lines.append(
+        "| planning calls (ms each) | "
+        + " | ".join(f"{results[m]['planning_calls']} ({results[m]['planning_call_ms']:.1f}) | " for m in modes)
+        + " |"
+    )
     return "\n".join(lines)
 
 
@@ -198,7 +226,7 @@ def main(argv=None) -> int:
     args, overrides = parser.parse_known_args(argv)
     torch.set_num_threads(args.threads)
     try:
-        tools.load_config(args.configs, overrides)           # a bad key fails here, in one line
+        tools.load_config(args.configs, overrides)  # a bad key fails here, in one line
     except tools.ConfigError as error:
         print(f"error: {error}", file=sys.stderr)
         return 1
@@ -207,11 +235,16 @@ def main(argv=None) -> int:
         extra = ["--use_plan", "False"] if mode == "no_plan" else []
         print(f"timing {' '.join(args.configs)} {mode}: {args.steps} steps ...", file=sys.stderr, flush=True)
         results[mode] = measure(args.configs, [*overrides, *extra], args.steps, args.warmup)
-    print(f"# Loop breakdown: {' '.join(args.configs + overrides)}, {args.steps} timed steps, "
-          f"{args.threads} thread(s), torch {torch.__version__}\n")
+    print(
+        f"# Loop breakdown: {' '.join(args.configs + overrides)}, {args.steps} timed steps, "
+        f"{args.threads} thread(s), torch {torch.__version__}\n"
+    )
     print(markdown(results))
-    pathlib.Path(args.out).write_text(json.dumps({"configs": args.configs, "overrides": overrides,
-                                                  "threads": args.threads, "results": results}, indent=1))
+    pathlib.Path(args.out).write_text(
+        json.dumps(
+            {"configs": args.configs, "overrides": overrides, "threads": args.threads, "results": results}, indent=1
+        )
+    )
     print(f"\nwrote {args.out}")
     return 0
 

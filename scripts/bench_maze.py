@@ -88,7 +88,9 @@ def main() -> None:
         "nomap": "MazeExplorer, without map",
     }
     raw = statistics.median(results["raw"])
-    print(f"obs {args.size}x{args.size}, {args.steps} timed steps, median of {args.repeats} runs, cpus={os.cpu_count()}")
+    print(
+        f"obs {args.size}x{args.size}, {args.steps} timed steps, median of {args.repeats} runs, cpus={os.cpu_count()}"
+    )
     for config in CONFIGS:
         med = statistics.median(results[config])
         runs = ", ".join(f"{v:.0f}" for v in results[config])

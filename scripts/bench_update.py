@@ -52,8 +52,13 @@ def main(argv=None) -> None:
     parser.add_argument("--iters", type=int, default=10)
     parser.add_argument("--warmup", type=int, default=2)
     parser.add_argument("--out", default="", help="also write the figures as JSON here")
-    parser.add_argument("--profile", type=int, default=0, metavar="N",
-                        help="after timing, profile N updates: the top ops by self time and the matmuls' share")
+    parser.add_argument(
+        "--profile",
+        type=int,
+        default=0,
+        metavar="N",
+        help="after timing, profile N updates: the top ops by self time and the matmuls' share",
+    )
     args, rest = parser.parse_known_args(argv)
     config = tools.load_config(args.configs, rest)
     device = tools.resolve_device(config.device)
@@ -75,24 +80,43 @@ def main(argv=None) -> None:
     params = sum(p.numel() for p in agent.parameters())
     flops = count_flops(agent, batch)
     rate = matmul_rate(device)
-    print(f"configs {' '.join(args.configs) or 'defaults'} on {device} ({torch.get_num_threads()} threads), "
-          f"{params / 1e6:.1f}M parameters, batch {config.batch_size}x{config.batch_length}, compile {config.compile}")
-    print(f"median {median:.3f} s/update ({1.0 / median:.2f} updates/s) over {len(seconds)} updates; "
-          f"min {min(seconds):.3f} s, max {max(seconds):.3f} s")
-    print(f"{flops / 1e12:.2f} TFLOP per update; matmul rate here {rate / 1e9:.0f} GFLOP/s -> floor "
-          f"{flops / rate:.2f} s/update; measured/floor {median / (flops / rate):.2f}")
+    print(
+        f"configs {' '.join(args.configs) or 'defaults'} on {device} ({torch.get_num_threads()} threads), "
+        f"{params / 1e6:.1f}M parameters, batch {config.batch_size}x{config.batch_length}, compile {config.compile}"
+    )
+    print(
+        f"median {median:.3f} s/update ({1.0 / median:.2f} updates/s) over {len(seconds)} updates; "
+        f"min {min(seconds):.3f} s, max {max(seconds):.3f} s"
+    )
+    print(
+        f"{flops / 1e12:.2f} TFLOP per update; matmul rate here {rate / 1e9:.0f} GFLOP/s -> floor "
+        f"{flops / rate:.2f} s/update; measured/floor {median / (flops / rate):.2f}"
+    )
     if args.profile:
         profile(agent, batch, args.profile)
     if args.out:
         name = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
-        result = {"configs": args.configs, "overrides": rest, "device": name, "threads": torch.get_num_threads(),
-                  "torch": torch.__version__, "compile": bool(config.compile and device.type == "cuda"),
-                  "precision": config.precision if device.type == "cuda" else agent.cpu_precision,
-                  "precision_setting": config.precision if device.type == "cuda" else config.cpu_precision,
-                  "batch": [config.batch_size, config.batch_length], "parameters": params,
-                  "median_s": median, "min_s": min(seconds), "max_s": max(seconds), "seconds": seconds,
-                  "warmup_seconds": warmup_seconds, "flops": flops, "matmul_rate_flops": rate,
-                  "floor_s": flops / rate, "measured_over_floor": median / (flops / rate)}
+        result = {
+            "configs": args.configs,
+            "overrides": rest,
+            "device": name,
+            "threads": torch.get_num_threads(),
+            "torch": torch.__version__,
+            "compile": bool(config.compile and device.type == "cuda"),
+            "precision": config.precision if device.type == "cuda" else agent.cpu_precision,
+            "precision_setting": config.precision if device.type == "cuda" else config.cpu_precision,
+            "batch": [config.batch_size, config.batch_length],
+            "parameters": params,
+            "median_s": median,
+            "min_s": min(seconds),
+            "max_s": max(seconds),
+            "seconds": seconds,
+            "warmup_seconds": warmup_seconds,
+            "flops": flops,
+            "matmul_rate_flops": rate,
+            "floor_s": flops / rate,
+            "measured_over_floor": median / (flops / rate),
+        }
         pathlib.Path(args.out).write_text(json.dumps(result, indent=1))
         print(f"wrote {args.out}")
 
@@ -110,9 +134,11 @@ def profile(agent, batch, updates: int, rows: int = 12) -> None:
     averages = prof.key_averages()
     print(averages.table(sort_by="self_cpu_time_total", row_limit=rows))
     total = sum(e.self_cpu_time_total for e in averages)
-    matmul = sum(e.self_cpu_time_total for e in averages
-                 if e.key in ("aten::mm", "aten::addmm", "aten::bmm", "aten::mkldnn_convolution",
-                              "aten::convolution_backward"))
+    matmul = sum(
+        e.self_cpu_time_total
+        for e in averages
+        if e.key in ("aten::mm", "aten::addmm", "aten::bmm", "aten::mkldnn_convolution", "aten::convolution_backward")
+    )
     print(f"matmuls and convolutions: {100 * matmul / max(total, 1e-9):.0f}% of the self CPU time of {updates} updates")
 
 

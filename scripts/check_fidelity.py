@@ -81,32 +81,40 @@ def main(argv=None) -> None:
         torch.manual_seed(args.seed)
         now = rssm.observe(embed, action, is_first)[0]["deter"]
 
-    print(f"1. window start ({' '.join(args.configs)}: deter {rssm.deter}, batch {args.batch}x{args.length}); "
-          f"mean (max) |deter - reference|")
+    print(
+        f"1. window start ({' '.join(args.configs)}: deter {rssm.deter}, batch {args.batch}x{args.length}); "
+        f"mean (max) |deter - reference|"
+    )
     print("   t      old rule            now")
     for t in (0, 1, 2, 4, 8, 16, 32, args.length - 1):
         if t < args.length:
             d_old = (old[:, t] - reference[:, t]).abs()
             d_now = (now[:, t] - reference[:, t]).abs()
-            print(f"   {t:<5d}  {d_old.mean().item():.4f} ({d_old.max().item():.3f})  "
-                  f"{d_now.mean().item():.1e} ({d_now.max().item():.1e})")
+            print(
+                f"   {t:<5d}  {d_old.mean().item():.4f} ({d_old.max().item():.3f})  "
+                f"{d_now.mean().item():.1e} ({d_now.max().item():.1e})"
+            )
 
     fan_avg = (rssm.deter + wm.encoder.out_dim + rssm.obs_deter.out_features) / 2
     ref_std = math.sqrt(1.0 / fan_avg)
     current = (rssm.obs_deter.weight.std().item(), rssm.obs_embed.weight.std().item())
     share_now = h_share(rssm, reference, embed)
     with torch.no_grad():
-        for layer in (rssm.obs_deter, rssm.obs_embed):   # the earlier rule: each from its own fans
+        for layer in (rssm.obs_deter, rssm.obs_embed):  # the earlier rule: each from its own fans
             networks.init_hidden_(layer)
     separate = (rssm.obs_deter.weight.std().item(), rssm.obs_embed.weight.std().item())
     with torch.no_grad():
         share_old = h_share(rssm, reference, embed)
     print(f"2. posterior input layer (h {rssm.deter}, embed {wm.encoder.out_dim} -> {rssm.obs_deter.out_features})")
     print(f"   reference (one fused layer): std {ref_std:.4f} on h and on embed")
-    print(f"   old (separate layers):       std {separate[0]:.4f} on h, {separate[1]:.4f} on embed; "
-          f"h share of pre-activation variance {share_old:.2f}")
-    print(f"   now:                         std {current[0]:.4f} on h, {current[1]:.4f} on embed; "
-          f"h share of pre-activation variance {share_now:.2f}")
+    print(
+        f"   old (separate layers):       std {separate[0]:.4f} on h, {separate[1]:.4f} on embed; "
+        f"h share of pre-activation variance {share_old:.2f}"
+    )
+    print(
+        f"   now:                         std {current[0]:.4f} on h, {current[1]:.4f} on embed; "
+        f"h share of pre-activation variance {share_now:.2f}"
+    )
 
 
 if __name__ == "__main__":

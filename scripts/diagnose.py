@@ -69,11 +69,28 @@ import replay as replay_lib  # noqa: E402
 import tools  # noqa: E402
 from planner import candidates  # noqa: E402
 
-CURVE_KEYS = ("kl", "prior_entropy", "posterior_entropy", "image_loss", "map_loss", "reward_loss",
-              "episode_length", "boxes_found", "visited_fraction", "map_coverage",
-              "meta_value_loss", "meta_explained_variance", "meta_entropy", "plan_replan_rate",
-              "plan_length_mean", "plan_candidate_score_std", "plan_candidate_entropy_std",
-              "plan_chosen_mode_rank", "plan_candidate_mode_distance", "plan_latency_median")
+CURVE_KEYS = (
+    "kl",
+    "prior_entropy",
+    "posterior_entropy",
+    "image_loss",
+    "map_loss",
+    "reward_loss",
+    "episode_length",
+    "boxes_found",
+    "visited_fraction",
+    "map_coverage",
+    "meta_value_loss",
+    "meta_explained_variance",
+    "meta_entropy",
+    "plan_replan_rate",
+    "plan_length_mean",
+    "plan_candidate_score_std",
+    "plan_candidate_entropy_std",
+    "plan_chosen_mode_rank",
+    "plan_candidate_mode_distance",
+    "plan_latency_median",
+)
 
 
 def new_ground(map_frames: np.ndarray) -> np.ndarray:
@@ -94,12 +111,12 @@ def open_loop_error(agent, batch: dict[str, np.ndarray], context: int) -> dict[s
     predicted = wm.open_loop(data, context)
     out = {}
     for key, pred in predicted.items():
-        if key not in data or data[key].dim() != 5:       # image keys only: [B, T, H, W, C]
+        if key not in data or data[key].dim() != 5:  # image keys only: [B, T, H, W, C]
             continue
         truth = data[key]
         model = ((pred[:, context:] - truth[:, context:]) ** 2).mean((0, 2, 3, 4))
-        repeat = ((truth[:, context - 1:context] - truth[:, context:]) ** 2).mean((0, 2, 3, 4))
-        reconstruction = ((pred[:, :context] - truth[:, :context]) ** 2).mean()     # observed steps
+        repeat = ((truth[:, context - 1 : context] - truth[:, context:]) ** 2).mean((0, 2, 3, 4))
+        reconstruction = ((pred[:, :context] - truth[:, :context]) ** 2).mean()  # observed steps
         out[key] = {"model": model.tolist(), "repeat_last": repeat.tolist(), "reconstruction": float(reconstruction)}
     embed = wm.encoder(data)
     post, prior = wm.rssm.observe(embed, data["action"], data["is_first"])
@@ -121,7 +138,7 @@ def filter_episodes(agent, episodes) -> list[dict]:
         post, prior = wm.rssm.observe(wm.encoder(data), data["action"], data["is_first"])
         new = seen = None
         if "map" in episode:
-            new = new_ground(episode["map"])                  # step 0 is never new
+            new = new_ground(episode["map"])  # step 0 is never new
             seen = ~new
             seen[0] = False
         out.append({"episode": episode, "post": post, "prior": prior, "new": new, "seen": seen})
@@ -145,11 +162,20 @@ def entropy_signal(agent, filtered: list[dict]) -> dict[str, float] | None:
     ent_new, ent_seen, kl_new, kl_seen = map(cat, (ent_new, ent_seen, kl_new, kl_seen))
     sem = lambda x: float(x.std(ddof=1) / math.sqrt(len(x))) if len(x) > 1 else float("nan")
     mean = lambda x: float(x.mean()) if len(x) else float("nan")
-    return {"steps_new": int(len(ent_new)), "steps_seen": int(len(ent_seen)),
-            "prior_entropy_new": mean(ent_new), "prior_entropy_new_sem": sem(ent_new),
-            "prior_entropy_seen": mean(ent_seen), "prior_entropy_seen_sem": sem(ent_seen),
-            "kl_new": mean(kl_new), "kl_new_sem": sem(kl_new), "kl_seen": mean(kl_seen), "kl_seen_sem": sem(kl_seen),
-            "_entropy_new": ent_new.tolist(), "_entropy_seen": ent_seen.tolist()}
+    return {
+        "steps_new": int(len(ent_new)),
+        "steps_seen": int(len(ent_seen)),
+        "prior_entropy_new": mean(ent_new),
+        "prior_entropy_new_sem": sem(ent_new),
+        "prior_entropy_seen": mean(ent_seen),
+        "prior_entropy_seen_sem": sem(ent_seen),
+        "kl_new": mean(kl_new),
+        "kl_new_sem": sem(kl_new),
+        "kl_seen": mean(kl_seen),
+        "kl_seen_sem": sem(kl_seen),
+        "_entropy_new": ent_new.tolist(),
+        "_entropy_seen": ent_seen.tolist(),
+    }
 
 
 @torch.no_grad()
@@ -167,17 +193,24 @@ def reward_signal(agent, filtered: list[dict]) -> dict[str, float] | None:
     for f in filtered:
         predicted = wm.heads["reward"](wm.rssm.get_feat(f["post"])).mode()[0, :, 0].numpy()
         reward = np.asarray(f["episode"]["reward"], dtype=np.float64)
-        ordinary = np.abs(reward - np.median(reward)) < 20.0      # no box pickup on this step
+        ordinary = np.abs(reward - np.median(reward)) < 20.0  # no box pickup on this step
         new, seen = f["new"] & ordinary, f["seen"] & ordinary
         true_new.append(reward[new]), true_seen.append(reward[seen])
         pred_new.append(predicted[new]), pred_seen.append(predicted[seen])
     true_new, true_seen, pred_new, pred_seen = (np.concatenate(p) for p in (true_new, true_seen, pred_new, pred_seen))
     mean = lambda x: float(x.mean()) if len(x) else float("nan")
-    return {"steps_new": int(len(true_new)), "steps_seen": int(len(true_seen)),
-            "reward_new": mean(true_new), "reward_seen": mean(true_seen),
-            "predicted_new": mean(pred_new), "predicted_seen": mean(pred_seen),
-            "abs_error_new": mean(np.abs(pred_new - true_new)), "abs_error_seen": mean(np.abs(pred_seen - true_seen)),
-            "reward_gap": mean(true_new) - mean(true_seen), "predicted_gap": mean(pred_new) - mean(pred_seen)}
+    return {
+        "steps_new": int(len(true_new)),
+        "steps_seen": int(len(true_seen)),
+        "reward_new": mean(true_new),
+        "reward_seen": mean(true_seen),
+        "predicted_new": mean(pred_new),
+        "predicted_seen": mean(pred_seen),
+        "abs_error_new": mean(np.abs(pred_new - true_new)),
+        "abs_error_seen": mean(np.abs(pred_seen - true_seen)),
+        "reward_gap": mean(true_new) - mean(true_seen),
+        "predicted_gap": mean(pred_new) - mean(pred_seen),
+    }
 
 
 @torch.no_grad()
@@ -190,18 +223,22 @@ def actor_signal(agent, filtered: list[dict], saturated: float = 0.95) -> dict[s
     A discrete actor: ``majority_share`` (share of states whose mode is the most common action; 1.0
     is a constant policy) and ``entropy``."""
     rssm, actor = agent.world_model.rssm, agent.behavior.actor
-    policy = actor(torch.cat([rssm.get_feat(f["post"])[0] for f in filtered], 0))   # [N, A]
+    policy = actor(torch.cat([rssm.get_feat(f["post"])[0] for f in filtered], 0))  # [N, A]
     if isinstance(policy, distributions.GaussianLatent):
         mode, std = policy.mode().numpy(), policy.std.numpy()
         out = {}
         for i in range(mode.shape[1]):
-            out.update({f"mode_mean_{i}": float(mode[:, i].mean()), f"mode_spread_{i}": float(mode[:, i].std()),
-                        f"saturated_{i}": float((np.abs(mode[:, i]) > saturated).mean()),
-                        f"std_{i}": float(std[:, i].mean())})
+            out.update(
+                {
+                    f"mode_mean_{i}": float(mode[:, i].mean()),
+                    f"mode_spread_{i}": float(mode[:, i].std()),
+                    f"saturated_{i}": float((np.abs(mode[:, i]) > saturated).mean()),
+                    f"std_{i}": float(std[:, i].mean()),
+                }
+            )
         return out
     choice = policy.mode().argmax(-1).numpy()
-    return {"majority_share": float(np.bincount(choice).max() / len(choice)),
-            "entropy": float(policy.entropy().mean())}
+    return {"majority_share": float(np.bincount(choice).max() / len(choice)), "entropy": float(policy.entropy().mean())}
 
 
 def action_preference(actions: torch.Tensor, scores: torch.Tensor, best: int) -> dict[str, float]:
@@ -212,7 +249,7 @@ def action_preference(actions: torch.Tensor, scores: torch.Tensor, best: int) ->
     mean over candidates: what the actor's samples do), ``chosen_action_shift_i`` (the chosen plan's
     minus that mean: what the choice adds) and ``score_action_corr_i`` (the Pearson correlation
     across candidates between the plan's mean action and its score; 0 where either is constant)."""
-    plan_mean = actions.double().mean(0)                              # [N, A]
+    plan_mean = actions.double().mean(0)  # [N, A]
     centred, score = plan_mean - plan_mean.mean(0), scores.double() - scores.double().mean()
     norm = centred.norm(dim=0) * score.norm()
     corr = torch.where(norm > 0, (centred * score[:, None]).sum(0) / norm.clamp_min(1e-300), torch.zeros_like(norm))
@@ -228,8 +265,13 @@ def action_preference(actions: torch.Tensor, scores: torch.Tensor, best: int) ->
 def candidate_spread(agent, config, filtered: list[dict], states: int, rng: np.random.Generator) -> dict[str, float]:
     """The planner's candidate statistics from ``states`` posterior states of ``filter_episodes``'s episodes."""
     wm = agent.world_model
-    rollout = candidates.CandidateRollout(config.plan_choices, config.plan_max_horizon, config.plan_reward_weight,
-                                          config.plan_entropy_weight, cuda_graph=False)
+    rollout = candidates.CandidateRollout(
+        config.plan_choices,
+        config.plan_max_horizon,
+        config.plan_reward_weight,
+        config.plan_entropy_weight,
+        cuda_graph=False,
+    )
     posts = [f["post"] for f in filtered]
     summaries, margins = [], []
     for _ in range(states):
@@ -256,8 +298,12 @@ def curve_ends(metrics_path: pathlib.Path, points: int) -> dict[str, dict[str, f
         if not series:
             continue
         head, tail = series[:points], series[-points:]
-        out[key] = {"start": float(np.mean([v for _, v in head])), "end": float(np.mean([v for _, v in tail])),
-                    "start_step": head[0][0], "end_step": tail[-1][0]}
+        out[key] = {
+            "start": float(np.mean([v for _, v in head])),
+            "end": float(np.mean([v for _, v in tail])),
+            "start_step": head[0][0],
+            "end_step": tail[-1][0],
+        }
     return out
 
 
@@ -265,14 +311,19 @@ def diagnose(logdir: pathlib.Path, args) -> dict:
     config, agent, episodes = dreamer.load_run(logdir)
     rng = np.random.default_rng(args.seed)
     torch.manual_seed(args.seed)
-    newest = episodes[-args.episodes:]
-    result = {"logdir": str(logdir), "use_plan": bool(config.use_plan), "task": config.task, "seed": config.seed,
-              "episodes_on_disk": len(episodes)}
+    newest = episodes[-args.episodes :]
+    result = {
+        "logdir": str(logdir),
+        "use_plan": bool(config.use_plan),
+        "task": config.task,
+        "seed": config.seed,
+        "episodes_on_disk": len(episodes),
+    }
     batch = replay_lib.sample_windows(newest, args.sequences, args.length, rng)
     if batch is None:
         raise tools.ConfigError(f"no episode of {logdir} holds {args.length} steps; use a smaller --length")
     result["open_loop"] = open_loop_error(agent, batch, args.context)
-    filtered = filter_episodes(agent, newest)           # one pass of the world model for every signal
+    filtered = filter_episodes(agent, newest)  # one pass of the world model for every signal
     result["entropy_signal"] = entropy_signal(agent, filtered)
     result["reward_signal"] = reward_signal(agent, filtered)
     result["actor"] = actor_signal(agent, filtered)
@@ -314,6 +365,7 @@ def flat_row(name: str, result: dict) -> dict[str, object]:
 
 def plot(results: dict[str, dict], out: pathlib.Path) -> None:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -322,11 +374,13 @@ def plot(results: dict[str, dict], out: pathlib.Path) -> None:
     for ax, key in zip(axes[0], keys):
         for name, r in results.items():
             errors = r["open_loop"][key]
-            line, = ax.plot(range(1, len(errors["model"]) + 1), errors["model"], label=name, lw=1)
-            ax.plot(range(1, len(errors["repeat_last"]) + 1), errors["repeat_last"], color=line.get_color(),
-                    ls=":", lw=1)
-        ax.set(title=f"open-loop error, {key} (dotted: repeat last frame)", xlabel="imagined step",
-               ylabel="MSE per pixel")
+            (line,) = ax.plot(range(1, len(errors["model"]) + 1), errors["model"], label=name, lw=1)
+            ax.plot(
+                range(1, len(errors["repeat_last"]) + 1), errors["repeat_last"], color=line.get_color(), ls=":", lw=1
+            )
+        ax.set(
+            title=f"open-loop error, {key} (dotted: repeat last frame)", xlabel="imagined step", ylabel="MSE per pixel"
+        )
     axes[0][0].legend(fontsize=6)
     fig.tight_layout()
     fig.savefig(out / "open_loop_error.png", dpi=120)
@@ -337,22 +391,39 @@ def plot(results: dict[str, dict], out: pathlib.Path) -> None:
         fig, ax = plt.subplots(figsize=(max(6, 0.9 * len(signal)), 4))
         positions = np.arange(len(signal))
         for side, offset, color in (("seen", -0.18, "white"), ("new", 0.18, "tab:orange")):
-            sampled = [(x, s[f"_entropy_{side}"] or [np.nan]) for x, s in zip(positions, signal.values())
-                       if f"_entropy_{side}" in s]
+            sampled = [
+                (x, s[f"_entropy_{side}"] or [np.nan])
+                for x, s in zip(positions, signal.values())
+                if f"_entropy_{side}" in s
+            ]
             if sampled:
-                parts = ax.boxplot([d for _, d in sampled], positions=[x + offset for x, _ in sampled], widths=0.3,
-                                   showfliers=False, patch_artist=True)
+                parts = ax.boxplot(
+                    [d for _, d in sampled],
+                    positions=[x + offset for x, _ in sampled],
+                    widths=0.3,
+                    showfliers=False,
+                    patch_artist=True,
+                )
                 for patch in parts["boxes"]:
                     patch.set_facecolor(color)
             # entries kept from a diagnosis.json saved without the samples: mean +- SEM
             for x, s in zip(positions, signal.values()):
                 if f"_entropy_{side}" not in s:
-                    ax.errorbar(x + offset, s[f"prior_entropy_{side}"], yerr=s[f"prior_entropy_{side}_sem"],
-                                fmt="s", color="black", mfc=color, capsize=3)
+                    ax.errorbar(
+                        x + offset,
+                        s[f"prior_entropy_{side}"],
+                        yerr=s[f"prior_entropy_{side}_sem"],
+                        fmt="s",
+                        color="black",
+                        mfc=color,
+                        capsize=3,
+                    )
         ax.set_xticks(positions, list(signal), rotation=45, ha="right", fontsize=6)
-        ax.set(ylabel="prior entropy H(p(z|h)) [nats]",
-               title="prior entropy, covered (white) vs new ground (orange)\n"
-                     "boxes: per-step quartiles; squares: mean +- SEM")
+        ax.set(
+            ylabel="prior entropy H(p(z|h)) [nats]",
+            title="prior entropy, covered (white) vs new ground (orange)\n"
+            "boxes: per-step quartiles; squares: mean +- SEM",
+        )
         fig.tight_layout()
         fig.savefig(out / "entropy_new_vs_seen.png", dpi=120)
         plt.close(fig)
@@ -369,8 +440,11 @@ def main(argv=None) -> int:
     parser.add_argument("--states", type=int, default=32, help="planning calls for the candidate statistics")
     parser.add_argument("--curve-points", type=int, default=3, help="logs averaged at each end of a curve")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--merge", action="store_true",
-                        help="keep the runs of an existing <out>/diagnosis.json that are not diagnosed again")
+    parser.add_argument(
+        "--merge",
+        action="store_true",
+        help="keep the runs of an existing <out>/diagnosis.json that are not diagnosed again",
+    )
     args = parser.parse_args(argv)
     torch.set_flush_denormal(True)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -388,7 +462,7 @@ def main(argv=None) -> int:
             return 1
         print(f"diagnosed {run_name(logdir)}", file=sys.stderr)
     plot(results, args.out)
-    for r in results.values():   # the box plot's per-step samples, kept so that a --merge can redraw them
+    for r in results.values():  # the box plot's per-step samples, kept so that a --merge can redraw them
         for key in [k for k in (r["entropy_signal"] or {}) if k.startswith("_")]:
             r["entropy_signal"][key] = [round(float(x), 4) for x in r["entropy_signal"][key]]
     saved.write_text(json.dumps(results, indent=1))

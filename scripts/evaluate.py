@@ -18,6 +18,7 @@ evaluations), and torch's generator is seeded with S, so a sampling policy (``--
 planner) draws the same numbers on every call. Nothing in the logdir is changed. The policies
 on one run's weights and the same env seeds ask what the planner adds at inference alone.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -87,20 +88,25 @@ def video_env(config, schedule, seed: int):
     env.close()
     suite, _ = envs.split_task(config.task)
     if suite == "gym":
-        env = envs.make_env(config.task, {**dreamer.env_config(config, schedule), "render_mode": "rgb_array"},
-                            seed=seed)
+        env = envs.make_env(
+            config.task, {**dreamer.env_config(config, schedule), "render_mode": "rgb_array"}, seed=seed
+        )
         if "rgb_array" in (env.unwrapped.metadata.get("render_modes") or []):
             try:
                 env.reset(seed=seed)
                 env.render()
             except (ImportError, gymnasium.error.DependencyNotInstalled) as error:
                 env.close()
-                raise tools.ConfigError(f"--video: {config.task} renders its frames with a package that is missing "
-                                        f"({error}); pip install -e '.[render]'") from None
+                raise tools.ConfigError(
+                    f"--video: {config.task} renders its frames with a package that is missing "
+                    f"({error}); pip install -e '.[render]'"
+                ) from None
             return RenderedFrames(env)
         env.close()
-    raise tools.ConfigError(f"--video: {config.task} observes no image and its env does not render frames itself "
-                            f"(gym tasks do when their env supports render_mode 'rgb_array'); leave out --video")
+    raise tools.ConfigError(
+        f"--video: {config.task} observes no image and its env does not render frames itself "
+        f"(gym tasks do when their env supports render_mode 'rgb_array'); leave out --video"
+    )
 
 
 def statistics(summaries: list[dict[str, float]]) -> dict[str, dict[str, float]]:
@@ -109,17 +115,32 @@ def statistics(summaries: list[dict[str, float]]) -> dict[str, dict[str, float]]
     out = {}
     for key in keys:
         values = np.array([s[key] for s in summaries if key in s], dtype=np.float64)
-        out[key.removeprefix("eval_")] = {"mean": float(values.mean()), "std": float(values.std()),
-                                          "min": float(values.min()), "max": float(values.max())}
+        out[key.removeprefix("eval_")] = {
+            "mean": float(values.mean()),
+            "std": float(values.std()),
+            "min": float(values.min()),
+            "max": float(values.max()),
+        }
     return out
 
 
-POLICY_NAMES = {"greedy": "greedy actor", "sample": "sampled actor", "plan": "planner",
-                "mpc": "planner replanning every step"}
+POLICY_NAMES = {
+    "greedy": "greedy actor",
+    "sample": "sampled actor",
+    "plan": "planner",
+    "mpc": "planner replanning every step",
+}
 
 
-def evaluate(logdir: pathlib.Path, episodes: int, policy: str, seed: int | None, video: pathlib.Path | None,
-             device: str, plan_precision: int = 32) -> dict:
+def evaluate(
+    logdir: pathlib.Path,
+    episodes: int,
+    policy: str,
+    seed: int | None,
+    video: pathlib.Path | None,
+    device: str,
+    plan_precision: int = 32,
+) -> dict:
     """``policy``: a key of :data:`POLICY_NAMES`; ``plan_precision``: the planner's (32 or 16, never
     the run's ``auto``, which chooses by timing)."""
     import envs
@@ -127,13 +148,19 @@ def evaluate(logdir: pathlib.Path, episodes: int, policy: str, seed: int | None,
     plan = policy in ("plan", "mpc")
     # plan_precision auto times both precisions at the first planning call and keeps the faster, so
     # under another load the same seeds could plan in another precision: pinned, the call reproduces
-    overrides = {"eval_plan": plan, "plan_precision": plan_precision,
-                 **({"use_plan": True, "plan_mpc": True} if policy == "mpc" else {})}
-    config, agent, _ = dreamer.load_run(logdir, device=device, overrides=overrides, need_episodes=False,
-                                        planner_state=policy != "mpc")
+    overrides = {
+        "eval_plan": plan,
+        "plan_precision": plan_precision,
+        **({"use_plan": True, "plan_mpc": True} if policy == "mpc" else {}),
+    }
+    config, agent, _ = dreamer.load_run(
+        logdir, device=device, overrides=overrides, need_episodes=False, planner_state=policy != "mpc"
+    )
     if policy == "plan" and agent.eval_planner is None:
-        raise tools.ConfigError(f"--plan: the run in {logdir} trained without the planner (use_plan False), so "
-                                f"it has no meta-head; evaluate it without --plan")
+        raise tools.ConfigError(
+            f"--plan: the run in {logdir} trained without the planner (use_plan False), so "
+            f"it has no meta-head; evaluate it without --plan"
+        )
     schedule = dreamer.Schedule.from_config(config)
     seed = config.seed + 10**6 if seed is None else seed
     if video:
@@ -143,14 +170,27 @@ def evaluate(logdir: pathlib.Path, episodes: int, policy: str, seed: int | None,
     observations = [] if video and not isinstance(env, RenderedFrames) else None
     torch.manual_seed(seed)
     try:
-        summaries = dreamer.run_episodes(env, agent, episodes, seed=seed, time_limit=schedule.time_limit,
-                                         frames=observations, actor_mode="sample" if policy == "sample" else "greedy")
+        summaries = dreamer.run_episodes(
+            env,
+            agent,
+            episodes,
+            seed=seed,
+            time_limit=schedule.time_limit,
+            frames=observations,
+            actor_mode="sample" if policy == "sample" else "greedy",
+        )
     finally:
         env.close()
-    result = {"logdir": str(logdir), "task": config.task, "policy": POLICY_NAMES[policy],
-              "episodes": episodes, "seed": seed, "plan_precision": plan_precision if plan else None,
-              "summary": statistics(summaries),
-              "per_episode": [{k.removeprefix("eval_"): v for k, v in s.items()} for s in summaries]}
+    result = {
+        "logdir": str(logdir),
+        "task": config.task,
+        "policy": POLICY_NAMES[policy],
+        "episodes": episodes,
+        "seed": seed,
+        "plan_precision": plan_precision if plan else None,
+        "summary": statistics(summaries),
+        "per_episode": [{k.removeprefix("eval_"): v for k, v in s.items()} for s in summaries],
+    }
     if video:
         frames = visualize.viewable(video_frames(observations) if observations is not None else np.stack(env.frames))
         video.parent.mkdir(parents=True, exist_ok=True)
@@ -160,11 +200,14 @@ def evaluate(logdir: pathlib.Path, episodes: int, policy: str, seed: int | None,
 
 
 def report(result: dict) -> str:
-    lines = [f"{result['logdir']}: {result['task']}, {result['episodes']} episodes, {result['policy']}, "
-             f"env seeds {result['seed']}..{result['seed'] + result['episodes'] - 1}"]
+    lines = [
+        f"{result['logdir']}: {result['task']}, {result['episodes']} episodes, {result['policy']}, "
+        f"env seeds {result['seed']}..{result['seed'] + result['episodes'] - 1}"
+    ]
     for key, s in result["summary"].items():
-        lines.append(f"  {key:<24} mean {s['mean']:10.3f}  std {s['std']:9.3f}  min {s['min']:10.3f}  "
-                     f"max {s['max']:10.3f}")
+        lines.append(
+            f"  {key:<24} mean {s['mean']:10.3f}  std {s['std']:9.3f}  min {s['min']:10.3f}  max {s['max']:10.3f}"
+        )
     if "video" in result:
         lines.append(f"  video of the first episode: {result['video']}")
     return "\n".join(lines)
@@ -178,8 +221,13 @@ def main(argv=None) -> int:
     policy.add_argument("--plan", action="store_true", help="act with the planner and the run's meta-head")
     policy.add_argument("--mpc", action="store_true", help="act with the planner replanning every step (no meta-head)")
     policy.add_argument("--sample", action="store_true", help="act with the actor's samples, not its mode")
-    parser.add_argument("--plan_precision", type=int, choices=(32, 16), default=32,
-                        help="the planner's precision (default 32; a run's 'auto' chooses by timing, so it is pinned)")
+    parser.add_argument(
+        "--plan_precision",
+        type=int,
+        choices=(32, 16),
+        default=32,
+        help="the planner's precision (default 32; a run's 'auto' chooses by timing, so it is pinned)",
+    )
     parser.add_argument("--seed", type=int, default=None, help="env seed of the first episode")
     parser.add_argument("--video", type=pathlib.Path, default=None, help="GIF of the first episode")
     parser.add_argument("--out", type=pathlib.Path, default=None, help="write the results as JSON")

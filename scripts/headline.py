@@ -42,10 +42,17 @@ import statistics
 import sys
 
 FINAL_KEYS = ("episode_length", "success", "map_coverage", "visited_fraction", "boxes_found", "episode_return")
-PLANNER_KEYS = ("replan_rate_start", "replan_rate_end", "plan_length_start", "plan_length_end",
-                "meta_ev_start", "meta_ev_end", "planner_share")
+PLANNER_KEYS = (
+    "replan_rate_start",
+    "replan_rate_end",
+    "plan_length_start",
+    "plan_length_end",
+    "meta_ev_start",
+    "meta_ev_end",
+    "planner_share",
+)
 EVAL_KEYS = ("eval_map_coverage", "eval_success")
-EVAL_LOGS = 4   # evaluations averaged; on maze_cpu (every 5k steps, 3 episodes) 12 episodes over 20k steps
+EVAL_LOGS = 4  # evaluations averaged; on maze_cpu (every 5k steps, 3 episodes) 12 episodes over 20k steps
 RATIO_KEYS = ("map_coverage", "episode_length", "eval_map_coverage")
 
 
@@ -67,7 +74,7 @@ def seed_summary(rows: list[dict], until: float = math.inf) -> dict[str, float]:
     """One seed's headline values from its metrics rows (``step``-ordered); episodes after step
     ``until`` are left out of the final window."""
     episodes = [r for r in rows if "episode_length" in r and r["step"] <= until]
-    tail = episodes[-max(1, len(episodes) // 10):]
+    tail = episodes[-max(1, len(episodes) // 10) :]
     out = {k: statistics.fmean(r[k] for r in tail) for k in FINAL_KEYS if all(k in r for r in tail)}
     planned = [r for r in episodes if "plan_replan_rate" in r]
     if planned:
@@ -108,8 +115,13 @@ def config_value(run_dir: pathlib.Path, key: str) -> float | None:
     return None
 
 
-def collect(root: pathlib.Path, common_steps: bool = False, baseline: str = "dreamer",
-            until_step: float | None = None, left_out: list | None = None) -> dict:
+def collect(
+    root: pathlib.Path,
+    common_steps: bool = False,
+    baseline: str = "dreamer",
+    until_step: float | None = None,
+    left_out: list | None = None,
+) -> dict:
     """``{(task, method): [seed summary, ...]}``, with the baseline's random prefill rows under
     ``(task, "random (prefill episodes)")``. With ``until_step``, runs that stopped before it are
     skipped and their ``<task>/<method>/<seed>`` appended to ``left_out``."""
@@ -135,8 +147,12 @@ def collect(root: pathlib.Path, common_steps: bool = False, baseline: str = "dre
             random_rows = [r for r in rows if "episode_length" in r and r["step"] <= prefill]
             if method == baseline and random_rows:
                 groups.setdefault((task, "random (prefill episodes)"), []).append(
-                    {k: statistics.fmean(r[k] for r in random_rows) for k in FINAL_KEYS
-                     if all(k in r for r in random_rows)})
+                    {
+                        k: statistics.fmean(r[k] for r in random_rows)
+                        for k in FINAL_KEYS
+                        if all(k in r for r in random_rows)
+                    }
+                )
     return groups
 
 
@@ -151,8 +167,10 @@ def ratio(groups: dict, task: str, method: str, key: str, baseline: str) -> floa
 
 def table(groups: dict, keys, baseline: str | None = None) -> str:
     ratios = [f"{k} x {baseline}" for k in RATIO_KEYS] if baseline else []
-    lines = ["| task | method | seeds | " + " | ".join([*keys, *ratios]) + " |",
-             "|---|---|---|" + "---|" * (len(keys) + len(ratios))]
+    lines = [
+        "| task | method | seeds | " + " | ".join([*keys, *ratios]) + " |",
+        "|---|---|---|" + "---|" * (len(keys) + len(ratios)),
+    ]
     for (task, method), seeds in sorted(groups.items()):
         cells = [mean_sem([s.get(k) for s in seeds]) for k in keys]
         for key in RATIO_KEYS if baseline else ():
@@ -165,10 +183,18 @@ def table(groups: dict, keys, baseline: str | None = None) -> str:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("root", help="folder of <experiment>/<task>/<method>/<seed>/metrics.jsonl")
-    parser.add_argument("--common_steps", action="store_true",
-                        help="final windows end where the task's shortest run ends (runs a time budget cut)")
-    parser.add_argument("--until", type=float, default=None, metavar="STEP",
-                        help="final windows end at STEP; runs that stopped before it are left out, and named")
+    parser.add_argument(
+        "--common_steps",
+        action="store_true",
+        help="final windows end where the task's shortest run ends (runs a time budget cut)",
+    )
+    parser.add_argument(
+        "--until",
+        type=float,
+        default=None,
+        metavar="STEP",
+        help="final windows end at STEP; runs that stopped before it are left out, and named",
+    )
     parser.add_argument("--baseline", default="dreamer", help="the method the ratios and the random rows come from")
     args = parser.parse_args(argv)
     root = pathlib.Path(args.root)

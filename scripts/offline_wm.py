@@ -47,8 +47,11 @@ TRAINING_METRICS = ("model_loss", "reward_loss", "cont_loss", "kl", "prior_entro
 
 
 def parse_args(argv):
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
-                                     epilog="Any config key can be set as --key value (nested: --encoder.cnn_depth 48).")
+    parser = argparse.ArgumentParser(
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="Any config key can be set as --key value (nested: --encoder.cnn_depth 48).",
+    )
     parser.add_argument("--replay", type=pathlib.Path, required=True, help="a directory of episode .npz files")
     parser.add_argument("--out", type=pathlib.Path, required=True, help="JSON lines, one per evaluation")
     parser.add_argument("--updates", type=int, default=2000)
@@ -60,8 +63,10 @@ def parse_args(argv):
     parser.add_argument("--configs", nargs="*", default=[], help="named blocks of configs.yaml, merged in order")
     args, rest = parser.parse_known_args(argv)
     if args.updates < 1 or args.eval_updates < 1 or args.windows < 1:
-        raise tools.ConfigError(f"--updates ({args.updates}), --eval-updates ({args.eval_updates}) and --windows "
-                                f"({args.windows}) must be positive")
+        raise tools.ConfigError(
+            f"--updates ({args.updates}), --eval-updates ({args.eval_updates}) and --windows "
+            f"({args.windows}) must be positive"
+        )
     if not 0 < args.context < args.length:
         raise tools.ConfigError(f"--context ({args.context}) must lie in 1..{args.length - 1} (below --length)")
     if not args.replay.is_dir():
@@ -73,8 +78,10 @@ def split_episodes(episodes: list[dict], holdout: int, length: int, batch_length
     """Episodes oldest first -> (training episodes, the newest ``holdout``), with a clear error when
     there are too few, or none long enough for a window."""
     if not 0 < holdout < len(episodes):
-        raise tools.ConfigError(f"--holdout {holdout} needs 1..{len(episodes) - 1} of the {len(episodes)} episodes "
-                                f"on disk; use a smaller --holdout or a replay with more episodes")
+        raise tools.ConfigError(
+            f"--holdout {holdout} needs 1..{len(episodes) - 1} of the {len(episodes)} episodes "
+            f"on disk; use a smaller --holdout or a replay with more episodes"
+        )
     train, held = episodes[:-holdout], episodes[-holdout:]
     if not any(len(e["reward"]) >= length for e in held):
         raise tools.ConfigError(f"no held-out episode holds {length} steps; use a smaller --length")
@@ -96,8 +103,10 @@ def check_keys(episodes: list[dict], observation_space, configs: list[str]) -> N
     """The config's env observes keys the episodes lack (a replay of another suite or config) -> a clear error."""
     missing = sorted(set(observation_space.spaces) - set(episodes[0]))
     if missing:
-        raise tools.ConfigError(f"the episodes hold no {', '.join(missing)}, which --configs {' '.join(configs)} "
-                                f"observes; pass the configs the run was trained with (its config.yaml)")
+        raise tools.ConfigError(
+            f"the episodes hold no {', '.join(missing)}, which --configs {' '.join(configs)} "
+            f"observes; pass the configs the run was trained with (its config.yaml)"
+        )
 
 
 def evaluation_row(errors: dict) -> dict[str, float]:
@@ -140,41 +149,54 @@ def train(args, config) -> list[dict]:
     train_eps, held = split_episodes(episodes, args.holdout, args.length, config.batch_length)
     replay = fill_replay(train_eps)
     windows = replay_lib.sample_windows(held, args.windows, args.length, np.random.default_rng(config.seed + 1))
-    del episodes, train_eps, held             # the replay holds its own copy of the frames
-    losses = TRAINING_METRICS + tuple(f"{key}_loss" for key in agent.world_model.heads["decoder"].cnn_shapes) \
+    del episodes, train_eps, held  # the replay holds its own copy of the frames
+    losses = (
+        TRAINING_METRICS
+        + tuple(f"{key}_loss" for key in agent.world_model.heads["decoder"].cnn_shapes)
         + tuple(f"{key}_loss" for key in agent.world_model.heads["decoder"].mlp_shapes)
+    )
     sample_rng = np.random.default_rng(config.seed)
     accumulator, rows, seconds = tools.MetricAccumulator(), [], 0.0
-    nonfinite = torch.zeros((), dtype=torch.int64, device=agent.device)   # read (a host sync) per evaluation only
+    nonfinite = torch.zeros((), dtype=torch.int64, device=agent.device)  # read (a host sync) per evaluation only
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with open(args.out, "w") as out:
-        for update in range(args.updates + 1):     # update 0: the untrained model, for scale
+        for update in range(args.updates + 1):  # update 0: the untrained model, for scale
             if update:
                 start = time.perf_counter()
                 metrics = agent.update_world_model(replay.sample(config.batch_size, config.batch_length, sample_rng))[2]
                 accumulator.add({k: v for k, v in metrics.items() if k in losses})
-                nonfinite += (~torch.isfinite(metrics["model_grad_norm"])).long()   # clip_and_step skipped those
+                nonfinite += (~torch.isfinite(metrics["model_grad_norm"])).long()  # clip_and_step skipped those
                 seconds += time.perf_counter() - start
             if update % args.eval_updates and update != args.updates:
                 continue
-            row = {"update": update, "seconds": seconds, "nonfinite_updates": int(nonfinite), **accumulator.means(),
-                   **evaluate(agent, windows, args.context, config.seed + 2)}
+            row = {
+                "update": update,
+                "seconds": seconds,
+                "nonfinite_updates": int(nonfinite),
+                **accumulator.means(),
+                **evaluate(agent, windows, args.context, config.seed + 2),
+            }
             rows.append(row)
             out.write(json.dumps(row) + "\n")
             out.flush()
-            print(f"update {update}: " + ", ".join(f"{k} {v:.4g}" for k, v in row.items() if k != "update"),
-                  file=sys.stderr)
+            print(
+                f"update {update}: " + ", ".join(f"{k} {v:.4g}" for k, v in row.items() if k != "update"),
+                file=sys.stderr,
+            )
     return rows
 
 
 def table(rows: list[dict], keys: list[str]) -> str:
-    columns = ["update", "seconds", "model_loss"] + [f"{k}_{s}" for k in keys
-                                                     for s in ("model_step1", "repeat_last_step1", "model",
-                                                               "repeat_last", "reconstruction")]
+    columns = ["update", "seconds", "model_loss"] + [
+        f"{k}_{s}" for k in keys for s in ("model_step1", "repeat_last_step1", "model", "repeat_last", "reconstruction")
+    ]
     lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     for row in rows:
-        lines.append("| " + " | ".join(str(row[c]) if c == "update" else f"{row[c]:.4g}" if c in row else "n/a"
-                                       for c in columns) + " |")
+        lines.append(
+            "| "
+            + " | ".join(str(row[c]) if c == "update" else f"{row[c]:.4g}" if c in row else "n/a" for c in columns)
+            + " |"
+        )
     return "\n".join(lines)
 
 
@@ -187,7 +209,7 @@ def main(argv=None) -> int:
         args, config = parse_args(sys.argv[1:] if argv is None else argv)
         rows = train(args, config)
     except (tools.ConfigError, envs.UnknownTaskError, gl.HeadlessGLError, ImportError) as error:
-        print(f"error: {error}", file=sys.stderr)    # problems the user fixes: one line, as dreamer.py
+        print(f"error: {error}", file=sys.stderr)  # problems the user fixes: one line, as dreamer.py
         return 2
     keys = sorted({k[: -len("_model")] for k in rows[-1] if k.endswith("_model")})
     print(table(rows, keys))

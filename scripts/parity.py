@@ -34,6 +34,7 @@ alone and gated against the reference on its own line. ``--smoke`` runs the same
 settings (one seed, a tiny model, a few hundred frames: minutes); where the reference is not found it
 says so and runs this library alone (no gate).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -64,24 +65,93 @@ import tools  # noqa: E402
 OURS, REFERENCE = "dreamer", "dreamerv3-torch"
 REF_SCRIPT = ROOT / "scripts" / "reference" / "run_ref.py"
 # Keys both codes read under the same name and meaning: the reference gets this library's values.
-SHARED_KEYS = ("task", "steps", "action_repeat", "time_limit", "prefill", "train_ratio", "batch_size", "batch_length",
-               "pretrain", "dataset_size", "dyn_hidden", "dyn_deter", "dyn_stoch", "dyn_discrete", "dyn_rec_depth",
-               "dyn_mean_act", "dyn_std_act", "dyn_min_std", "units", "act", "norm", "model_lr", "opt_eps",
-               "grad_clip", "weight_decay", "unimix_ratio", "initial", "kl_free", "dyn_scale", "rep_scale",
-               "discount", "discount_lambda", "imag_horizon", "imag_gradient", "imag_gradient_mix", "reward_EMA",
-               "log_every", "encoder.mlp_keys", "encoder.cnn_keys", "encoder.mlp_layers", "encoder.mlp_units",
-               "encoder.symlog_inputs", "decoder.mlp_keys", "decoder.cnn_keys", "decoder.mlp_layers",
-               "decoder.mlp_units", "decoder.outscale", "reward_head.layers", "reward_head.outscale",
-               "cont_head.layers", "cont_head.outscale", "actor.layers", "actor.entropy", "actor.lr", "actor.eps",
-               "actor.grad_clip", "actor.min_std", "actor.max_std", "actor.outscale", "critic.layers", "critic.lr",
-               "critic.eps", "critic.grad_clip", "critic.outscale", "critic.slow_target_fraction",
-               "critic.slow_target_update")
+SHARED_KEYS = (
+    "task",
+    "steps",
+    "action_repeat",
+    "time_limit",
+    "prefill",
+    "train_ratio",
+    "batch_size",
+    "batch_length",
+    "pretrain",
+    "dataset_size",
+    "dyn_hidden",
+    "dyn_deter",
+    "dyn_stoch",
+    "dyn_discrete",
+    "dyn_rec_depth",
+    "dyn_mean_act",
+    "dyn_std_act",
+    "dyn_min_std",
+    "units",
+    "act",
+    "norm",
+    "model_lr",
+    "opt_eps",
+    "grad_clip",
+    "weight_decay",
+    "unimix_ratio",
+    "initial",
+    "kl_free",
+    "dyn_scale",
+    "rep_scale",
+    "discount",
+    "discount_lambda",
+    "imag_horizon",
+    "imag_gradient",
+    "imag_gradient_mix",
+    "reward_EMA",
+    "log_every",
+    "encoder.mlp_keys",
+    "encoder.cnn_keys",
+    "encoder.mlp_layers",
+    "encoder.mlp_units",
+    "encoder.symlog_inputs",
+    "decoder.mlp_keys",
+    "decoder.cnn_keys",
+    "decoder.mlp_layers",
+    "decoder.mlp_units",
+    "decoder.outscale",
+    "reward_head.layers",
+    "reward_head.outscale",
+    "cont_head.layers",
+    "cont_head.outscale",
+    "actor.layers",
+    "actor.entropy",
+    "actor.lr",
+    "actor.eps",
+    "actor.grad_clip",
+    "actor.min_std",
+    "actor.max_std",
+    "actor.outscale",
+    "critic.layers",
+    "critic.lr",
+    "critic.eps",
+    "critic.grad_clip",
+    "critic.outscale",
+    "critic.slow_target_fraction",
+    "critic.slow_target_update",
+)
 # The reference's metric names -> this library's (the rest keep their names).
-REFERENCE_NAMES = {"train_return": "episode_return", "train_length": "episode_length", "value_loss": "critic_loss",
-                   "train_episodes": "episodes"}
-LOSSES = ("world_model_loss", "reward_loss", "kl")    # and each decoder key's loss, see loss_names
-NOT_DECODER = {"model_loss", "world_model_loss", "reward_loss", "cont_loss", "kl_loss", "actor_loss", "critic_loss",
-               "value_loss", "entropy_loss"}
+REFERENCE_NAMES = {
+    "train_return": "episode_return",
+    "train_length": "episode_length",
+    "value_loss": "critic_loss",
+    "train_episodes": "episodes",
+}
+LOSSES = ("world_model_loss", "reward_loss", "kl")  # and each decoder key's loss, see loss_names
+NOT_DECODER = {
+    "model_loss",
+    "world_model_loss",
+    "reward_loss",
+    "cont_loss",
+    "kl_loss",
+    "actor_loss",
+    "critic_loss",
+    "value_loss",
+    "entropy_loss",
+}
 
 
 # --------------------------------------------------------------------------- runs
@@ -95,10 +165,24 @@ def _value(value: Any) -> str:
 
 def reference_args(config, seed: int, logdir: pathlib.Path, threads: int) -> list[str]:
     """The reference's command line for this library's resolved ``config``."""
-    args = ["--configs", "dmc_proprio", "--seed", str(seed), "--logdir", str(logdir), "--threads", str(threads),
-            # no evaluation episodes (this library's parity runs have none); its loop trains in chunks of
-            # eval_every frames and checks `steps` between them: one chunk per log keeps the overshoot small
-            "--eval_episode_num", "0", "--eval_every", _value(config.log_every), "--video_pred_log", "False"]
+    args = [
+        "--configs",
+        "dmc_proprio",
+        "--seed",
+        str(seed),
+        "--logdir",
+        str(logdir),
+        "--threads",
+        str(threads),
+        # no evaluation episodes (this library's parity runs have none); its loop trains in chunks of
+        # eval_every frames and checks `steps` between them: one chunk per log keeps the overshoot small
+        "--eval_episode_num",
+        "0",
+        "--eval_every",
+        _value(config.log_every),
+        "--video_pred_log",
+        "False",
+    ]
     for key in SHARED_KEYS:
         value = config
         for part in key.split("."):
@@ -117,7 +201,7 @@ def collected(out: pathlib.Path, run: run_experiments.Run, code: str) -> bool:
     return (run_experiments.collected_dir(dataclasses.replace(run, method=code), out / "runs") / "done.json").exists()
 
 
-_PROBE_LOCK = threading.Lock()   # pairs run in threads; the thread count below is the process's
+_PROBE_LOCK = threading.Lock()  # pairs run in threads; the thread count below is the process's
 
 
 def record_machine(logdir: pathlib.Path, threads: int) -> None:
@@ -139,8 +223,14 @@ def record_machine(logdir: pathlib.Path, threads: int) -> None:
             torch.set_num_threads(previous)
 
 
-def run_pair(ours: run_experiments.Run, config, threads: int, ref_dir: pathlib.Path | None,
-             out: pathlib.Path, codes: Sequence[str] = (OURS, REFERENCE)) -> list[tuple[str, int]]:
+def run_pair(
+    ours: run_experiments.Run,
+    config,
+    threads: int,
+    ref_dir: pathlib.Path | None,
+    out: pathlib.Path,
+    codes: Sequence[str] = (OURS, REFERENCE),
+) -> list[tuple[str, int]]:
     """Train one seed of this library's ``ours.method`` and, where that is :data:`OURS`, the
     reference's run of the same seed, at the same time (two processes), each only if it is in
     ``codes``; a run finished in ROOT or already collected in OUT is skipped."""
@@ -150,12 +240,16 @@ def run_pair(ours: run_experiments.Run, config, threads: int, ref_dir: pathlib.P
     if code in codes and not (run_experiments.is_finished(ours) or collected(out, ours, code)):
         jobs.append((code, ours.command(), ours.log_path, None))
     ref_log = ours.logdir.parent.parent / REFERENCE / str(ours.seed)
-    if code == OURS and REFERENCE in codes and ref_dir is not None and not (reference_done(ref_log) or
-                                                           collected(out, ours, REFERENCE)):
+    if (
+        code == OURS
+        and REFERENCE in codes
+        and ref_dir is not None
+        and not (reference_done(ref_log) or collected(out, ours, REFERENCE))
+    ):
         command = [sys.executable, str(REF_SCRIPT), *reference_args(config, ours.seed, ref_log, threads)]
         jobs.append((REFERENCE, command, ref_log / "train.log", ref_log))
 
-    if any(job[0] == REFERENCE for job in jobs):   # its machine, as this library's runs record their own
+    if any(job[0] == REFERENCE for job in jobs):  # its machine, as this library's runs record their own
         record_machine(ref_log, threads)
 
     def go(job):
@@ -224,15 +318,17 @@ def collect(root: pathlib.Path, out: pathlib.Path, runs: Sequence[run_experiment
             records = read_jsonl(metrics)
             repeat = run_experiments._resolve(run.configs, run.overrides).action_repeat
             records = convert_reference(records, repeat) if code == REFERENCE else with_world_model_loss(records)
-            tools.atomic_write_bytes(target / "metrics.jsonl",
-                                     "".join(json.dumps(r) + "\n" for r in records).encode())
+            tools.atomic_write_bytes(target / "metrics.jsonl", "".join(json.dumps(r) + "\n" for r in records).encode())
             for name in ("config.yaml", "done.json", tools.MACHINE_RECORD):
                 if (source / name).exists():
                     shutil.copyfile(source / name, target / name)
             if code == REFERENCE:
-                tools.atomic_write_bytes(target / "command.json", json.dumps(
-                    reference_args(run_experiments._resolve(run.configs, run.overrides), run.seed, ref_log, 1)
-                ).encode())
+                tools.atomic_write_bytes(
+                    target / "command.json",
+                    json.dumps(
+                        reference_args(run_experiments._resolve(run.configs, run.overrides), run.seed, ref_log, 1)
+                    ).encode(),
+                )
 
 
 def episodes(records: Sequence[Mapping[str, Any]], frames: float) -> tuple[np.ndarray, np.ndarray]:
@@ -276,10 +372,18 @@ def gate(ours: Sequence[float], reference: Sequence[float], k: float = 2.0) -> d
     mean_o, mean_r = float(np.mean(ours)), float(np.mean(reference))
     combined = math.sqrt(sem(ours) ** 2 + sem(reference) ** 2)
     difference = mean_o - mean_r
-    in_sem = difference / combined if combined > 0 else None   # None: one seed each, no SEM
-    return {"ours_mean": mean_o, "ours_sem": sem(ours), "reference_mean": mean_r, "reference_sem": sem(reference),
-            "difference": difference, "combined_sem": combined, "difference_in_sem": in_sem,
-            "passed": bool(difference >= -k * combined), "seeds": [len(ours), len(reference)]}
+    in_sem = difference / combined if combined > 0 else None  # None: one seed each, no SEM
+    return {
+        "ours_mean": mean_o,
+        "ours_sem": sem(ours),
+        "reference_mean": mean_r,
+        "reference_sem": sem(reference),
+        "difference": difference,
+        "combined_sem": combined,
+        "difference_in_sem": in_sem,
+        "passed": bool(difference >= -k * combined),
+        "seeds": [len(ours), len(reference)],
+    }
 
 
 def run_time(records: Sequence[Mapping[str, Any]], frames: float) -> float | None:
@@ -294,8 +398,10 @@ def run_time(records: Sequence[Mapping[str, Any]], frames: float) -> float | Non
 def machines(out: pathlib.Path, task: str, code: str, seed: int) -> list[dict]:
     """A collected run's machine records, one per start, cut to what tells VMs apart."""
     keep = ("boot_id", "cpu", "isa", "threads", "matmul_gflops", "copy_gbs", "time")
-    return [{k: r.get(k) for k in keep} for r in
-            tools.read_machine_records(out / "runs" / "parity" / task / code / str(seed))]
+    return [
+        {k: r.get(k) for k in keep}
+        for r in tools.read_machine_records(out / "runs" / "parity" / task / code / str(seed))
+    ]
 
 
 # Two runs ran side by side when their only starts were on one VM boot within this many seconds.
@@ -322,12 +428,19 @@ def side_by_side_ratio(ours: Mapping[str, Any], reference: Mapping[str, Any]) ->
             continue
         a, b = records[0], theirs[0]
         times = _started(a), _started(b)
-        if (a.get("boot_id") and a.get("boot_id") == b.get("boot_id") and None not in times
-                and abs(times[0] - times[1]) <= SIDE_BY_SIDE_S):
+        if (
+            a.get("boot_id")
+            and a.get("boot_id") == b.get("boot_id")
+            and None not in times
+            and abs(times[0] - times[1]) <= SIDE_BY_SIDE_S
+        ):
             seeds.append(seed)
     seeds.sort()
-    ratio = (float(np.mean([ours["seconds"][s] for s in seeds]) / np.mean([reference["seconds"][s] for s in seeds]))
-             if seeds else None)
+    ratio = (
+        float(np.mean([ours["seconds"][s] for s in seeds]) / np.mean([reference["seconds"][s] for s in seeds]))
+        if seeds
+        else None
+    )
     return {"side_by_side_wall_time_ratio": ratio, "side_by_side_seeds": seeds}
 
 
@@ -359,8 +472,9 @@ def binned(x: np.ndarray, y: np.ndarray, edges: np.ndarray) -> np.ndarray:
 def loss_names(data: Mapping[str, Mapping[int, Sequence[Mapping[str, Any]]]]) -> list[str]:
     """The losses drawn side by side: :data:`LOSSES` with, before ``kl``, the decoder's per-key losses
     (``<key>_loss``: Pendulum's ``vector_loss``, walker's ``height_loss``, ...) that every code logs."""
-    logged = [{k for records in runs.values() for r in records for k in r if k.endswith("_loss")}
-              for runs in data.values()]
+    logged = [
+        {k for records in runs.values() for r in records for k in r if k.endswith("_loss")} for runs in data.values()
+    ]
     common = set.intersection(*logged) - NOT_DECODER if logged else set()
     return [*LOSSES[:-1], *sorted(common), LOSSES[-1]]
 
@@ -378,10 +492,15 @@ def analyse(out: pathlib.Path, tasks: Mapping[str, float], bins: int = 20) -> tu
                 if len(returns):
                     finals[seed], initials[seed] = final_return(returns), initial_return(returns)
                 seconds[seed] = run_time(records, frames)
-            task_summary[code] = {"final_return": finals, "initial_return": initials, "seconds": seconds,
-                                  "seconds_per_frame": float(np.mean([s / frames for s in seconds.values() if s]))
-                                  if any(seconds.values()) else None,
-                                  "machines": {seed: machines(out, task, code, seed) for seed in runs}}
+            task_summary[code] = {
+                "final_return": finals,
+                "initial_return": initials,
+                "seconds": seconds,
+                "seconds_per_frame": float(np.mean([s / frames for s in seconds.values() if s]))
+                if any(seconds.values())
+                else None,
+                "machines": {seed: machines(out, task, code, seed) for seed in runs},
+            }
         reference = task_summary.get(REFERENCE, {})
         for code in data:
             if code == REFERENCE or not (task_summary[code]["final_return"] and reference.get("final_return")):
@@ -389,8 +508,10 @@ def analyse(out: pathlib.Path, tasks: Mapping[str, float], bins: int = 20) -> tu
             o, r = task_summary[code]["seconds_per_frame"], reference["seconds_per_frame"]
             task_summary.setdefault("gates", {})[code] = dict(
                 gate(list(task_summary[code]["final_return"].values()), list(reference["final_return"].values())),
-                wall_time_ratio=o / r if o and r else None, **side_by_side_ratio(task_summary[code], reference))
-        if OURS in task_summary.get("gates", {}):   # base DreamerV3's gate under its own keys, as before variants
+                wall_time_ratio=o / r if o and r else None,
+                **side_by_side_ratio(task_summary[code], reference),
+            )
+        if OURS in task_summary.get("gates", {}):  # base DreamerV3's gate under its own keys, as before variants
             task_summary["gate"] = task_summary["gates"][OURS]
             task_summary["wall_time_ratio"] = task_summary["gates"][OURS]["wall_time_ratio"]
         summary[task] = task_summary
@@ -415,16 +536,25 @@ def analyse(out: pathlib.Path, tasks: Mapping[str, float], bins: int = 20) -> tu
                 matrix = np.array(per_seed)
                 grid = edges if axis == "frames" else time_edges
                 centres = (grid[:-1] + grid[1:]) / 2
-                with warnings.catch_warnings():   # all-NaN bins (no episode ended there) stay NaN
+                with warnings.catch_warnings():  # all-NaN bins (no episode ended there) stay NaN
                     warnings.simplefilter("ignore", RuntimeWarning)
                     mean = np.nanmean(matrix, axis=0)
                     count = np.sum(~np.isnan(matrix), axis=0)
                     spread = np.nanstd(matrix, axis=0, ddof=1) / np.sqrt(np.maximum(count, 1))
                 for i, x in enumerate(centres):
                     if count[i]:
-                        rows.append({"task": task, "code": code, "metric": metric, "axis": axis, "x": float(x),
-                                     "mean": float(mean[i]), "sem": float(spread[i]) if count[i] > 1 else 0.0,
-                                     "seeds": int(count[i])})
+                        rows.append(
+                            {
+                                "task": task,
+                                "code": code,
+                                "metric": metric,
+                                "axis": axis,
+                                "x": float(x),
+                                "mean": float(mean[i]),
+                                "sem": float(spread[i]) if count[i] > 1 else 0.0,
+                                "seeds": int(count[i]),
+                            }
+                        )
     return summary, rows
 
 
@@ -435,21 +565,36 @@ def draw(out: pathlib.Path, rows: Sequence[Mapping[str, Any]]) -> list[pathlib.P
     import matplotlib.pyplot as plt
 
     colors = {OURS: "tab:blue", REFERENCE: "tab:orange", "dreamer_bf16": "tab:green"}
-    labels = {OURS: "this library (no_plan)", REFERENCE: "dreamerv3-torch",
-              "dreamer_bf16": "this library, bf16 autocast (cpu_precision 16)"}
+    labels = {
+        OURS: "this library (no_plan)",
+        REFERENCE: "dreamerv3-torch",
+        "dreamer_bf16": "this library, bf16 autocast (cpu_precision 16)",
+    }
     spare = iter(["tab:purple", "tab:brown", "tab:pink", "tab:olive"])
     written = []
     for task in dict.fromkeys(r["task"] for r in rows):
-        for name, panels in ((f"return_{task}", [("episode_return", "frames"), ("episode_return", "minutes")]),
-                             (f"losses_{task}", [(loss, "frames") for loss in dict.fromkeys(
-                                 r["metric"] for r in rows if r["task"] == task and r["metric"] != "episode_return")])):
-            if not panels:                # no loss logged by any code of this task
+        for name, panels in (
+            (f"return_{task}", [("episode_return", "frames"), ("episode_return", "minutes")]),
+            (
+                f"losses_{task}",
+                [
+                    (loss, "frames")
+                    for loss in dict.fromkeys(
+                        r["metric"] for r in rows if r["task"] == task and r["metric"] != "episode_return"
+                    )
+                ],
+            ),
+        ):
+            if not panels:  # no loss logged by any code of this task
                 continue
             fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 3.4), squeeze=False)
             for ax, (metric, axis) in zip(axes[0], panels):
                 for code in code_order({r["code"] for r in rows if r["task"] == task}):
-                    sel = [r for r in rows if r["task"] == task and r["code"] == code and r["metric"] == metric
-                           and r["axis"] == axis]
+                    sel = [
+                        r
+                        for r in rows
+                        if r["task"] == task and r["code"] == code and r["metric"] == metric and r["axis"] == axis
+                    ]
                     if not sel:
                         continue
                     if code not in colors:
@@ -463,7 +608,7 @@ def draw(out: pathlib.Path, rows: Sequence[Mapping[str, Any]]) -> list[pathlib.P
                 ax.set_ylabel(metric)
                 ax.set_title(f"{task}: {metric}", fontsize=9)
                 ax.grid(alpha=0.3)
-            if axes[0][0].get_legend_handles_labels()[0]:   # a task with no losses logged has no curve there
+            if axes[0][0].get_legend_handles_labels()[0]:  # a task with no losses logged has no curve there
                 axes[0][0].legend(fontsize=7)
             fig.tight_layout()
             path = out / f"{name}.png"
@@ -498,24 +643,31 @@ def report(summary: Mapping[str, Any], status_of: Sequence[str] | None = None) -
     lines, status = ["parity gate: this library's final return within 2 combined SEM of dreamerv3-torch's, or above"], 0
     for task, s in summary.items():
         if not s.get("gates"):
-            codes = [c for c in code_order(k for k in s if isinstance(s[k], dict) and "final_return" in s[k])
-                     if s[c]["final_return"]]
+            codes = [
+                c
+                for c in code_order(k for k in s if isinstance(s[k], dict) and "final_return" in s[k])
+                if s[c]["final_return"]
+            ]
             lines.append(f"  {task}: no gate (finished episodes from {', '.join(codes) or 'neither code'} only)")
-            for code in codes:   # did it learn at all? (the DMC task was chosen by this, results/parity)
+            for code in codes:  # did it learn at all? (the DMC task was chosen by this, results/parity)
                 first, last = (list(s[code][key].values()) for key in ("initial_return", "final_return"))
-                lines.append(f"    {code}: first 10% of episodes {np.mean(first):.1f} -> last 10% {np.mean(last):.1f}"
-                             f" ({len(last)} seed{'s' if len(last) > 1 else ''})")
+                lines.append(
+                    f"    {code}: first 10% of episodes {np.mean(first):.1f} -> last 10% {np.mean(last):.1f}"
+                    f" ({len(last)} seed{'s' if len(last) > 1 else ''})"
+                )
             continue
         for code, g in s["gates"].items():
             ratio = g.get("wall_time_ratio")
             name = "this library" if code == OURS else f"this library ({code})"
-            lines.append(f"  {task}: {'PASS' if g['passed'] else 'FAIL'}  {name} {g['ours_mean']:.1f} +- "
-                         f"{g['ours_sem']:.1f} ({g['seeds'][0]} seeds), dreamerv3-torch {g['reference_mean']:.1f} +- "
-                         f"{g['reference_sem']:.1f} ({g['seeds'][1]} seeds): difference {g['difference']:+.1f} = "
-                         f"{'n/a (no SEM from one seed)' if g['difference_in_sem'] is None else format(g['difference_in_sem'], '+.2f')}"
-                         f" combined SEM; wall time per frame "
-                         f"{'n/a' if ratio is None else f'{ratio:.2f}x'} the reference's over all seeds, "
-                         f"{side_by_side_text(g)}")
+            lines.append(
+                f"  {task}: {'PASS' if g['passed'] else 'FAIL'}  {name} {g['ours_mean']:.1f} +- "
+                f"{g['ours_sem']:.1f} ({g['seeds'][0]} seeds), dreamerv3-torch {g['reference_mean']:.1f} +- "
+                f"{g['reference_sem']:.1f} ({g['seeds'][1]} seeds): difference {g['difference']:+.1f} = "
+                f"{'n/a (no SEM from one seed)' if g['difference_in_sem'] is None else format(g['difference_in_sem'], '+.2f')}"
+                f" combined SEM; wall time per frame "
+                f"{'n/a' if ratio is None else f'{ratio:.2f}x'} the reference's over all seeds, "
+                f"{side_by_side_text(g)}"
+            )
             if status_of is None or task in status_of:
                 status = max(status, 0 if g["passed"] else 1)
     return "\n".join(lines), status
@@ -530,10 +682,14 @@ def parse_args(argv):
     parser.add_argument("--seeds", type=int, default=None, help="only the first K seeds")
     parser.add_argument("--workers", type=int, default=2, help="runs at a time (a pair: both codes, one seed)")
     parser.add_argument("--threads", type=int, default=1, help="threads per run")
-    parser.add_argument("--codes", nargs="+", default=None,
-                        help="train only these codes: the experiment's methods (dreamer, dreamer_bf16) and "
-                             "dreamerv3-torch (e.g. the reference's seed alone on a core of its own when the "
-                             "other core is busy); the analysis still reads every code")
+    parser.add_argument(
+        "--codes",
+        nargs="+",
+        default=None,
+        help="train only these codes: the experiment's methods (dreamer, dreamer_bf16) and "
+        "dreamerv3-torch (e.g. the reference's seed alone on a core of its own when the "
+        "other core is busy); the analysis still reads every code",
+    )
     parser.add_argument("--smoke", action="store_true", help="the parity_smoke experiment: the pipeline in minutes")
     parser.add_argument("--no-train", action="store_true", help="train nothing: collect ROOT's runs into OUT, redraw")
     parser.add_argument("--analyse-only", action="store_true", help="train and collect nothing: redraw from OUT/runs")
@@ -541,14 +697,18 @@ def parse_args(argv):
     return parser.parse_args(argv)
 
 
-def analysed_tasks(spec, experiment: str, root: pathlib.Path, chosen: Mapping[str, float],
-                   out: pathlib.Path) -> dict[str, float]:
+def analysed_tasks(
+    spec, experiment: str, root: pathlib.Path, chosen: Mapping[str, float], out: pathlib.Path
+) -> dict[str, float]:
     """``{task: frames}`` to analyse: the ``--tasks`` chosen, and every other task of the experiment
     that OUT already holds runs of, in the experiment's order. summary.json and curves.csv are
     rewritten whole, so training or collecting one task must not drop the others from them."""
     every = {r.task: r for r in run_experiments.expand(spec, experiment, root)}
-    return {task: chosen[task] if task in chosen else float(run_experiments._resolve(r.configs, r.overrides).steps)
-            for task, r in every.items() if task in chosen or (out / "runs" / "parity" / task).is_dir()}
+    return {
+        task: chosen[task] if task in chosen else float(run_experiments._resolve(r.configs, r.overrides).steps)
+        for task, r in every.items()
+        if task in chosen or (out / "runs" / "parity" / task).is_dir()
+    }
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -558,28 +718,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     root, out = pathlib.Path(args.root).expanduser().resolve(), pathlib.Path(args.out)
     runs = run_experiments.expand(spec, experiment, root, seeds=args.seeds, tasks=args.tasks)
     # The runs of both codes live under one name, whatever the experiment is called.
-    runs = [dataclasses.replace(r, experiment="parity",
-                                                logdir=root / "parity" / r.task / r.method / str(r.seed))
-            for r in runs]
+    runs = [
+        dataclasses.replace(r, experiment="parity", logdir=root / "parity" / r.task / r.method / str(r.seed))
+        for r in runs
+    ]
     configs = {r.name: run_experiments._resolve(r.configs, r.overrides) for r in runs}
     tasks = {r.task: float(configs[r.name].steps) for r in runs}
     known = code_order({r.method for r in runs} | {REFERENCE})
     codes = known if args.codes is None else args.codes
     unknown = [c for c in codes if c not in known]
     if unknown:
-        print(f"error: unknown code(s) {', '.join(unknown)}; the {experiment} experiment has {', '.join(known)}",
-              file=sys.stderr)
+        print(
+            f"error: unknown code(s) {', '.join(unknown)}; the {experiment} experiment has {', '.join(known)}",
+            file=sys.stderr,
+        )
         return 2
     if not (args.analyse_only or args.no_train):
         ref_dir = run_ref.reference_dir()
         if ref_dir is None:
-            print(f"dreamerv3-torch not found ({run_ref.MISSING}): running this library alone, no gate",
-                  flush=True)
+            print(f"dreamerv3-torch not found ({run_ref.MISSING}): running this library alone, no gate", flush=True)
         pair = ref_dir is not None and OURS in codes and REFERENCE in codes
         workers = max(1, args.workers // 2) if pair else max(1, args.workers)
         with concurrent.futures.ThreadPoolExecutor(workers) as pool:
-            results = list(pool.map(lambda r: run_pair(r, configs[r.name], args.threads, ref_dir, out, codes),
-                                    runs))
+            results = list(pool.map(lambda r: run_pair(r, configs[r.name], args.threads, ref_dir, out, codes), runs))
         failed = [name for pair in results for name, code in pair if code != 0]
         if failed:
             print(f"error: {len(failed)} run(s) failed ({', '.join(failed)}); see their train.log", file=sys.stderr)
@@ -588,7 +749,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         collect(root, out, runs)
     summary, rows = analyse(out, analysed_tasks(spec, experiment, root, tasks, out))
     write_outputs(out, summary, rows)
-    text, status = report(summary, status_of=list(tasks))   # the tasks asked for; the others are printed
+    text, status = report(summary, status_of=list(tasks))  # the tasks asked for; the others are printed
     print(text)
     print(f"wrote {out}/summary.json, curves.csv, return_<task>.png, losses_<task>.png")
     return status

@@ -401,8 +401,10 @@ def seed_matrix(runs: Sequence[Run], metric: str, settings: Settings, grid: np.n
         grid = common_grid([steps for _, steps, _ in smoothed], settings.points)
         ends = [steps[-1] for _, steps, _ in smoothed]
         if min(ends) < 0.9 * max(ends):
-            print(f"note: {runs[0].experiment}/{runs[0].task}/{runs[0].method}: seeds end between steps "
-                  f"{min(ends):.0f} and {max(ends):.0f}; the curve stops at the shortest")
+            print(
+                f"note: {runs[0].experiment}/{runs[0].task}/{runs[0].method}: seeds end between steps "
+                f"{min(ends):.0f} and {max(ends):.0f}; the curve stops at the shortest"
+            )
     if grid.size == 0:
         return None
     curves = np.stack([resample(steps, values, grid) for _, steps, values in smoothed])
@@ -425,8 +427,21 @@ def method_curve(runs: Sequence[Run], metric: str, settings: Settings) -> Curve 
 
 def curve_rows(run: Run, metric: str, curve: Curve, **extra) -> list[dict]:
     return [
-        dict(experiment=run.experiment, task=run.task, method=run.method, metric=metric, seed="aggregate",
-             stat=curve.stat, band=curve.band, x=x, y=y, low=lo, high=hi, n_seeds=curve.n_seeds, **extra)
+        dict(
+            experiment=run.experiment,
+            task=run.task,
+            method=run.method,
+            metric=metric,
+            seed="aggregate",
+            stat=curve.stat,
+            band=curve.band,
+            x=x,
+            y=y,
+            low=lo,
+            high=hi,
+            n_seeds=curve.n_seeds,
+            **extra,
+        )
         for x, y, lo, hi in zip(curve.x, curve.y, curve.low, curve.high)
     ]
 
@@ -458,13 +473,20 @@ def finish(fig, axes) -> None:
         for handle, label in zip(*ax.get_legend_handles_labels()):
             handles.setdefault(label, handle)
     if handles:
-        fig.legend(handles.values(), handles.keys(), loc="lower center", ncol=min(len(handles), 5),
-                   bbox_to_anchor=(0.5, 0.0), frameon=False)
+        fig.legend(
+            handles.values(),
+            handles.keys(),
+            loc="lower center",
+            ncol=min(len(handles), 5),
+            bbox_to_anchor=(0.5, 0.0),
+            frameon=False,
+        )
     fig.tight_layout(rect=(0, min(0.2, 0.4 / fig.get_figheight()) if handles else 0, 1, 1))
 
 
 def steps_axis(ax) -> None:
     """x axis in environment steps, ticks as 50k / 1.5M."""
+
     def label(value, _):
         for scale, suffix in ((1e6, "M"), (1e3, "k")):
             if abs(value) >= scale:
@@ -487,12 +509,29 @@ class Panel:
     runs: list[Run]
 
 
-def curves_figure(panels: Sequence[Panel], settings: Settings, colors: dict, ylabel: str | None = None,
-                  ncols: int = 3, size: tuple[float, float] = (4.2, 3.0)):
+def curves_figure(
+    panels: Sequence[Panel],
+    settings: Settings,
+    colors: dict,
+    ylabel: str | None = None,
+    ncols: int = 3,
+    size: tuple[float, float] = (4.2, 3.0),
+):
     """Learning curves: one panel per Panel, one line + band per method -> (figure, CSV rows)."""
-    drawn = [(p, {m: c for m, c in ((m, method_curve(rs, p.metric, settings))
-                                     for m, rs in sorted(group(p.runs, lambda r: r.method).items())) if c})
-             for p in panels]
+    drawn = [
+        (
+            p,
+            {
+                m: c
+                for m, c in (
+                    (m, method_curve(rs, p.metric, settings))
+                    for m, rs in sorted(group(p.runs, lambda r: r.method).items())
+                )
+                if c
+            },
+        )
+        for p in panels
+    ]
     drawn = [(p, curves) for p, curves in drawn if curves]
     if not drawn:
         raise Skip(f"no run logs {', '.join(sorted({p.metric for p in panels}))}")
@@ -515,8 +554,10 @@ def curves_figure(panels: Sequence[Panel], settings: Settings, colors: dict, yla
 
 def learning_curves(runs: list[Run], settings: Settings, colors: dict, metric: str | None = None):
     """Per task, the main metric (or ``metric``) of every method."""
-    panels = [Panel(task, metric or main_metric(rs[0]), rs)
-              for task, rs in sorted(group(runs, lambda r: r.task).items(), key=lambda kv: task_order(kv[0]))]
+    panels = [
+        Panel(task, metric or main_metric(rs[0]), rs)
+        for task, rs in sorted(group(runs, lambda r: r.task).items(), key=lambda kv: task_order(kv[0]))
+    ]
     return curves_figure(panels, settings, colors)
 
 
@@ -524,8 +565,10 @@ def maze_porosity(runs: list[Run], settings: Settings, colors: dict):
     """Final-window episode length per method vs porosity: mean +-k SEM over seeds, seeds as dots."""
     maze = [r for r in runs if r.suite == "maze" and r.porosity is not None and r.has("episode_length")]
     if len({r.porosity for r in maze}) < 2:
-        raise Skip("needs maze runs with episode_length at two porosities or more "
-                   "(task maze_p<float> or config.yaml maze.porosity)")
+        raise Skip(
+            "needs maze runs with episode_length at two porosities or more "
+            "(task maze_p<float> or config.yaml maze.porosity)"
+        )
     fig, ax = plt.subplots(figsize=(5.5, 4.0))
     rows = []
     for method, method_runs in sorted(group(maze, lambda r: r.method).items()):
@@ -533,18 +576,38 @@ def maze_porosity(runs: list[Run], settings: Settings, colors: dict):
         for porosity, seeds in sorted(group(method_runs, lambda r: r.porosity).items()):
             finals = np.array([final_window_value(*r.series["episode_length"], settings.window) for r in seeds])
             mean, spread = finals.mean(), settings.sem_k * sem(finals)
-            base = dict(experiment=seeds[0].experiment, task=seeds[0].task, method=method, metric="episode_length", x=porosity)
-            method_rows += [dict(base, seed=r.seed, stat="final_window_mean", band="", y=v, low=math.nan, high=math.nan,
-                                 n_seeds=1) for r, v in zip(seeds, finals)]
-            method_rows.append(dict(base, seed="aggregate", stat="mean", band=f"+-{settings.sem_k:g} SEM", y=mean,
-                                    low=mean - spread, high=mean + spread, n_seeds=len(finals)))
+            base = dict(
+                experiment=seeds[0].experiment, task=seeds[0].task, method=method, metric="episode_length", x=porosity
+            )
+            method_rows += [
+                dict(base, seed=r.seed, stat="final_window_mean", band="", y=v, low=math.nan, high=math.nan, n_seeds=1)
+                for r, v in zip(seeds, finals)
+            ]
+            method_rows.append(
+                dict(
+                    base,
+                    seed="aggregate",
+                    stat="mean",
+                    band=f"+-{settings.sem_k:g} SEM",
+                    y=mean,
+                    low=mean - spread,
+                    high=mean + spread,
+                    n_seeds=len(finals),
+                )
+            )
         # drawn from the rows, so the CSV holds exactly what is plotted
         per_seed = [r for r in method_rows if r["seed"] != "aggregate"]
         means = [r for r in method_rows if r["seed"] == "aggregate"]
         ax.scatter([r["x"] for r in per_seed], [r["y"] for r in per_seed], color=colors[method], s=10, alpha=0.4, lw=0)
-        ax.errorbar([r["x"] for r in means], [r["y"] for r in means],
-                    yerr=np.nan_to_num([r["high"] - r["y"] for r in means]), color=colors[method], marker="o",
-                    capsize=3, label=method)
+        ax.errorbar(
+            [r["x"] for r in means],
+            [r["y"] for r in means],
+            yerr=np.nan_to_num([r["high"] - r["y"] for r in means]),
+            color=colors[method],
+            marker="o",
+            capsize=3,
+            label=method,
+        )
         rows += method_rows
     ax.set_xlabel("porosity (lower = harder maze)")
     ax.set_ylabel(f"episode length, final {settings.window:.0%} of training")
@@ -558,7 +621,9 @@ def maze_porosity(runs: list[Run], settings: Settings, colors: dict):
 def crafter_curves(runs: list[Run], settings: Settings, colors: dict):
     """Per Crafter task: episode return and crafter_score."""
     tasks = sorted(group([r for r in runs if r.suite == "crafter"], lambda r: r.task).items())
-    panels = [Panel(f"{task}: {metric}", metric, rs) for task, rs in tasks for metric in ("episode_return", "crafter_score")]
+    panels = [
+        Panel(f"{task}: {metric}", metric, rs) for task, rs in tasks for metric in ("episode_return", "crafter_score")
+    ]
     return curves_figure(panels, settings, colors, ncols=2)
 
 
@@ -568,19 +633,24 @@ def crafter_achievements(runs: list[Run], settings: Settings, colors: dict, pref
     if not names:
         raise Skip(f"no run logs {prefix}<achievement>")
     ylabel = "success rate (%)" if prefix.startswith("success") else "count per episode"
-    return curves_figure([Panel(name, prefix + name, runs) for name in names], settings, colors,
-                         ylabel=ylabel, ncols=5, size=(3.2, 2.5))
+    return curves_figure(
+        [Panel(name, prefix + name, runs) for name in names], settings, colors, ylabel=ylabel, ncols=5, size=(3.2, 2.5)
+    )
 
 
 def ablations(experiments: dict[str, list[Run]], settings: Settings, colors: dict):
     """One panel per (experiment, task) of every ablation experiment, main metric."""
     chosen = {name: rs for name, rs in experiments.items() if is_ablation(rs)}
     if not chosen:
-        raise Skip(f"no experiment is an ablation (a name with {'/'.join(ABLATION_EXPERIMENTS)} "
-                   f"or a method matching {ABLATION_METHOD.pattern})")
-    panels = [Panel(f"{name}/{task}", main_metric(rs[0]), rs)
-              for name, runs in sorted(chosen.items())
-              for task, rs in sorted(group(runs, lambda r: r.task).items(), key=lambda kv: task_order(kv[0]))]
+        raise Skip(
+            f"no experiment is an ablation (a name with {'/'.join(ABLATION_EXPERIMENTS)} "
+            f"or a method matching {ABLATION_METHOD.pattern})"
+        )
+    panels = [
+        Panel(f"{name}/{task}", main_metric(rs[0]), rs)
+        for name, runs in sorted(chosen.items())
+        for task, rs in sorted(group(runs, lambda r: r.task).items(), key=lambda kv: task_order(kv[0]))
+    ]
     return curves_figure(panels, settings, colors)
 
 
@@ -613,13 +683,17 @@ def planner_metric(runs: list[Run], settings: Settings, colors: dict, prefix: st
                 missing_std.add(method)
                 low = high = np.full_like(mean, np.nan)
                 band_name = ""
-            rows += [dict(base, metric=f"{prefix}_mean", stat="mean", band=band_name, x=x, y=y, low=lo, high=hi)
-                     for x, y, lo, hi in zip(grid, mean, low, high)]
+            rows += [
+                dict(base, metric=f"{prefix}_mean", stat="mean", band=band_name, x=x, y=y, low=lo, high=hi)
+                for x, y, lo, hi in zip(grid, mean, low, high)
+            ]
             if peak is not None:
                 peak_mean = np.nanmean(peak[1], axis=0)
                 ax.plot(grid, peak_mean, color=color, lw=1.0, ls=":")
-                rows += [dict(base, metric=f"{prefix}_max", stat="mean", band="", x=x, y=y, low=math.nan, high=math.nan)
-                         for x, y in zip(grid, peak_mean)]
+                rows += [
+                    dict(base, metric=f"{prefix}_max", stat="mean", band="", x=x, y=y, low=math.nan, high=math.nan)
+                    for x, y in zip(grid, peak_mean)
+                ]
         ax.set_title(f"{task} (dotted: mean episode max)", fontsize=10)
         steps_axis(ax)
         ax.set_ylabel(ylabel)
@@ -644,8 +718,9 @@ def final_table(runs: list[Run], settings: Settings, extra_metrics: Sequence[str
     mean +- 1 SEM across seeds and, when rliable is importable, IQM [95% stratified-bootstrap CI]."""
     have_rliable = rliable_library() is not None
     rows = []
-    for (experiment, task), rs in sorted(group(runs, lambda r: (r.experiment, r.task)).items(),
-                                         key=lambda kv: (kv[0][0], task_order(kv[0][1]))):
+    for (experiment, task), rs in sorted(
+        group(runs, lambda r: (r.experiment, r.task)).items(), key=lambda kv: (kv[0][0], task_order(kv[0][1]))
+    ):
         metrics = [main_metric(rs[0]), *TABLE_METRICS.get(rs[0].suite, ()), *extra_metrics]
         for metric in dict.fromkeys(metrics):
             logged = [r for r in rs if r.has(metric)]
@@ -655,28 +730,48 @@ def final_table(runs: list[Run], settings: Settings, extra_metrics: Sequence[str
             # runs that a time budget stopped at different steps are compared at equal experience.
             end = min(r.series[metric][0][-1] for r in logged) if settings.common_steps else math.inf
             for method, seeds in sorted(group(logged, lambda r: r.method).items()):
-                finals = np.array([final_window_value(*until_step(*r.series[metric], end), settings.window)
-                                   for r in seeds])
+                finals = np.array(
+                    [final_window_value(*until_step(*r.series[metric], end), settings.window) for r in seeds]
+                )
                 last = max(min(r.series[metric][0][-1], end) for r in seeds)
-                row = dict(experiment=experiment, task=task, metric=metric, method=method, n_seeds=len(finals),
-                           until_step=float(last),
-                           mean=float(finals.mean()), sem=float(sem(finals)),
-                           seeds=" ".join(r.seed for r in seeds), iqm=math.nan, iqm_low=math.nan, iqm_high=math.nan)
+                row = dict(
+                    experiment=experiment,
+                    task=task,
+                    metric=metric,
+                    method=method,
+                    n_seeds=len(finals),
+                    until_step=float(last),
+                    mean=float(finals.mean()),
+                    sem=float(sem(finals)),
+                    seeds=" ".join(r.seed for r in seeds),
+                    iqm=math.nan,
+                    iqm_low=math.nan,
+                    iqm_high=math.nan,
+                )
                 if have_rliable:
                     center, low, high = iqm_interval(finals[:, None], settings.reps)
                     row.update(iqm=float(center[0]), iqm_low=float(low[0]), iqm_high=float(high[0]))
                 rows.append(row)
-    lines = [f"Final values: each seed's mean over the last {settings.window:.0%} of its steps"
-             + (" up to the step every run of its task reached (--common_steps; column until_step)"
-                if settings.common_steps else "") + "; "
-             "mean ± 1 SEM across seeds" + (", IQM [95% stratified-bootstrap CI] (rliable)." if have_rliable
-                                             else " (rliable not importable: no IQM)."),
-             "Maze episode_length: lower is better.", "",
-             "| experiment | task | metric | method | seeds | mean ± SEM |" + (" IQM [95% CI] |" if have_rliable else ""),
-             "| --- | --- | --- | --- | --- | --- |" + (" --- |" if have_rliable else "")]
+    lines = [
+        f"Final values: each seed's mean over the last {settings.window:.0%} of its steps"
+        + (
+            " up to the step every run of its task reached (--common_steps; column until_step)"
+            if settings.common_steps
+            else ""
+        )
+        + "; "
+        "mean ± 1 SEM across seeds"
+        + (", IQM [95% stratified-bootstrap CI] (rliable)." if have_rliable else " (rliable not importable: no IQM)."),
+        "Maze episode_length: lower is better.",
+        "",
+        "| experiment | task | metric | method | seeds | mean ± SEM |" + (" IQM [95% CI] |" if have_rliable else ""),
+        "| --- | --- | --- | --- | --- | --- |" + (" --- |" if have_rliable else ""),
+    ]
     for row in rows:
-        line = (f"| {row['experiment']} | {row['task']} | {row['metric']} | {row['method']} | {row['n_seeds']} "
-                f"| {row['mean']:.4g} ± {row['sem']:.2g} |")
+        line = (
+            f"| {row['experiment']} | {row['task']} | {row['metric']} | {row['method']} | {row['n_seeds']} "
+            f"| {row['mean']:.4g} ± {row['sem']:.2g} |"
+        )
         if have_rliable:
             line += f" {row['iqm']:.4g} [{row['iqm_low']:.4g}, {row['iqm_high']:.4g}] |"
         lines.append(line.replace("± nan", "± n/a"))
@@ -717,17 +812,25 @@ class Report:
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("roots", nargs="+", help="directories holding <experiment>/<task>/<method>/<seed>/metrics.jsonl")
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "roots", nargs="+", help="directories holding <experiment>/<task>/<method>/<seed>/metrics.jsonl"
+    )
     parser.add_argument("--out", default="figures", help="output folder for PNGs, CSVs and the table")
     parser.add_argument("--sem", type=float, default=1.0, help="band half-width in SEMs (the paper's DMC figures: 2)")
     parser.add_argument("--iqm", action="store_true", help="curves as IQM with 95%% stratified-bootstrap CIs (rliable)")
-    parser.add_argument("--window", type=float, default=0.1, help="rolling-mean and final window, fraction of a run's steps")
+    parser.add_argument(
+        "--window", type=float, default=0.1, help="rolling-mean and final window, fraction of a run's steps"
+    )
     parser.add_argument("--points", type=int, default=200, help="grid points per curve")
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples for IQM intervals")
-    parser.add_argument("--common_steps", action="store_true",
-                        help="final values up to the step every run of a task reached (runs a time budget cut)")
+    parser.add_argument(
+        "--common_steps",
+        action="store_true",
+        help="final values up to the step every run of a task reached (runs a time budget cut)",
+    )
     parser.add_argument("--metric", action="append", default=[], help="also draw curves_<exp>_<metric> (repeatable)")
     args = parser.parse_args(argv)
     if not 0 <= args.window <= 1 or args.points < 1 or args.reps < 1 or args.sem < 0:
@@ -763,20 +866,42 @@ def main(argv: Sequence[str] | None = None) -> int:
             report.figure(f"crafter_{name}", lambda: crafter_curves(rs, settings, colors))
             for task, task_runs in sorted(group([r for r in rs if r.suite == "crafter"], lambda r: r.task).items()):
                 for kind, prefix in (("success_rates", "success_rate_"), ("achievement_counts", "log_achievement_")):
-                    report.figure(f"crafter_{kind}_{name}_{task}",
-                                  lambda: crafter_achievements(task_runs, settings, colors, prefix))
-        report.figure(f"replan_prob_{name}",
-                      lambda: planner_metric(rs, settings, colors, "plan_replan_prob", "replan probability"))
-        report.figure(f"plan_length_{name}",
-                      lambda: planner_metric(rs, settings, colors, "plan_length", "steps before replanning"))
+                    report.figure(
+                        f"crafter_{kind}_{name}_{task}",
+                        lambda: crafter_achievements(task_runs, settings, colors, prefix),
+                    )
+        report.figure(
+            f"replan_prob_{name}",
+            lambda: planner_metric(rs, settings, colors, "plan_replan_prob", "replan probability"),
+        )
+        report.figure(
+            f"plan_length_{name}",
+            lambda: planner_metric(rs, settings, colors, "plan_length", "steps before replanning"),
+        )
         for metric in args.metric:
             report.figure(f"curves_{name}_{metric}", lambda: learning_curves(rs, settings, colors, metric))
     report.figure("ablations", lambda: ablations(experiments, settings, colors))
 
     markdown, rows = final_table(runs, settings, args.metric)
     (out / "final_table.md").write_text(markdown)
-    write_csv(out / "final_table.csv", rows, ("experiment", "task", "metric", "method", "n_seeds", "mean", "sem",
-                                              "iqm", "iqm_low", "iqm_high", "seeds", "until_step"))
+    write_csv(
+        out / "final_table.csv",
+        rows,
+        (
+            "experiment",
+            "task",
+            "metric",
+            "method",
+            "n_seeds",
+            "mean",
+            "sem",
+            "iqm",
+            "iqm_low",
+            "iqm_high",
+            "seeds",
+            "until_step",
+        ),
+    )
     print(f"wrote {out / 'final_table.md'} and .csv ({len(rows)} rows)")
     print(f"{len(report.written)} figures written, {len(report.skipped)} skipped")
     return 0

@@ -64,8 +64,13 @@ import tools  # noqa: E402
 from planner import ppo  # noqa: E402
 
 CHECKPOINT = "checkpoint.pt"
-METRIC_NAMES = {"policy_loss": "ppo_policy_loss", "value_loss": "ppo_value_loss", "entropy": "ppo_entropy",
-                "approx_kl": "ppo_approx_kl", "clip_fraction": "ppo_clip_fraction"}
+METRIC_NAMES = {
+    "policy_loss": "ppo_policy_loss",
+    "value_loss": "ppo_value_loss",
+    "entropy": "ppo_entropy",
+    "approx_kl": "ppo_approx_kl",
+    "clip_fraction": "ppo_clip_fraction",
+}
 
 
 # --------------------------------------------------------------------------- network
@@ -79,8 +84,15 @@ def nature_cnn(in_shape: Sequence[int], depth: int, units: int) -> tuple[nn.Sequ
     Nature stack would leave 32x32 with no pixels after its third conv."""
     height, width, channels = in_shape
     first = (8, 4) if min(height, width) >= 64 else (4, 2)
-    convs = nn.Sequential(nn.Conv2d(channels, depth, *first), nn.ReLU(), nn.Conv2d(depth, 2 * depth, 4, 2), nn.ReLU(),
-                          nn.Conv2d(2 * depth, 2 * depth, 3, 1), nn.ReLU(), nn.Flatten())
+    convs = nn.Sequential(
+        nn.Conv2d(channels, depth, *first),
+        nn.ReLU(),
+        nn.Conv2d(depth, 2 * depth, 4, 2),
+        nn.ReLU(),
+        nn.Conv2d(2 * depth, 2 * depth, 3, 1),
+        nn.ReLU(),
+        nn.Flatten(),
+    )
     for layer in convs:
         if isinstance(layer, nn.Conv2d):
             nn.init.kaiming_normal_(layer.weight, nonlinearity="relu")
@@ -89,8 +101,10 @@ def nature_cnn(in_shape: Sequence[int], depth: int, units: int) -> tuple[nn.Sequ
         with torch.no_grad():
             flat = convs(torch.zeros(1, channels, height, width)).shape[-1]
     except RuntimeError as error:
-        raise tools.ConfigError(f"ppo: images of {height}x{width} are too small for the CNN (4/2, 4/2, 3/1 convs "
-                                f"need at least 18x18); use a larger --size") from error
+        raise tools.ConfigError(
+            f"ppo: images of {height}x{width} are too small for the CNN (4/2, 4/2, 3/1 convs "
+            f"need at least 18x18); use a larger --size"
+        ) from error
     fc = ppo.mlp(flat, units, layers=0)  # one He-initialised Linear
     return nn.Sequential(convs, fc, nn.ReLU()), units
 
@@ -107,8 +121,10 @@ class ActorCritic(nn.Module):
         super().__init__()
         self.cnn_shapes, self.mlp_shapes = networks.select_keys(obs_shapes, cnn_keys, mlp_keys)
         if not self.cnn_shapes and not self.mlp_shapes:
-            raise tools.ConfigError(f"ppo: encoder.cnn_keys '{cnn_keys}' and encoder.mlp_keys '{mlp_keys}' select none "
-                                    f"of the observations {sorted(obs_shapes)}")
+            raise tools.ConfigError(
+                f"ppo: encoder.cnn_keys '{cnn_keys}' and encoder.mlp_keys '{mlp_keys}' select none "
+                f"of the observations {sorted(obs_shapes)}"
+            )
         self.discrete = bool(getattr(action_space, "discrete", False))
         self.action_dim = int(action_space.shape[0])
         self.register_buffer("low", torch.as_tensor(action_space.low, dtype=torch.float32), persistent=False)
@@ -117,7 +133,9 @@ class ActorCritic(nn.Module):
         if self.cnn_shapes:
             sizes = {tuple(s[:2]) for s in self.cnn_shapes.values()}
             if len(sizes) > 1:
-                raise tools.ConfigError(f"ppo: the image keys {sorted(self.cnn_shapes)} have different sizes {sorted(sizes)}")
+                raise tools.ConfigError(
+                    f"ppo: the image keys {sorted(self.cnn_shapes)} have different sizes {sorted(sizes)}"
+                )
             channels = sum(s[-1] for s in self.cnn_shapes.values())
             self.cnn, out = nature_cnn((*next(iter(sizes)), channels), cfg.cnn_depth, cfg.cnn_units)
             feat_dim += out
@@ -203,13 +221,25 @@ class Rollout:
     with it. ``pos`` rows are filled.
     """
 
-    def __init__(self, length: int, obs_spaces: Mapping[str, Any], keys: Sequence[str], action_dim: int,
-                 discrete: bool, device: torch.device):
+    def __init__(
+        self,
+        length: int,
+        obs_spaces: Mapping[str, Any],
+        keys: Sequence[str],
+        action_dim: int,
+        discrete: bool,
+        device: torch.device,
+    ):
         self.length, self.pos = int(length), 0
-        self.obs = {k: torch.zeros((self.length, *obs_spaces[k].shape), dtype=torch_dtype(obs_spaces[k].dtype),
-                                   device=device) for k in keys}
-        self.action = (torch.zeros(self.length, dtype=torch.long, device=device) if discrete
-                       else torch.zeros(self.length, action_dim, device=device))
+        self.obs = {
+            k: torch.zeros((self.length, *obs_spaces[k].shape), dtype=torch_dtype(obs_spaces[k].dtype), device=device)
+            for k in keys
+        }
+        self.action = (
+            torch.zeros(self.length, dtype=torch.long, device=device)
+            if discrete
+            else torch.zeros(self.length, action_dim, device=device)
+        )
         self.log_prob, self.value, self.reward, self.done = (torch.zeros(self.length, device=device) for _ in range(4))
 
     FIELDS = ("action", "log_prob", "value", "reward", "done")
@@ -231,14 +261,19 @@ class Rollout:
 
     def state_dict(self) -> dict[str, Any]:
         rows = slice(0, self.pos)
-        return {"pos": self.pos, "obs": {k: v[rows].cpu().clone() for k, v in self.obs.items()},
-                **{f: getattr(self, f)[rows].cpu().clone() for f in self.FIELDS}}
+        return {
+            "pos": self.pos,
+            "obs": {k: v[rows].cpu().clone() for k, v in self.obs.items()},
+            **{f: getattr(self, f)[rows].cpu().clone() for f in self.FIELDS},
+        }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         pos = int(state["pos"])
         if pos > self.length or set(state["obs"]) != set(self.obs):
-            raise ValueError(f"a rollout of {pos} steps with keys {sorted(state['obs'])} does not fit a buffer of "
-                             f"{self.length} steps with keys {sorted(self.obs)}")
+            raise ValueError(
+                f"a rollout of {pos} steps with keys {sorted(state['obs'])} does not fit a buffer of "
+                f"{self.length} steps with keys {sorted(self.obs)}"
+            )
         for k, v in self.obs.items():
             v[:pos] = state["obs"][k].to(v.device)
         for f in self.FIELDS:
@@ -258,7 +293,7 @@ class RewardScaler:
         if not self.enabled:
             return float(reward)
         self.ret = self.ret * self.gamma + float(reward)
-        delta, total = self.ret - self.mean, self.count + 1.0   # running mean/var of the return (Chan et al.)
+        delta, total = self.ret - self.mean, self.count + 1.0  # running mean/var of the return (Chan et al.)
         self.mean += delta / total
         self.var = (self.var * self.count + delta * delta * self.count / total) / total
         self.count = total
@@ -281,21 +316,36 @@ class RewardScaler:
 # --------------------------------------------------------------------------- update
 
 
-def update(net: ActorCritic, optimizer: torch.optim.Optimizer, rollout: Rollout, bootstrap: torch.Tensor, cfg,
-           lr: float) -> dict[str, float]:
+def update(
+    net: ActorCritic, optimizer: torch.optim.Optimizer, rollout: Rollout, bootstrap: torch.Tensor, cfg, lr: float
+) -> dict[str, float]:
     """GAE over the full rollout, then ``ppo.epochs`` epochs of clipped PPO -> ``ppo_*`` metrics."""
     next_values = torch.cat([rollout.value[1:], bootstrap.reshape(1)])
     advantage, returns = ppo.gae(rollout.reward, rollout.value, next_values, rollout.done, cfg.gamma, cfg.lmbda)
     for group in optimizer.param_groups:
         group["lr"] = lr
     trunk = SharedTrunk(net, rollout)
-    batch = {"obs": torch.arange(rollout.length, device=rollout.value.device), "action": rollout.action,
-             "log_prob": rollout.log_prob, "advantage": advantage, "return": returns}
-    metrics = ppo.ppo_update(trunk.actor, trunk.critic, optimizer, batch, num_epochs=cfg.epochs,
-                             sub_batch_size=cfg.minibatch_size, clip_epsilon=cfg.clip, entropy_eps=cfg.entropy_coef,
-                             critic_coef=cfg.value_coef, value_loss_kind=cfg.value_loss,
-                             normalize_advantage=cfg.normalize_advantage,
-                             max_grad_norm=cfg.max_grad_norm if cfg.max_grad_norm > 0 else None)
+    batch = {
+        "obs": torch.arange(rollout.length, device=rollout.value.device),
+        "action": rollout.action,
+        "log_prob": rollout.log_prob,
+        "advantage": advantage,
+        "return": returns,
+    }
+    metrics = ppo.ppo_update(
+        trunk.actor,
+        trunk.critic,
+        optimizer,
+        batch,
+        num_epochs=cfg.epochs,
+        sub_batch_size=cfg.minibatch_size,
+        clip_epsilon=cfg.clip,
+        entropy_eps=cfg.entropy_coef,
+        critic_coef=cfg.value_coef,
+        value_loss_kind=cfg.value_loss,
+        normalize_advantage=cfg.normalize_advantage,
+        max_grad_norm=cfg.max_grad_norm if cfg.max_grad_norm > 0 else None,
+    )
     trunk.clear()
     scalars = {METRIC_NAMES[k]: v for k, v in metrics.items() if k in METRIC_NAMES}
     explained = ppo.explained_variance(rollout.value, returns)
@@ -325,15 +375,24 @@ def train(config) -> dict[str, Any]:
         try:
             checkpoint = torch.load(checkpoint_path, map_location=device, weights_only=False)
         except Exception as error:
-            raise tools.ConfigError(f"cannot read {checkpoint_path}: {type(error).__name__}: {error}; use a new "
-                                    f"--logdir") from error
+            raise tools.ConfigError(
+                f"cannot read {checkpoint_path}: {type(error).__name__}: {error}; use a new --logdir"
+            ) from error
         if checkpoint["counters"]["step"] >= schedule.total_steps:
-            print(f"{logdir} has finished ({checkpoint['counters']['step']} of {schedule.total_steps} steps); "
-                  f"raise --steps to train on", file=sys.stderr)
+            print(
+                f"{logdir} has finished ({checkpoint['counters']['step']} of {schedule.total_steps} steps); "
+                f"raise --steps to train on",
+                file=sys.stderr,
+            )
             if tools.read_done_marker(logdir) is None:
-                tools.write_done_marker(logdir, frames=checkpoint["counters"]["step"] * config.action_repeat,
-                                        steps=config.steps, elapsed_s=checkpoint["counters"].get("elapsed", 0.0),
-                                        time_budget=config.time_budget, reason="steps")
+                tools.write_done_marker(
+                    logdir,
+                    frames=checkpoint["counters"]["step"] * config.action_repeat,
+                    steps=config.steps,
+                    elapsed_s=checkpoint["counters"].get("elapsed", 0.0),
+                    time_budget=config.time_budget,
+                    reason="steps",
+                )
             return dict(checkpoint["counters"])
     logdir.mkdir(parents=True, exist_ok=True)
     tools.save_config(config, logdir / "config.yaml")
@@ -342,12 +401,17 @@ def train(config) -> dict[str, Any]:
 
     env = envs.make_env(config.task, dreamer.env_config(config, schedule), seed=config.seed)
     obs_spaces = env.observation_space.spaces
-    net = ActorCritic({k: tuple(v.shape) for k, v in obs_spaces.items()}, env.action_space,
-                      config.encoder.cnn_keys, config.encoder.mlp_keys, cfg).to(device)
+    net = ActorCritic(
+        {k: tuple(v.shape) for k, v in obs_spaces.items()},
+        env.action_space,
+        config.encoder.cnn_keys,
+        config.encoder.mlp_keys,
+        cfg,
+    ).to(device)
     optimizer = ppo.adam(net.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
     rollout = Rollout(cfg.rollout_length, obs_spaces, net.keys, net.action_dim, net.discrete, device)
     scaler = RewardScaler(cfg.gamma, cfg.reward_clip, cfg.reward_norm)
-    counters = {"step": 0, "updates": 0, "episodes": 0, "elapsed": 0.0}   # elapsed: training seconds, all starts
+    counters = {"step": 0, "updates": 0, "episodes": 0, "elapsed": 0.0}  # elapsed: training seconds, all starts
     num_updates = max(1, schedule.total_steps // cfg.rollout_length)
 
     if checkpoint is not None:
@@ -356,9 +420,11 @@ def train(config) -> dict[str, Any]:
             optimizer.load_state_dict(checkpoint["optimizer"])
             rollout.load_state_dict(checkpoint["rollout"])
         except Exception as error:
-            raise tools.ConfigError(f"cannot resume from {checkpoint_path}: {type(error).__name__}: {error}. The "
-                                    f"checkpoint does not fit this config (a changed ppo or encoder key?); use a "
-                                    f"new --logdir or the run's config.yaml settings") from error
+            raise tools.ConfigError(
+                f"cannot resume from {checkpoint_path}: {type(error).__name__}: {error}. The "
+                f"checkpoint does not fit this config (a changed ppo or encoder key?); use a "
+                f"new --logdir or the run's config.yaml settings"
+            ) from error
         scaler.load_state_dict(checkpoint["reward_scaler"])
         counters.update(checkpoint["counters"])
         tools.set_rng_state(checkpoint["rng"])
@@ -366,8 +432,11 @@ def train(config) -> dict[str, Any]:
         if checkpoint.get("env") is not None and hasattr(unwrapped, "load_state_dict"):
             unwrapped.load_state_dict(checkpoint["env"])
         dreamer.trim_metrics(logdir / "metrics.jsonl", counters["step"] * config.action_repeat)
-        print(f"Resuming {logdir} at step {counters['step']} ({counters['episodes']} episodes, {counters['updates']} "
-              f"updates, {rollout.pos} rollout steps)", file=sys.stderr)
+        print(
+            f"Resuming {logdir} at step {counters['step']} ({counters['episodes']} episodes, {counters['updates']} "
+            f"updates, {rollout.pos} rollout steps)",
+            file=sys.stderr,
+        )
     del checkpoint
     logger = tools.Logger(logdir, purge_step=counters["step"] * config.action_repeat + 1 if counters["step"] else None)
 
@@ -385,11 +454,18 @@ def train(config) -> dict[str, Any]:
             state["reward"][-1] += cfg.gamma * value_of(observation)
             state["done"][-1] = 1.0
         unwrapped = getattr(env, "unwrapped", env)
-        tools.atomic_torch_save({"model": net.state_dict(), "optimizer": optimizer.state_dict(), "rollout": state,
-                                 "reward_scaler": scaler.state_dict(), "counters": dict(counters),
-                                 "rng": tools.rng_state(),
-                                 "env": unwrapped.state_dict() if hasattr(unwrapped, "state_dict") else None},
-                                checkpoint_path)
+        tools.atomic_torch_save(
+            {
+                "model": net.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "rollout": state,
+                "reward_scaler": scaler.state_dict(),
+                "counters": dict(counters),
+                "rng": tools.rng_state(),
+                "env": unwrapped.state_dict() if hasattr(unwrapped, "state_dict") else None,
+            },
+            checkpoint_path,
+        )
 
     stop = dreamer.StopFlag()
     stop.install()
@@ -427,8 +503,11 @@ def train(config) -> dict[str, Any]:
             # ---- episode end
             if done:
                 counters["episodes"] += 1
-                scalars = {"episode_return": episode_return, "episode_length": float(episode_length),
-                           "episodes": float(counters["episodes"])}
+                scalars = {
+                    "episode_return": episode_return,
+                    "episode_length": float(episode_length),
+                    "episodes": float(counters["episodes"]),
+                }
                 scalars.update(info.get("episode_log", {}))
                 logger.write(frames, scalars)
                 progress.set_postfix_str(f"updates {counters['updates']}, ep {counters['episodes']}", refresh=False)
@@ -446,8 +525,9 @@ def train(config) -> dict[str, Any]:
             # ---- log, checkpoint
             if counters["step"] - last_log >= schedule.log_every:
                 scalars = accumulator.means()
-                scalars.update(fps=step_timer.rate(counters["step"]) * config.action_repeat,
-                               updates=float(counters["updates"]))
+                scalars.update(
+                    fps=step_timer.rate(counters["step"]) * config.action_repeat, updates=float(counters["updates"])
+                )
                 logger.write(frames, scalars)
                 last_log = counters["step"]
             if counters["step"] - last_checkpoint >= schedule.checkpoint_every:

@@ -58,8 +58,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--batch", type=int, default=4, help="open-loop windows side by side")
     parser.add_argument("--length", type=int, default=None, help="window length (default: the run's batch_length)")
     parser.add_argument("--episode", type=int, default=-1, help="which episode (python index, oldest first)")
-    parser.add_argument("--max-frames", type=int, default=visualize.EPISODE_FRAMES,
-                        help="episode video length from its start; 0 = the whole episode")
+    parser.add_argument(
+        "--max-frames",
+        type=int,
+        default=visualize.EPISODE_FRAMES,
+        help="episode video length from its start; 0 = the whole episode",
+    )
     parser.add_argument("--fps", type=float, default=visualize.FPS)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu")
@@ -69,8 +73,9 @@ def main(argv: list[str] | None = None) -> int:
     except (tools.ConfigError, ImportError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    batch = replay_lib.sample_windows(episodes[-20:], args.batch, args.length or config.batch_length,
-                                      np.random.default_rng(args.seed))
+    batch = replay_lib.sample_windows(
+        episodes[-20:], args.batch, args.length or config.batch_length, np.random.default_rng(args.seed)
+    )
     episode = episodes[args.episode]
     torch.manual_seed(args.seed)
     visuals = visualize.collect(agent, config, batch, episode, max_frames=args.max_frames or None)

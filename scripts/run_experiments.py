@@ -69,8 +69,8 @@ class Run:
     task: str
     method: str
     seed: int
-    script: str                 # relative to the repository root
-    configs: tuple[str, ...]    # config blocks, in order
+    script: str  # relative to the repository root
+    configs: tuple[str, ...]  # config blocks, in order
     overrides: tuple[str, ...]  # --key value pairs, before --seed/--logdir
     logdir: pathlib.Path
 
@@ -148,9 +148,18 @@ def _resolve_cached(configs: tuple[str, ...], overrides: tuple[str, ...]):
         return None
 
 
-def expand(spec: Mapping[str, Any], experiment: str, root: pathlib.Path, *, steps: float | None = None,
-           seeds: int | None = None, sets: Sequence[str] = (), blocks: Sequence[str] = (),
-           methods: Sequence[str] | None = None, tasks: Sequence[str] | None = None) -> list[Run]:
+def expand(
+    spec: Mapping[str, Any],
+    experiment: str,
+    root: pathlib.Path,
+    *,
+    steps: float | None = None,
+    seeds: int | None = None,
+    sets: Sequence[str] = (),
+    blocks: Sequence[str] = (),
+    methods: Sequence[str] | None = None,
+    tasks: Sequence[str] | None = None,
+) -> list[Run]:
     """Every run of ``experiment`` (a name of experiments.yaml, or NAME_small).
 
     ``steps``: overrides every run's ``steps`` (before a method's ``steps_scale``); ``seeds``: the
@@ -163,8 +172,9 @@ def expand(spec: Mapping[str, Any], experiment: str, root: pathlib.Path, *, step
         import difflib
 
         close = difflib.get_close_matches(experiment, experiment_names(spec), n=3)
-        raise ExperimentError(f"unknown experiment '{experiment}'; closest: {', '.join(close) or '(none)'} "
-                              f"(--list shows them all)")
+        raise ExperimentError(
+            f"unknown experiment '{experiment}'; closest: {', '.join(close) or '(none)'} (--list shows them all)"
+        )
     unknown = [m for m in (methods or []) if m not in spec["methods"]]
     if unknown:
         raise ExperimentError(f"unknown method(s) {', '.join(unknown)}; methods: {', '.join(spec['methods'])}")
@@ -181,8 +191,9 @@ def expand(spec: Mapping[str, Any], experiment: str, root: pathlib.Path, *, step
         all_seeds = list(suite["seeds"])[: SMALL_SEEDS if small else None]
         group_seeds = all_seeds[:seeds] if seeds else all_seeds
         group_tasks = group["tasks"]
-        task_items = (list(group_tasks.items()) if isinstance(group_tasks, Mapping)
-                      else [(t, {"task": t}) for t in group_tasks])
+        task_items = (
+            list(group_tasks.items()) if isinstance(group_tasks, Mapping) else [(t, {"task": t}) for t in group_tasks]
+        )
         for task, task_set in task_items:
             if tasks and task not in tasks:
                 continue
@@ -204,8 +215,18 @@ def expand(spec: Mapping[str, Any], experiment: str, root: pathlib.Path, *, step
                     overrides += ["--steps", str(int(float(run_steps)))]  # frames: a whole number
                 for seed in group_seeds:
                     logdir = root / experiment / task / method / str(seed)
-                    runs.append(Run(experiment, task, method, int(seed), m.get("script", "dreamer.py"),
-                                    tuple(configs), tuple(overrides), logdir))
+                    runs.append(
+                        Run(
+                            experiment,
+                            task,
+                            method,
+                            int(seed),
+                            m.get("script", "dreamer.py"),
+                            tuple(configs),
+                            tuple(overrides),
+                            logdir,
+                        )
+                    )
     return runs
 
 
@@ -243,17 +264,18 @@ def is_finished(run: Run, collected: pathlib.Path | None = None) -> bool:
     config = _resolve(run.configs, run.overrides)  # the seed changes neither steps nor time_budget
     if config is None:
         return False
-    target = dreamer.Schedule.from_config(config).total_steps * config.action_repeat   # frames, as the run counts
+    target = dreamer.Schedule.from_config(config).total_steps * config.action_repeat  # frames, as the run counts
     budget = tools.parse_duration(config.time_budget)
-    return any(float(m.get("frames", -1)) >= target
-               or (budget is not None and float(m.get("elapsed_s", 0.0)) >= budget) for m in markers)
+    return any(
+        float(m.get("frames", -1)) >= target or (budget is not None and float(m.get("elapsed_s", 0.0)) >= budget)
+        for m in markers
+    )
 
 
 # --------------------------------------------------------------------------- launching
 
 
-def launch(command: Sequence[str], cwd: str, log_path: str, env_updates: Mapping[str, str],
-           on_start=None) -> int:
+def launch(command: Sequence[str], cwd: str, log_path: str, env_updates: Mapping[str, str], on_start=None) -> int:
     """Run ``command`` with its output appended to ``log_path``; return its exit status.
 
     Stdlib only (it also runs inside Ray workers). ``on_start(proc)`` is called once the child
@@ -271,8 +293,15 @@ def launch(command: Sequence[str], cwd: str, log_path: str, env_updates: Mapping
         stamp = datetime.datetime.now().isoformat(timespec="seconds")
         log.write(f"\n=== {stamp} {' '.join(command)}\n".encode())
         log.flush()
-        proc = _subprocess.Popen(list(command), cwd=cwd, env=env, stdout=log, stderr=_subprocess.STDOUT,
-                                 stdin=_subprocess.DEVNULL, start_new_session=True)
+        proc = _subprocess.Popen(
+            list(command),
+            cwd=cwd,
+            env=env,
+            stdout=log,
+            stderr=_subprocess.STDOUT,
+            stdin=_subprocess.DEVNULL,
+            start_new_session=True,
+        )
         if on_start is not None:
             on_start(proc)
         try:
@@ -325,10 +354,10 @@ def gpu_count() -> int:
 @dataclasses.dataclass
 class Outcome:
     run: Run
-    status: str          # done, failed, interrupted
+    status: str  # done, failed, interrupted
     seconds: float
     returncode: int | None = None
-    retries: int = 0     # Ray: times the task was rerun after its worker died
+    retries: int = 0  # Ray: times the task was rerun after its worker died
 
 
 def _format_seconds(seconds: float) -> str:
@@ -352,8 +381,11 @@ class Reporter:
             extra = f", exit {outcome.returncode}, see {outcome.run.log_path}" if outcome.status == "failed" else ""
             if outcome.retries:
                 extra += f", {outcome.retries} {'retry' if outcome.retries == 1 else 'retries'} after a lost worker"
-            print(f"[{self.finished}/{self.total}] {outcome.status:<6} {outcome.run.name} "
-                  f"({_format_seconds(outcome.seconds)}{extra})", flush=True)
+            print(
+                f"[{self.finished}/{self.total}] {outcome.status:<6} {outcome.run.name} "
+                f"({_format_seconds(outcome.seconds)}{extra})",
+                flush=True,
+            )
 
 
 def run_local(runs: Sequence[Run], workers: int, threads: int, gpus: int) -> list[Outcome]:
@@ -394,8 +426,12 @@ def run_local(runs: Sequence[Run], workers: int, threads: int, gpus: int) -> lis
         again = stop.is_set() and signum == signal.SIGINT
         stop.set()
         if not again:
-            print(f"\nstopping: {signal.Signals(signum).name} sent on to the running runs (they checkpoint); "
-                  f"rerun the same command to resume", file=sys.stderr, flush=True)
+            print(
+                f"\nstopping: {signal.Signals(signum).name} sent on to the running runs (they checkpoint); "
+                f"rerun the same command to resume",
+                file=sys.stderr,
+                flush=True,
+            )
         for proc in list(children):
             if proc.poll() is None:
                 with contextlib.suppress(ProcessLookupError):
@@ -445,19 +481,31 @@ def check_root_visible(ray, root: pathlib.Path) -> None:
     try:
         probe = ray.remote(num_cpus=0)(probe_root)
         nodes = [n for n in ray.nodes() if n.get("Alive")]
-        refs = [probe.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False))
-                .remote(str(root), token) for n in nodes]
+        refs = [
+            probe.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False)).remote(
+                str(root), token
+            )
+            for n in nodes
+        ]
         blind = [host for host, seen in ray.get(refs, timeout=120) if not seen]
     finally:
         (root / token).unlink(missing_ok=True)
     if blind:
-        raise ExperimentError(f"--root {root} is not the driver's folder on Ray node(s) {', '.join(sorted(set(blind)))}: "
-                              f"put --root on a filesystem every node mounts at the same path (a retried run "
-                              f"resumes only from its own logdir); nothing was submitted")
+        raise ExperimentError(
+            f"--root {root} is not the driver's folder on Ray node(s) {', '.join(sorted(set(blind)))}: "
+            f"put --root on a filesystem every node mounts at the same path (a retried run "
+            f"resumes only from its own logdir); nothing was submitted"
+        )
 
 
-def run_ray(runs: Sequence[Run], address: str | None, cpus: float, gpus: float | None, max_retries: int = 3,
-            root: pathlib.Path | None = None) -> list[Outcome]:
+def run_ray(
+    runs: Sequence[Run],
+    address: str | None,
+    cpus: float,
+    gpus: float | None,
+    max_retries: int = 3,
+    root: pathlib.Path | None = None,
+) -> list[Outcome]:
     """One Ray task per run, each launching the run's subprocess on whichever node Ray picks. A task
     whose worker or node dies is rerun up to ``max_retries`` times with the same command on the same
     logdir, so it resumes from its checkpoint; ``root`` (the runs' root) is checked to be visible
@@ -465,7 +513,9 @@ def run_ray(runs: Sequence[Run], address: str | None, cpus: float, gpus: float |
     try:
         import ray
     except ImportError as error:
-        raise ExperimentError("--backend ray needs Ray: pip install -e '.[cluster]' (or pip install 'ray>=2.9')") from error
+        raise ExperimentError(
+            "--backend ray needs Ray: pip install -e '.[cluster]' (or pip install 'ray>=2.9')"
+        ) from error
     owned = not ray.is_initialized()  # a Ray instance this call starts, it also shuts down
     if owned:
         ray.init(address=address, log_to_driver=False) if address else ray.init(log_to_driver=False)
@@ -493,8 +543,11 @@ def _run_ray_tasks(ray, runs: Sequence[Run], cpus: float, gpus: float | None, ma
         offsets[run] = run.log_path.stat().st_size if run.log_path.exists() else 0
         ref = task.remote(run.command(), str(ROOT), str(run.log_path), env)
         pending[ref], started[ref] = run, time.monotonic()
-    print(f"submitted {len(runs)} Ray tasks ({cpus:g} CPU, {gpus:g} GPU each, up to {max_retries} retries "
-          f"of a task whose worker dies)", flush=True)
+    print(
+        f"submitted {len(runs)} Ray tasks ({cpus:g} CPU, {gpus:g} GPU each, up to {max_retries} retries "
+        f"of a task whose worker dies)",
+        flush=True,
+    )
     outcomes = {}
     try:
         while pending:
@@ -529,12 +582,17 @@ def _run_ray_tasks(ray, runs: Sequence[Run], cpus: float, gpus: float | None, ma
 def summarise(outcomes: Sequence[Outcome], skipped: Sequence[Run]) -> int:
     counts = {status: [o for o in outcomes if o.status == status] for status in ("done", "failed", "interrupted")}
     retries = sum(o.retries for o in outcomes)
-    print(f"\nsummary: {len(counts['done'])} done, {len(counts['failed'])} failed, {len(skipped)} skipped "
-          f"(finished before)" + (f", {len(counts['interrupted'])} interrupted" if counts["interrupted"] else "")
-          + (f", {retries} Ray {'retry' if retries == 1 else 'retries'}" if retries else ""))
+    print(
+        f"\nsummary: {len(counts['done'])} done, {len(counts['failed'])} failed, {len(skipped)} skipped "
+        f"(finished before)"
+        + (f", {len(counts['interrupted'])} interrupted" if counts["interrupted"] else "")
+        + (f", {retries} Ray {'retry' if retries == 1 else 'retries'}" if retries else "")
+    )
     for outcome in outcomes:
         if outcome.retries:
-            print(f"  retried: {outcome.run.name} ({outcome.retries}x after its worker died; resumed from its checkpoint)")
+            print(
+                f"  retried: {outcome.run.name} ({outcome.retries}x after its worker died; resumed from its checkpoint)"
+            )
     for outcome in counts["failed"]:
         print(f"  failed: {outcome.run.name} (exit {outcome.returncode}): {outcome.run.log_path}")
     for outcome in counts["interrupted"]:
@@ -560,27 +618,57 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser.add_argument("--list", action="store_true", help="list the experiments and their run counts")
     parser.add_argument("--root", default="runs", help="runs live in ROOT/EXPERIMENT/TASK/METHOD/SEED (default runs)")
     parser.add_argument("--dry-run", action="store_true", help="print the runs and their commands; run nothing")
-    parser.add_argument("--collected", default=None, metavar="DIR",
-                        help="also skip runs whose done.json was copied to DIR/EXPERIMENT/TASK/METHOD/SEED "
-                             "(committed results, e.g. results/cpu/runs: a campaign resumed on a fresh machine)")
+    parser.add_argument(
+        "--collected",
+        default=None,
+        metavar="DIR",
+        help="also skip runs whose done.json was copied to DIR/EXPERIMENT/TASK/METHOD/SEED "
+        "(committed results, e.g. results/cpu/runs: a campaign resumed on a fresh machine)",
+    )
     parser.add_argument("--backend", choices=("local", "ray"), default="local")
-    parser.add_argument("--workers", type=int, default=None,
-                        help="local: runs at a time (default: the GPU count, else the CPU core count)")
-    parser.add_argument("--threads", type=int, default=None,
-                        help="local: OMP_NUM_THREADS of each run (default: the runner's own OMP_NUM_THREADS "
-                             "when set, else cores // workers)")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="local: runs at a time (default: the GPU count, else the CPU core count)",
+    )
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="local: OMP_NUM_THREADS of each run (default: the runner's own OMP_NUM_THREADS "
+        "when set, else cores // workers)",
+    )
     parser.add_argument("--address", default=None, help="ray: the cluster address (default: start a local instance)")
     parser.add_argument("--cpus-per-run", type=float, default=1.0, help="ray: num_cpus per task (also its threads)")
-    parser.add_argument("--max-retries", type=int, default=3,
-                        help="ray: reruns of a run whose worker or node died (it resumes from its checkpoint)")
-    parser.add_argument("--gpus-per-run", type=float, default=None,
-                        help="ray: num_gpus per task (default 1 when the cluster has GPUs, else 0)")
+    parser.add_argument(
+        "--max-retries",
+        type=int,
+        default=3,
+        help="ray: reruns of a run whose worker or node died (it resumes from its checkpoint)",
+    )
+    parser.add_argument(
+        "--gpus-per-run",
+        type=float,
+        default=None,
+        help="ray: num_gpus per task (default 1 when the cluster has GPUs, else 0)",
+    )
     parser.add_argument("--steps", type=float, default=None, help="override every run's steps [frames]")
     parser.add_argument("--seeds", type=int, default=None, help="only the first K seeds")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="a config override for every run (repeatable): --set train_ratio=64")
-    parser.add_argument("--blocks", nargs="+", default=[], metavar="BLOCK",
-                        help="config blocks appended to every run's --configs (e.g. tiny)")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a config override for every run (repeatable): --set train_ratio=64",
+    )
+    parser.add_argument(
+        "--blocks",
+        nargs="+",
+        default=[],
+        metavar="BLOCK",
+        help="config blocks appended to every run's --configs (e.g. tiny)",
+    )
     parser.add_argument("--methods", nargs="+", default=None, help="only these methods")
     parser.add_argument("--tasks", nargs="+", default=None, help="only these tasks")
     parser.add_argument("--experiments", default=str(EXPERIMENTS_PATH), help="the experiments file")
@@ -601,8 +689,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.list:
             list_experiments(spec)
             return 0
-        runs = expand(spec, args.experiment, pathlib.Path(args.root), steps=args.steps, seeds=args.seeds,
-                      sets=args.set, blocks=args.blocks, methods=args.methods, tasks=args.tasks)
+        runs = expand(
+            spec,
+            args.experiment,
+            pathlib.Path(args.root),
+            steps=args.steps,
+            seeds=args.seeds,
+            sets=args.set,
+            blocks=args.blocks,
+            methods=args.methods,
+            tasks=args.tasks,
+        )
     except (ExperimentError, tools.ConfigError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
@@ -611,8 +708,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     collected = None if args.collected is None else pathlib.Path(args.collected)
     if collected is not None and not collected.is_dir():
-        print(f"error: --collected {collected}: no such folder (it holds copied runs, e.g. results/cpu/runs)",
-              file=sys.stderr)
+        print(
+            f"error: --collected {collected}: no such folder (it holds copied runs, e.g. results/cpu/runs)",
+            file=sys.stderr,
+        )
         return 2
     if args.dry_run:
         for run in runs:
@@ -629,14 +728,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     if todo:
         try:
             if args.backend == "ray":
-                outcomes = run_ray(todo, args.address, args.cpus_per_run, args.gpus_per_run, args.max_retries,
-                                   root=pathlib.Path(args.root).resolve())
+                outcomes = run_ray(
+                    todo,
+                    args.address,
+                    args.cpus_per_run,
+                    args.gpus_per_run,
+                    args.max_retries,
+                    root=pathlib.Path(args.root).resolve(),
+                )
             else:
                 gpus = gpu_count()
                 workers = min(args.workers or gpus or cpu_count(), len(todo))
                 threads = args.threads or default_threads(workers)
-                print(f"{len(todo)} runs, {workers} at a time, {threads} thread(s) each"
-                      + (f", {gpus} GPU(s)" if gpus else ""), flush=True)
+                print(
+                    f"{len(todo)} runs, {workers} at a time, {threads} thread(s) each"
+                    + (f", {gpus} GPU(s)" if gpus else ""),
+                    flush=True,
+                )
                 outcomes = run_local(todo, workers, threads, gpus)
         except ExperimentError as error:
             print(f"error: {error}", file=sys.stderr)

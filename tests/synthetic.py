@@ -69,8 +69,8 @@ class TinyCamera(gym.Env):
 
     def _frame(self):
         frame = np.full((10, 12, 3), 40, np.uint8)
-        frame[:, :6, 1] = 200          # left half green: survives resizing as a left-right split
-        frame[..., 0] = 40 * self._t   # the frames of an episode differ
+        frame[:, :6, 1] = 200  # left half green: survives resizing as a left-right split
+        frame[..., 0] = 40 * self._t  # the frames of an episode differ
         return frame
 
     def reset(self, seed=None, options=None):

@@ -23,8 +23,8 @@ def test_defaults_hold_paper_values():
 
 def test_blocks_merge_in_order_then_command_line():
     c = tools.load_config(["dmc_vision", "tiny"], ["--actor.lr", "3e-5", "--encoder.cnn_depth", "8", "--steps", "300"])
-    assert c.dyn_deter == 32                    # tiny over defaults
-    assert c.action_repeat == 2                 # from dmc_vision, untouched by tiny
+    assert c.dyn_deter == 32  # tiny over defaults
+    assert c.action_repeat == 2  # from dmc_vision, untouched by tiny
     assert c.actor.lr == 3e-5 and c.actor.layers == 1 and c.actor.dist == "normal"  # nested merge keeps siblings
     assert c.encoder.cnn_depth == 8 and c.encoder.cnn_keys == "image"
     assert c.steps == 300.0 and isinstance(c.steps, float)
@@ -37,16 +37,22 @@ def test_values_are_typed():
     assert c.compile is False and c.size == [32, 32] and c.logdir == "x"
 
 
-@pytest.mark.parametrize("argv, fragment", [
-    (["--actr.lr", "1"], "actor.lr"),
-    (["--dyn_detr", "3"], "dyn_deter"),
-    (["--batch_size", "abc"], "expected int"),
-    (["--batch_size", "2.5"], "expected int"),
-    (["--compile", "3"], "expected bool"),
-    (["--actor.lr", "fast"], "expected float"),
-    (["--steps"], "no value"),
-    (["--plan_precision", "8"], "plan_precision' got 8; allowed: auto (bf16 where native and faster), 16 (bfloat16 autocast) or 32 (fp32)"),
-])
+@pytest.mark.parametrize(
+    "argv, fragment",
+    [
+        (["--actr.lr", "1"], "actor.lr"),
+        (["--dyn_detr", "3"], "dyn_deter"),
+        (["--batch_size", "abc"], "expected int"),
+        (["--batch_size", "2.5"], "expected int"),
+        (["--compile", "3"], "expected bool"),
+        (["--actor.lr", "fast"], "expected float"),
+        (["--steps"], "no value"),
+        (
+            ["--plan_precision", "8"],
+            "plan_precision' got 8; allowed: auto (bf16 where native and faster), 16 (bfloat16 autocast) or 32 (fp32)",
+        ),
+    ],
+)
 def test_errors_name_the_key(argv, fragment):
     with pytest.raises(tools.ConfigError, match=re.escape(fragment)):
         tools.load_config([], argv)
@@ -71,8 +77,12 @@ def test_schedule_converts_frames_once():
 
 
 def test_cli_error_is_one_line_without_traceback():
-    result = subprocess.run([sys.executable, "dreamer.py", "--configs", "dmc_vision", "--actr.lr", "1"],
-                            capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        [sys.executable, "dreamer.py", "--configs", "dmc_vision", "--actr.lr", "1"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert result.returncode != 0
     lines = [line for line in result.stderr.strip().splitlines() if line]
     assert len(lines) == 1 and "actor.lr" in lines[0] and "Traceback" not in result.stderr
@@ -93,7 +103,7 @@ def test_deterministic_run_sets_the_cublas_workspace_before_cuda_work(monkeypatc
         tools.set_deterministic(True)
         assert torch.are_deterministic_algorithms_enabled()
         assert os.environ["CUBLAS_WORKSPACE_CONFIG"] == ":4096:8"
-        monkeypatch.setenv("CUBLAS_WORKSPACE_CONFIG", ":16:8")     # a user's own value is kept
+        monkeypatch.setenv("CUBLAS_WORKSPACE_CONFIG", ":16:8")  # a user's own value is kept
         tools.set_deterministic(True)
         assert os.environ["CUBLAS_WORKSPACE_CONFIG"] == ":16:8"
     finally:
@@ -101,21 +111,24 @@ def test_deterministic_run_sets_the_cublas_workspace_before_cuda_work(monkeypatc
     assert not torch.are_deterministic_algorithms_enabled()
 
 
-@pytest.mark.parametrize("args, key, allowed", [
-    (["--action_repeat", "0"], "action_repeat", "integer >= 1"),
-    (["--steps", "-5"], "steps", "> 0"),
-    (["--encoder.cnn_keys", "["], "encoder.cnn_keys", "regular expression"),
-    (["--batch_length", "1"], "batch_length", ">= 2"),
-    (["--discount", "1.5"], "discount", "[0, 1]"),
-    (["--unimix_ratio", "-0.1"], "unimix_ratio", "[0, 1]"),
-    (["--discount_lambda", "2"], "discount_lambda", "[0, 1]"),
-    (["--size", "[64, 0]"], "size", "two positive integers"),
-    (["--size", "[64]"], "size", "two positive integers"),
-    (["--plan_choices", "0"], "plan_choices", ">= 1"),
-    (["--dataset_size", "0"], "dataset_size", ">= 1"),
-    (["--imag_gradient", "both_ways"], "imag_gradient", "dynamics, reinforce, both"),
-    (["--actor.lr", "-1e-4"], "actor.lr", ">= 0 (0 = the actor never learns)"),   # 0 is the learning test's control
-])
+@pytest.mark.parametrize(
+    "args, key, allowed",
+    [
+        (["--action_repeat", "0"], "action_repeat", "integer >= 1"),
+        (["--steps", "-5"], "steps", "> 0"),
+        (["--encoder.cnn_keys", "["], "encoder.cnn_keys", "regular expression"),
+        (["--batch_length", "1"], "batch_length", ">= 2"),
+        (["--discount", "1.5"], "discount", "[0, 1]"),
+        (["--unimix_ratio", "-0.1"], "unimix_ratio", "[0, 1]"),
+        (["--discount_lambda", "2"], "discount_lambda", "[0, 1]"),
+        (["--size", "[64, 0]"], "size", "two positive integers"),
+        (["--size", "[64]"], "size", "two positive integers"),
+        (["--plan_choices", "0"], "plan_choices", ">= 1"),
+        (["--dataset_size", "0"], "dataset_size", ">= 1"),
+        (["--imag_gradient", "both_ways"], "imag_gradient", "dynamics, reinforce, both"),
+        (["--actor.lr", "-1e-4"], "actor.lr", ">= 0 (0 = the actor never learns)"),  # 0 is the learning test's control
+    ],
+)
 def test_out_of_range_values_are_one_line_errors_naming_key_value_and_range(args, key, allowed):
     with pytest.raises(tools.ConfigError) as error:
         tools.load_config([], args)
@@ -133,8 +146,8 @@ def test_a_logdir_that_is_a_file_is_refused_and_bad_values_exit_2_without_a_trac
         assert dreamer.main(["--configs", "tiny", *args, "--logdir", str(tmp_path / "run")]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and args[0][2:] in err and "Traceback" not in err
-    assert not (tmp_path / "run").exists()                 # nothing was started
-    tools.load_config(["tiny"], ["--logdir", str(tmp_path)])   # an existing directory is fine (it resumes)
+    assert not (tmp_path / "run").exists()  # nothing was started
+    tools.load_config(["tiny"], ["--logdir", str(tmp_path)])  # an existing directory is fine (it resumes)
 
 
 def test_keep_freed_memory_reuses_freed_tensors_instead_of_faulting_them_in_again():
@@ -149,9 +162,19 @@ def test_keep_freed_memory_reuses_freed_tensors_instead_of_faulting_them_in_agai
         "before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt\n"
         "for _ in range(30):\n"
         "    x = torch.ones(16 * 2**20); y = torch.ones(4 * 2**20); del x, y\n"
-        "print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)\n")
-    faults = {mode: int(subprocess.run([sys.executable, "-c", script, mode], capture_output=True, text=True, check=True,
-                                       cwd=pathlib.Path(__file__).resolve().parents[1]).stdout)
-              for mode in ("off", "on")}
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)\n"
+    )
+    faults = {
+        mode: int(
+            subprocess.run(
+                [sys.executable, "-c", script, mode],
+                capture_output=True,
+                text=True,
+                check=True,
+                cwd=pathlib.Path(__file__).resolve().parents[1],
+            ).stdout
+        )
+        for mode in ("off", "on")
+    }
     pages_per_cycle = 80 * 2**20 // 4096
     assert faults["off"] > 20 * pages_per_cycle and faults["on"] < 6 * pages_per_cycle, faults

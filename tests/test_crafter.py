@@ -134,10 +134,10 @@ def test_episode_log_at_end_of_episode():
     assert {f"log_achievement_{name}" for name in ACHIEVEMENTS} <= set(log)
     assert {f"success_rate_{name}" for name in ACHIEVEMENTS} <= set(log)
     assert len(log) == 2 * 22 + 1 and all(isinstance(v, float) for v in log.values())
-    assert all(log[f"log_achievement_{name}"] == 0.0 for name in ACHIEVEMENTS)     # this episode's counts
-    assert log["success_rate_collect_wood"] == log["success_rate_wake_up"] == pytest.approx(50.0)   # 1 of 2
+    assert all(log[f"log_achievement_{name}"] == 0.0 for name in ACHIEVEMENTS)  # this episode's counts
+    assert log["success_rate_collect_wood"] == log["success_rate_wake_up"] == pytest.approx(50.0)  # 1 of 2
     assert sum(log[f"success_rate_{name}"] for name in ACHIEVEMENTS) == pytest.approx(100.0)
-    assert log["crafter_score"] == pytest.approx(math.exp(2 * math.log(51) / 22) - 1)   # by hand
+    assert log["crafter_score"] == pytest.approx(math.exp(2 * math.log(51) / 22) - 1)  # by hand
     with pytest.raises(RuntimeError, match="reset"):
         env.step(NOOP)  # the episode is over
 
@@ -220,8 +220,14 @@ print(digest.hexdigest())
 def test_same_seed_same_episodes_across_processes():
     environ = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
     runs = [
-        subprocess.Popen([sys.executable, "-c", _RUN, str(ballast)], cwd=REPO, env=environ,
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        subprocess.Popen(
+            [sys.executable, "-c", _RUN, str(ballast)],
+            cwd=REPO,
+            env=environ,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         for ballast in (0, 5000)
     ]
     outputs = [run.communicate(timeout=300) for run in runs]

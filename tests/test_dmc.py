@@ -57,18 +57,20 @@ def test_same_seed_same_frames():
 def test_proprio_keys_are_the_tasks_observations_as_float32_vectors():
     env = make("dmc_cartpole_swingup", proprio=True)
     obs, _ = env.reset(seed=0)
-    assert set(obs) == {"image", "position", "velocity"}             # cartpole: position [3], velocity [2]
+    assert set(obs) == {"image", "position", "velocity"}  # cartpole: position [3], velocity [2]
     assert obs["position"].shape == (3,) and obs["velocity"].shape == (2,)
     assert obs["position"].dtype == obs["velocity"].dtype == np.float32
     physics = env.unwrapped._env.physics
-    np.testing.assert_allclose(obs["velocity"], physics.velocity(), rtol=1e-6)   # hinge and slider, at rest
+    np.testing.assert_allclose(obs["velocity"], physics.velocity(), rtol=1e-6)  # hinge and slider, at rest
     np.testing.assert_allclose(obs["position"][0], physics.named.data.qpos["slider"][0], rtol=1e-6)
     assert env.observation_space.contains(obs)
 
 
 def test_without_render_image_a_proprio_env_never_renders_and_steps_the_same_physics(monkeypatch):
-    rendered, plain = make("dmc_cartpole_swingup", proprio=True), make("dmc_cartpole_swingup", proprio=True,
-                                                                       render_image=False)
+    rendered, plain = (
+        make("dmc_cartpole_swingup", proprio=True),
+        make("dmc_cartpole_swingup", proprio=True, render_image=False),
+    )
     physics = plain.unwrapped._env.physics
     monkeypatch.setattr(physics, "render", lambda *a, **k: pytest.fail("rendered without render_image"))
     assert set(plain.observation_space.spaces) == {"position", "velocity"}
@@ -95,8 +97,8 @@ def test_runs_render_dmc_images_only_when_a_network_reads_them():
 
     assert render_image(["dmc_vision"]) is True
     assert render_image(["dmc_proprio"]) is False
-    assert render_image(["dmc_vision", "cpu_bench"]) is False                 # vectors only, no pixels read
-    assert render_image(["dmc_proprio"], "--decoder.cnn_keys", "image") is True   # decoding pixels needs them
+    assert render_image(["dmc_vision", "cpu_bench"]) is False  # vectors only, no pixels read
+    assert render_image(["dmc_proprio"], "--decoder.cnn_keys", "image") is True  # decoding pixels needs them
     config = tools.load_config(["dmc_proprio"], ["--task", "dmc_walker_walk"])
     assert dreamer.env_config(config, dreamer.Schedule.from_config(config), render_image=True)["render_image"]
 

@@ -13,8 +13,8 @@ PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 # Paths that point outside a clone of the repository.
 OUTSIDE = ("../shared", "/work/")
 
-FENCE = re.compile(r"^(```|~~~).*?^\1[^\n]*$", re.S | re.M)   # fenced code blocks
-CODE_SPAN = re.compile(r"(`+)(?:(?!\1).)+?\1", re.S)           # inline code spans
+FENCE = re.compile(r"^(```|~~~).*?^\1[^\n]*$", re.S | re.M)  # fenced code blocks
+CODE_SPAN = re.compile(r"(`+)(?:(?!\1).)+?\1", re.S)  # inline code spans
 INLINE = re.compile(r"!?\[(?:[^\[\]]|\[[^\]]*\])*\]\(\s*(<[^>]*>|[^)\s]+)(?:\s+(?:\"[^\"]*\"|'[^']*'))?\s*\)")
 REFERENCE = re.compile(r"^\s{0,3}\[[^\]]+\]:\s*(<[^>]*>|\S+)", re.M)
 
@@ -30,8 +30,10 @@ def is_relative(target: str) -> bool:
 
 
 def test_the_link_parser_skips_code_and_reads_images_titles_and_anchors():
-    text = ("[a](docs/x.md) ![b](results/y.png \"title\") [c](http://e.org) [d](#top) [e](f.md#part)\n"
-            "`[not](code.md)` ``[nor](span.md)``\n```\n[nor](fenced.md)\n```\n[ref]: g.md\n")
+    text = (
+        '[a](docs/x.md) ![b](results/y.png "title") [c](http://e.org) [d](#top) [e](f.md#part)\n'
+        "`[not](code.md)` ``[nor](span.md)``\n```\n[nor](fenced.md)\n```\n[ref]: g.md\n"
+    )
     assert [t for t in links(text) if is_relative(t)] == ["docs/x.md", "results/y.png", "f.md#part", "g.md"]
 
 
@@ -53,14 +55,24 @@ def test_every_relative_link_resolves_inside_the_repository(page):
 
 @pytest.mark.parametrize("page", PAGES, ids=lambda p: str(p.relative_to(ROOT)))
 def test_no_page_names_a_path_above_the_repository_root(page):
-    found = [(n, line.strip()) for n, line in enumerate(page.read_text().splitlines(), 1)
-             if any(word in line for word in OUTSIDE)]
+    found = [
+        (n, line.strip())
+        for n, line in enumerate(page.read_text().splitlines(), 1)
+        if any(word in line for word in OUTSIDE)
+    ]
     assert not found, f"{page.relative_to(ROOT)} names paths outside the repository: {found}"
 
 
 def test_the_docs_pages_exist_and_the_index_links_them_all():
     docs = {p.name for p in (ROOT / "docs").glob("*.md")}
-    assert {"index.md", "design.md", "configuration.md", "reproducing.md", "reliability.md", "benchmarks.md",
-            "results.md"} <= docs
+    assert {
+        "index.md",
+        "design.md",
+        "configuration.md",
+        "reproducing.md",
+        "reliability.md",
+        "benchmarks.md",
+        "results.md",
+    } <= docs
     linked = {pathlib.Path(t.split("#")[0]).name for t in links((ROOT / "docs" / "index.md").read_text())}
     assert docs - {"index.md"} <= linked

@@ -30,9 +30,24 @@ import tools
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 # tests/test_training.py's PUSH_RIGHT, with --use_plan left to the parameter.
-PUSH_RIGHT = ["--task", "gym_tests.synthetic:PushRight-v0", "--action_repeat", "1", "--time_limit", "50",
-              "--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^", "--decoder.mlp_keys", ".*",
-              "--decoder.cnn_keys", "$^", "--device", "cpu"]
+PUSH_RIGHT = [
+    "--task",
+    "gym_tests.synthetic:PushRight-v0",
+    "--action_repeat",
+    "1",
+    "--time_limit",
+    "50",
+    "--encoder.mlp_keys",
+    ".*",
+    "--encoder.cnn_keys",
+    "$^",
+    "--decoder.mlp_keys",
+    ".*",
+    "--decoder.cnn_keys",
+    "$^",
+    "--device",
+    "cpu",
+]
 # 20 kills at 2-6 s get ~900-2300 steps done (planner off) and ~400-2000 (planner on: slower
 # start-up and steps, so under load most kills land before the next checkpoint), depending on how
 # busy the 2 cores are; the final rerun does the rest (10-65 s). On a faster machine 20 delays of
@@ -77,13 +92,16 @@ def check_episodes_load(logdir: pathlib.Path, names: set[str], context: str) -> 
             with np.load(logdir / "train_eps" / name) as data:
                 arrays = {k: data[k] for k in data.files}
         except Exception as error:  # noqa: BLE001 - the message names the file and the error
-            raise AssertionError(f"{context}: episode {name} exists but does not load ({type(error).__name__}: "
-                                 f"{error}); episodes are written atomically, so a file that exists must be "
-                                 f"complete") from error
+            raise AssertionError(
+                f"{context}: episode {name} exists but does not load ({type(error).__name__}: "
+                f"{error}); episodes are written atomically, so a file that exists must be "
+                f"complete"
+            ) from error
         length = int(name.rsplit("-", 1)[1].removesuffix(".npz"))
         assert "reward" in arrays and len(arrays["reward"]) == length, (
             f"{context}: episode {name} loads but holds {len(arrays.get('reward', []))} steps, its name says "
-            f"{length}: a truncated or mixed-up episode")
+            f"{length}: a truncated or mixed-up episode"
+        )
         assert arrays["is_last"][-1] == 1.0, f"{context}: episode {name} does not end with is_last: not finished"
 
 
@@ -92,16 +110,32 @@ def check_episodes_load(logdir: pathlib.Path, names: set[str], context: str) -> 
 def test_twenty_sigkills_lose_no_episode_never_rewind_the_checkpoint_and_the_run_completes(tmp_path, use_plan):
     steps = STEPS
     logdir = tmp_path / "run"
-    cmd = [sys.executable, "dreamer.py", "--configs", "tiny", "--use_plan", use_plan, *PUSH_RIGHT,
-           "--steps", str(steps), "--prefill", "100", "--checkpoint_every", "100", "--log_every", "100",
-           "--logdir", str(logdir)]
+    cmd = [
+        sys.executable,
+        "dreamer.py",
+        "--configs",
+        "tiny",
+        "--use_plan",
+        use_plan,
+        *PUSH_RIGHT,
+        "--steps",
+        str(steps),
+        "--prefill",
+        "100",
+        "--checkpoint_every",
+        "100",
+        "--log_every",
+        "100",
+        "--logdir",
+        str(logdir),
+    ]
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": "1"}
     rng = random.Random(0)
     checkpoint_path = logdir / "checkpoint.pt"
 
-    known_episodes: set[str] = set()   # every episode file that existed at the last kill
-    last_checkpoint_step = None        # counters["step"] of the checkpoint on disk at the last kill
-    checkpoint_steps = []              # every checkpoint step seen, in order
+    known_episodes: set[str] = set()  # every episode file that existed at the last kill
+    last_checkpoint_step = None  # counters["step"] of the checkpoint on disk at the last kill
+    checkpoint_steps = []  # every checkpoint step seen, in order
     kills = before_first_checkpoint = between_renames = 0
     started_all = time.monotonic()
 
@@ -122,8 +156,8 @@ def test_twenty_sigkills_lose_no_episode_never_rewind_the_checkpoint_and_the_run
         last_checkpoint_step = checkpoint_counters(logdir)["step"]
     targeted_episodes = len(known_episodes)
 
-    completed_early = None             # the attempt whose run finished before its kill moment, if any
-    capped = 0                         # kills at the progress cap rather than at the random delay
+    completed_early = None  # the attempt whose run finished before its kill moment, if any
+    capped = 0  # kills at the progress cap rather than at the random delay
     for attempt in range(KILLS):
         delay = rng.uniform(*DELAY_S)
         step_cap = steps * (attempt + 1) // (KILLS + 1)
@@ -145,7 +179,7 @@ def test_twenty_sigkills_lose_no_episode_never_rewind_the_checkpoint_and_the_run
             if file_version(checkpoint_path) == version:
                 return None
             version = file_version(checkpoint_path)
-            if version is None:   # between the renames of a checkpoint write
+            if version is None:  # between the renames of a checkpoint write
                 return None
             counters = checkpoint_counters(logdir)
             if counters is None:  # renamed away between the stat and the load
@@ -153,7 +187,8 @@ def test_twenty_sigkills_lose_no_episode_never_rewind_the_checkpoint_and_the_run
             step = counters["step"]
             assert last_checkpoint_step is None or step >= last_checkpoint_step, (
                 f"attempt {attempt}: the resumed run wrote a checkpoint at step {step}, behind the checkpoint at "
-                f"step {last_checkpoint_step} it should have resumed from: the step counter went back")
+                f"step {last_checkpoint_step} it should have resumed from: the step counter went back"
+            )
             checkpoint_steps.append(step)
             return step
 
@@ -172,15 +207,18 @@ def test_twenty_sigkills_lose_no_episode_never_rewind_the_checkpoint_and_the_run
         output = log.read_text()
         assert proc.returncode in (0, -signal.SIGKILL), (
             f"attempt {attempt}: the run crashed with exit status {proc.returncode} before its kill at "
-            f"{delay:.2f} s:\n{output[-3000:]}")
+            f"{delay:.2f} s:\n{output[-3000:]}"
+        )
         poll_checkpoint()
 
         # (1) no episode lost, every episode complete
         episodes = episode_files(logdir)
         lost = known_episodes - episodes
-        assert not lost, (f"attempt {attempt}: {len(lost)} finished episode(s) present at the previous kill are gone "
-                          f"after this run: {sorted(lost)[:5]}; damaged/: "
-                          f"{sorted(p.name for p in (logdir / 'train_eps' / 'damaged').glob('*'))}")
+        assert not lost, (
+            f"attempt {attempt}: {len(lost)} finished episode(s) present at the previous kill are gone "
+            f"after this run: {sorted(lost)[:5]}; damaged/: "
+            f"{sorted(p.name for p in (logdir / 'train_eps' / 'damaged').glob('*'))}"
+        )
         check_episodes_load(logdir, episodes - known_episodes, f"after kill {attempt} at {delay:.2f} s")
         known_episodes = episodes
 
@@ -188,19 +226,22 @@ def test_twenty_sigkills_lose_no_episode_never_rewind_the_checkpoint_and_the_run
         if last_checkpoint_step is not None and "Resuming" in output:
             assert f"at step {last_checkpoint_step} " in output, (
                 f"attempt {attempt}: the checkpoint on disk was at step {last_checkpoint_step} but the run said: "
-                f"{[line for line in output.splitlines() if 'Resuming' in line]}")
+                f"{[line for line in output.splitlines() if 'Resuming' in line]}"
+            )
         counters = checkpoint_counters(logdir)
         between_renames += not checkpoint_path.exists() and counters is not None
         if counters is None:
-            assert last_checkpoint_step is None, (f"attempt {attempt}: the checkpoint disappeared (neither "
-                                                  f"checkpoint.pt nor checkpoint.prev.pt)")
+            assert last_checkpoint_step is None, (
+                f"attempt {attempt}: the checkpoint disappeared (neither checkpoint.pt nor checkpoint.prev.pt)"
+            )
             before_first_checkpoint += 1
         else:
             assert last_checkpoint_step is None or counters["step"] >= last_checkpoint_step, (
                 f"attempt {attempt}: checkpoint step {counters['step']} after this kill is behind step "
-                f"{last_checkpoint_step} after the previous one: the step counter went back past a checkpoint")
+                f"{last_checkpoint_step} after the previous one: the step counter went back past a checkpoint"
+            )
             last_checkpoint_step = counters["step"]
-        if proc.returncode == 0:   # finished before its kill moment: a machine faster than this test is sized for
+        if proc.returncode == 0:  # finished before its kill moment: a machine faster than this test is sized for
             completed_early = attempt
             break
         if (logdir / tools.DONE_MARKER).exists():
@@ -208,11 +249,14 @@ def test_twenty_sigkills_lose_no_episode_never_rewind_the_checkpoint_and_the_run
             # process exited: right only if that checkpoint holds every step.
             assert counters is not None and counters["step"] >= steps, (
                 f"attempt {attempt}: done.json written by a killed run at step "
-                f"{None if counters is None else counters['step']} of {steps}")
+                f"{None if counters is None else counters['step']} of {steps}"
+            )
             completed_early = attempt
             break
-    assert kills >= KILLS // 2, (f"only {kills} kills landed before the run finished {steps} steps by itself at "
-                                 f"attempt {completed_early}: raise STEPS for this machine")
+    assert kills >= KILLS // 2, (
+        f"only {kills} kills landed before the run finished {steps} steps by itself at "
+        f"attempt {completed_early}: raise STEPS for this machine"
+    )
     killed_s = time.monotonic() - started_all
 
     # (3) the final rerun completes
@@ -220,7 +264,8 @@ def test_twenty_sigkills_lose_no_episode_never_rewind_the_checkpoint_and_the_run
     assert final.returncode == 0, f"the final rerun after {kills} kills failed:\n{final.stderr[-3000:]}"
     assert "Resuming" in final.stderr and f"at step {last_checkpoint_step} " in final.stderr, (
         f"the final rerun did not resume from the checkpoint at step {last_checkpoint_step}: "
-        f"{[line for line in final.stderr.splitlines() if 'Resuming' in line]}")
+        f"{[line for line in final.stderr.splitlines() if 'Resuming' in line]}"
+    )
     done = tools.read_done_marker(logdir)
     assert done is not None and done["frames"] >= steps, f"done.json missing or short of {steps} frames: {done}"
     counters = checkpoint_counters(logdir)
@@ -242,17 +287,21 @@ def test_twenty_sigkills_lose_no_episode_never_rewind_the_checkpoint_and_the_run
                 steps_by_key.setdefault(key, []).append(line["step"])
     for key, logged in steps_by_key.items():
         bad = [(a, b) for a, b in zip(logged, logged[1:]) if b <= a]
-        assert not bad, (f"metrics.jsonl: {key!r} steps are not strictly increasing, e.g. {bad[:3]}: lines a killed "
-                         f"run logged past its checkpoint were not trimmed on resume")
+        assert not bad, (
+            f"metrics.jsonl: {key!r} steps are not strictly increasing, e.g. {bad[:3]}: lines a killed "
+            f"run logged past its checkpoint were not trimmed on resume"
+        )
     assert "model_loss" in steps_by_key, "no training metrics in metrics.jsonl"
 
     # (4) tally
     stale = list((logdir / "train_eps").glob(".*.tmp*")) + list(logdir.glob(".*.tmp*"))
     early = "" if completed_early is None else f" (attempt {completed_early} finished before its kill)"
-    print(f"\n[faults use_plan={use_plan}] random kills {kills}{early} ({capped} at their progress cap, {before_first_checkpoint} before the first "
-          f"checkpoint existed) after 1 targeted kill ({targeted_episodes} episode(s) on disk, checkpoint "
-          f"{'absent' if targeted_before_checkpoint else 'present'}) in {killed_s:.0f} s; checkpoint steps seen "
-          f"{checkpoint_steps}; resumed the final rerun at step {last_checkpoint_step}; "
-          f"episodes on disk {len(episodes)}; final step {counters['step']}, "
-          f"updates {counters['updates']}, episodes counter {counters['episodes']}; metric lines {len(lines)}; "
-          f"stale temp files {len(stale)}; kills between checkpoint renames {between_renames}")
+    print(
+        f"\n[faults use_plan={use_plan}] random kills {kills}{early} ({capped} at their progress cap, {before_first_checkpoint} before the first "
+        f"checkpoint existed) after 1 targeted kill ({targeted_episodes} episode(s) on disk, checkpoint "
+        f"{'absent' if targeted_before_checkpoint else 'present'}) in {killed_s:.0f} s; checkpoint steps seen "
+        f"{checkpoint_steps}; resumed the final rerun at step {last_checkpoint_step}; "
+        f"episodes on disk {len(episodes)}; final step {counters['step']}, "
+        f"updates {counters['updates']}, episodes counter {counters['episodes']}; metric lines {len(lines)}; "
+        f"stale temp files {len(stale)}; kills between checkpoint renames {between_renames}"
+    )

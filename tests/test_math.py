@@ -42,8 +42,9 @@ def test_symlog_twohot_log_prob_equals_the_dense_two_hot_cross_entropy():
     torch.manual_seed(0)
     bins = torch.linspace(-20, 20, 255)
     logits = torch.randn(6, 5, 1, 255, requires_grad=True)
-    x = torch.cat([D.symexp(torch.randn(6, 4, 1) * 5), torch.tensor([1e12, -1e12, 0.0, 3.0, -7.5, 20.0]
-                                                                   ).reshape(6, 1, 1)], 1)
+    x = torch.cat(
+        [D.symexp(torch.randn(6, 4, 1) * 5), torch.tensor([1e12, -1e12, 0.0, 3.0, -7.5, 20.0]).reshape(6, 1, 1)], 1
+    )
     dense = lambda: (D.twohot_encode(D.symlog(x), bins) * torch.log_softmax(logits, -1)).sum(-1).sum(-1)
     expected = dense()
     (grad_expected,) = torch.autograd.grad(expected.sum(), logits)
@@ -51,10 +52,13 @@ def test_symlog_twohot_log_prob_equals_the_dense_two_hot_cross_entropy():
     (grad_got,) = torch.autograd.grad(got.sum(), logits)
     assert got.shape == expected.shape == (6, 5)
     assert torch.allclose(got, expected, atol=1e-5) and torch.allclose(grad_got, grad_expected, atol=1e-6)
-    one_target = D.SymlogTwoHot(logits, bins).log_prob(x[:1, :1])            # [1, 1, 1] against [6, 5, 1, K]
+    one_target = D.SymlogTwoHot(logits, bins).log_prob(x[:1, :1])  # [1, 1, 1] against [6, 5, 1, K]
     assert one_target.shape == (6, 5)
-    assert torch.allclose(one_target, (D.twohot_encode(D.symlog(x[:1, :1]), bins)
-                                       * torch.log_softmax(logits, -1)).sum(-1).sum(-1), atol=1e-5)
+    assert torch.allclose(
+        one_target,
+        (D.twohot_encode(D.symlog(x[:1, :1]), bins) * torch.log_softmax(logits, -1)).sum(-1).sum(-1),
+        atol=1e-5,
+    )
 
 
 def test_symlog_twohot_distribution_log_prob_is_cross_entropy():
@@ -66,8 +70,8 @@ def test_symlog_twohot_distribution_log_prob_is_cross_entropy():
     expected = 0.5 * log_softmax[1] + 0.5 * log_softmax[2]
     assert torch.allclose(dist.log_prob(x), expected.reshape(1))
     probs = torch.softmax(torch.tensor([0.0, 1.0, 2.0]), -1)
-    expected_bin = float(probs[2] - probs[0])                     # -1 p0 + 0 p1 + 1 p2 = 0.575 > 0
-    assert torch.allclose(dist.mean(), torch.tensor([[math.exp(expected_bin) - 1.0]]))   # symexp of it
+    expected_bin = float(probs[2] - probs[0])  # -1 p0 + 0 p1 + 1 p2 = 0.575 > 0
+    assert torch.allclose(dist.mean(), torch.tensor([[math.exp(expected_bin) - 1.0]]))  # symexp of it
 
 
 def test_unimix_mixes_one_percent_uniform():
@@ -175,14 +179,14 @@ def test_onehot_samples_follow_the_probabilities():
 
 
 def test_onehot_without_unimix_stays_finite_at_a_saturated_logit():
-    logits = torch.tensor([[200.0, 0.0, -5.0]])   # softmax underflows the other classes to 0 in float32
+    logits = torch.tensor([[200.0, 0.0, -5.0]])  # softmax underflows the other classes to 0 in float32
     dist = D.OneHotCategorical(logits, unimix=0.0)
     assert dist.probs[0, 1].item() == 0.0
     chosen, other = torch.tensor([[1.0, 0.0, 0.0]]), torch.tensor([[0.0, 1.0, 0.0]])
     assert dist.log_prob(chosen).item() == pytest.approx(0.0, abs=1e-6)
     assert dist.log_prob(other).item() == pytest.approx(-200.0)
     assert torch.isfinite(dist.entropy()).all() and dist.entropy().item() == pytest.approx(0.0, abs=1e-6)
-    mixed = D.OneHotCategorical(logits, unimix=0.01)          # with unimix: log of the mixed probabilities
+    mixed = D.OneHotCategorical(logits, unimix=0.01)  # with unimix: log of the mixed probabilities
     assert mixed.log_prob(other).item() == pytest.approx(math.log(0.01 / 3), rel=1e-5)
 
 
@@ -190,7 +194,7 @@ def test_bounded_normal_rescales_out_of_range_samples_like_dreamerv3_torch():
     """absmax: x * sg(1 / max(|x|, 1)) -> value sign(x) outside [-1, 1], gradient scaled by 1 / |x|
     (a straight-through clip would pass a gradient of 1); inside the range the sample is untouched."""
     for shift, inside in ((3.0, False), (0.0, True)):
-        dist = D.BoundedNormal(torch.zeros(1, 1), torch.full((1, 1), -10.0), 0.1, 1.0)   # std ~ min_std 0.1
+        dist = D.BoundedNormal(torch.zeros(1, 1), torch.full((1, 1), -10.0), 0.1, 1.0)  # std ~ min_std 0.1
         dist.loc = torch.full((1, 1), shift, requires_grad=True)
         torch.manual_seed(1)
         sample = dist.sample()
@@ -209,7 +213,7 @@ def test_a_bounded_normal_takes_its_score_at_the_unbounded_draw():
     E[d log N(x; 0, s) / ds] = E[x^2 - 1] = 0 at s = 1. At the bounded action the same expectation is
     E[min(x^2, 1)] - 1 = P(|x| < 1) - 2 phi(1) + P(|x| > 1) - 1 = -0.4839 (by hand): the bias that
     pushed the maze actor's std to its maximum under REINFORCE."""
-    dist = D.BoundedNormal(torch.zeros(400_000, 1), torch.zeros(400_000, 1), 1.0, 1.0)   # mean 0, std 1
+    dist = D.BoundedNormal(torch.zeros(400_000, 1), torch.zeros(400_000, 1), 1.0, 1.0)  # mean 0, std 1
     torch.manual_seed(5)
     action, drawn = dist.sample_with_score_point()
     torch.manual_seed(5)
@@ -218,8 +222,9 @@ def test_a_bounded_normal_takes_its_score_at_the_unbounded_draw():
     torch.testing.assert_close(action, drawn.clamp(-1.0, 1.0))
     assert (drawn**2 - 1).mean().item() == pytest.approx(0.0, abs=0.01)
     inside = math.erf(1 / math.sqrt(2))
-    assert (action**2 - 1).mean().item() == pytest.approx(inside - 2 * math.exp(-0.5) / math.sqrt(2 * math.pi)
-                                                           + (1 - inside) - 1, abs=0.01)
+    assert (action**2 - 1).mean().item() == pytest.approx(
+        inside - 2 * math.exp(-0.5) / math.sqrt(2 * math.pi) + (1 - inside) - 1, abs=0.01
+    )
     onehot = D.OneHotCategorical(torch.zeros(3, 4))
     sample, point = onehot.sample_with_score_point()
     assert sample is point
@@ -238,11 +243,11 @@ def test_reinforce_with_an_advantage_that_no_action_changes_moves_the_actor_by_n
     behavior = models.ImagBehavior(wm.rssm.feat_dim, 2, config)
     with torch.no_grad():
         behavior.actor.mlp.out.weight.zero_()
-        behavior.actor.mlp.out.bias.copy_(torch.tensor([0.5, -0.5, 0.0, 0.0]))   # means +-0.46, stds 0.89
+        behavior.actor.mlp.out.bias.copy_(torch.tensor([0.5, -0.5, 0.0, 0.0]))  # means +-0.46, stds 0.89
         for head in (behavior.critic.mlp.out, wm.heads["cont"].mlp.out):
             head.weight.zero_()
-        behavior.critic.mlp.out.bias.zero_()                 # uniform bins: a value of 0
-        wm.heads["cont"].mlp.out.bias.fill_(20.0)            # continuation 1
+        behavior.critic.mlp.out.bias.zero_()  # uniform bins: a value of 0
+        wm.heads["cont"].mlp.out.bias.fill_(20.0)  # continuation 1
     reward_fn = lambda feats, actions: torch.ones(*feats.shape[:-1], 1)
 
     def bias_gradient():
@@ -259,16 +264,31 @@ def test_reinforce_with_an_advantage_that_no_action_changes_moves_the_actor_by_n
     assert unbiased.norm() < 0.15 * at_the_bound.norm(), (unbiased, at_the_bound)
 
 
-_VECTOR = ["--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^", "--decoder.mlp_keys", ".*",
-           "--decoder.cnn_keys", "$^"]
+_VECTOR = [
+    "--encoder.mlp_keys",
+    ".*",
+    "--encoder.cnn_keys",
+    "$^",
+    "--decoder.mlp_keys",
+    ".*",
+    "--decoder.cnn_keys",
+    "$^",
+]
 
 
 def _posterior_starts(config, action_dim: int):
     """A tiny vector world model (seeded) and its posterior states ``[2, 4]`` on random data."""
     torch.manual_seed(0)
     wm = models.WorldModel({"position": (2,)}, action_dim, config)
-    data = wm.preprocess({"position": torch.randn(2, 4, 2), "action": torch.rand(2, 4, action_dim) * 2 - 1,
-                          "reward": torch.randn(2, 4), "is_first": torch.zeros(2, 4), "is_terminal": torch.zeros(2, 4)})
+    data = wm.preprocess(
+        {
+            "position": torch.randn(2, 4, 2),
+            "action": torch.rand(2, 4, action_dim) * 2 - 1,
+            "reward": torch.randn(2, 4),
+            "is_first": torch.zeros(2, 4),
+            "is_terminal": torch.zeros(2, 4),
+        }
+    )
     _, post, _ = wm.loss(data)
     return wm, {k: v.detach() for k, v in post.items()}
 
@@ -313,11 +333,12 @@ def test_reinforce_gradient_is_the_advantage_over_the_return_scale():
 
     def actor_grad(ema_high):
         gradient, metrics = _actor_gradient(
-            config, lambda behavior: behavior.return_norm.ema.copy_(torch.tensor([0.0, ema_high])))
+            config, lambda behavior: behavior.return_norm.ema.copy_(torch.tensor([0.0, ema_high]))
+        )
         return gradient, metrics["return_scale"].item()
 
     (unscaled, scale_one), (scaled, scale_big) = actor_grad(0.0), actor_grad(1000.0)
-    assert scale_one == 1.0 and scale_big > 900.0        # the EMA moves 1% towards this batch's spread
+    assert scale_one == 1.0 and scale_big > 900.0  # the EMA moves 1% towards this batch's spread
     assert unscaled.abs().max() > 1e-4
     torch.testing.assert_close(scaled * scale_big, unscaled, rtol=1e-4, atol=1e-7)
 
@@ -333,7 +354,7 @@ def test_actor_mode_saturated_counts_the_dimensions_whose_tanh_mean_is_at_the_bo
     behavior = models.ImagBehavior(wm.rssm.feat_dim, 3, config)
     with torch.no_grad():
         behavior.actor.mlp.out.weight.zero_()
-        behavior.actor.mlp.out.bias.copy_(torch.tensor([3.0, -1.0, 1.0, 0.0, 0.0, 0.0]))   # raw means, raw stds
+        behavior.actor.mlp.out.bias.copy_(torch.tensor([3.0, -1.0, 1.0, 0.0, 0.0, 0.0]))  # raw means, raw stds
     _, _, metrics = behavior.loss(wm, start)
     assert metrics["actor_mode_saturated"].item() == pytest.approx(1 / 3)
     discrete = tools.load_config(["tiny"], _VECTOR + ["--actor.dist", "onehot", "--actor.std", "none"])
@@ -343,24 +364,24 @@ def test_actor_mode_saturated_counts_the_dimensions_whose_tanh_mean_is_at_the_bo
 
 def test_mse_log_prob_and_its_gradient_by_hand():
     """-sum of squared errors over the event axes, gradient -2 (pred - target); the target broadcasts."""
-    pred = torch.tensor([[[0.5, -1.0], [2.0, 0.0]]], requires_grad=True)      # [1, 2, 2], event_dims 2
+    pred = torch.tensor([[[0.5, -1.0], [2.0, 0.0]]], requires_grad=True)  # [1, 2, 2], event_dims 2
     target = torch.tensor([[1.0, 1.0], [1.0, 1.0]])
     log_prob = D.MSE(pred, event_dims=2).log_prob(target)
     assert log_prob.shape == (1,) and log_prob.item() == -(0.25 + 4.0 + 1.0 + 1.0)
     log_prob.sum().backward()
     assert pred.grad.tolist() == [[[1.0, 4.0], [-2.0, 2.0]]]
     symlog = D.MSE(torch.zeros(3, 1), event_dims=1, symlog=True).log_prob(torch.tensor([[math.e - 1.0]] * 3))
-    assert torch.allclose(symlog, torch.full((3,), -1.0))                   # symlog(e - 1) = 1
+    assert torch.allclose(symlog, torch.full((3,), -1.0))  # symlog(e - 1) = 1
 
 
 def test_bernoulli_log_prob_sums_its_event_axes_by_hand():
     """The decoder's binary vectors: -BCE summed over event_dims; logits 0 -> log 0.5 per entry."""
-    logits = torch.tensor([[[0.0, 0.0], [math.log(3.0), -math.log(3.0)]]])      # [1, 2, 2]
+    logits = torch.tensor([[[0.0, 0.0], [math.log(3.0), -math.log(3.0)]]])  # [1, 2, 2]
     target = torch.tensor([[[1.0, 0.0], [1.0, 1.0]]])
     two = D.Bernoulli(logits, event_dims=2)
     expected = 2 * math.log(0.5) + math.log(0.75) + math.log(0.25)
     assert two.log_prob(target).shape == (1,) and two.log_prob(target).item() == pytest.approx(expected)
-    one = D.Bernoulli(logits)                                                   # the continue head's default
+    one = D.Bernoulli(logits)  # the continue head's default
     assert one.log_prob(target).shape == (1, 2)
     assert one.log_prob(target)[0, 1].item() == pytest.approx(math.log(0.75) + math.log(0.25))
     assert two.entropy().item() == pytest.approx(2 * math.log(2) + 2 * -(0.75 * math.log(0.75) + 0.25 * math.log(0.25)))

@@ -59,7 +59,9 @@ def test_generation_is_deterministic_per_seed():
     b = L.generate_maze(np.random.default_rng(11), 8, 8, 0.3)
     c = L.generate_maze(np.random.default_rng(12), 8, 8, 0.3)
     assert a == b and a != c
-    assert L.sample_start_and_goals(np.random.default_rng(5), 8, 8) == L.sample_start_and_goals(np.random.default_rng(5), 8, 8)
+    assert L.sample_start_and_goals(np.random.default_rng(5), 8, 8) == L.sample_start_and_goals(
+        np.random.default_rng(5), 8, 8
+    )
 
 
 def test_start_and_goal_cells_are_distinct():

@@ -14,7 +14,7 @@ import meta_bandit  # noqa: E402
 
 @pytest.fixture(scope="module")
 def stream():
-    return meta_bandit.synthetic_stream(steps=1024, seed=0)    # the maze_cpu observation size: 3,334
+    return meta_bandit.synthetic_stream(steps=1024, seed=0)  # the maze_cpu observation size: 3,334
 
 
 def test_the_papers_gae_over_windows_of_32_credits_the_choice_with_the_wrong_sign(stream):
@@ -26,9 +26,9 @@ def test_the_papers_gae_over_windows_of_32_credits_the_choice_with_the_wrong_sig
     assert push < 0 and t < -5
     push, t = meta_bandit.credit_signal(stream, effect=40.0, window=32, lmbda=0.0)
     assert push > 0 and t > 20
-    push, t = meta_bandit.credit_signal(stream, effect=-40.0, window=32, lmbda=0.0)   # committing pays
+    push, t = meta_bandit.credit_signal(stream, effect=-40.0, window=32, lmbda=0.0)  # committing pays
     assert push < 0 and t < -20
-    assert abs(meta_bandit.credit_signal(stream, effect=0.0, window=32, lmbda=0.0)[1]) < 3   # no effect, no push
+    assert abs(meta_bandit.credit_signal(stream, effect=0.0, window=32, lmbda=0.0)[1]) < 3  # no effect, no push
 
 
 def test_the_papers_listing_collapses_where_the_choice_changes_nothing_at_10x_input(stream):

@@ -9,16 +9,16 @@ import tools
 
 def tiny_rssm(discrete=4, embed=7, action=3):
     torch.manual_seed(0)
-    return networks.RSSM(stoch=5, deter=8, hidden=6, discrete=discrete, action_dim=action, embed_dim=embed,
-                         rec_depth=2, unimix=0.01)
+    return networks.RSSM(
+        stoch=5, deter=8, hidden=6, discrete=discrete, action_dim=action, embed_dim=embed, rec_depth=2, unimix=0.01
+    )
 
 
 @pytest.mark.parametrize("discrete", [4, 0])
 def test_rssm_shapes(discrete):
     rssm = tiny_rssm(discrete)
     batch, length = 3, 6
-    post, prior = rssm.observe(torch.randn(batch, length, 7), torch.randn(batch, length, 3),
-                               torch.zeros(batch, length))
+    post, prior = rssm.observe(torch.randn(batch, length, 7), torch.randn(batch, length, 3), torch.zeros(batch, length))
     stoch_shape = (batch, length, 5, 4) if discrete else (batch, length, 5)
     assert post["stoch"].shape == stoch_shape and post["deter"].shape == (batch, length, 8)
     assert rssm.get_feat(post).shape == (batch, length, rssm.feat_dim)
@@ -55,8 +55,8 @@ def test_is_first_resets_state_and_action():
     post_reset, _ = rssm.obs_step(state, action, embed, torch.tensor([1.0, 0.0]))
     post_fresh, _ = rssm.obs_step(initial, torch.zeros(2, 3), embed, torch.tensor([0.0, 0.0]))
     post_kept, _ = rssm.obs_step(state, action, embed, torch.tensor([0.0, 0.0]))
-    assert torch.allclose(post_reset["deter"][0], post_fresh["deter"][0], atol=1e-6)   # reset row
-    assert torch.allclose(post_reset["deter"][1], post_kept["deter"][1], atol=1e-6)    # untouched row
+    assert torch.allclose(post_reset["deter"][0], post_fresh["deter"][0], atol=1e-6)  # reset row
+    assert torch.allclose(post_reset["deter"][1], post_kept["deter"][1], atol=1e-6)  # untouched row
     assert not torch.allclose(post_reset["deter"][0], post_kept["deter"][0])
 
 
@@ -111,14 +111,29 @@ def test_a_binary_vector_decoder_scores_one_hot_cells_by_bernoulli_likelihood():
 def test_preprocess_scales_the_images_it_reads_and_leaves_out_the_others():
     import models
 
-    cfg = tools.load_config(["tiny"], ["--encoder.mlp_keys", "position", "--encoder.cnn_keys", "$^",
-                                       "--decoder.mlp_keys", "position", "--decoder.cnn_keys", "$^"])
+    cfg = tools.load_config(
+        ["tiny"],
+        [
+            "--encoder.mlp_keys",
+            "position",
+            "--encoder.cnn_keys",
+            "$^",
+            "--decoder.mlp_keys",
+            "position",
+            "--decoder.cnn_keys",
+            "$^",
+        ],
+    )
     shapes = {"image": (8, 8, 3), "map": (8, 8, 3), "position": (3,)}
     pixels = torch.randint(0, 256, (2, 4, 8, 8, 3), dtype=torch.uint8)
-    batch = {"image": pixels, "map": pixels, "position": torch.randn(2, 4, 3).double(),
-             "is_terminal": torch.tensor([[0, 0, 0, 1]] * 2, dtype=torch.uint8).float()}
+    batch = {
+        "image": pixels,
+        "map": pixels,
+        "position": torch.randn(2, 4, 3).double(),
+        "is_terminal": torch.tensor([[0, 0, 0, 1]] * 2, dtype=torch.uint8).float(),
+    }
     data = models.WorldModel(shapes, 2, cfg).preprocess(batch)
-    assert set(data) == {"position", "is_terminal", "cont"}         # no network reads image or map
+    assert set(data) == {"position", "is_terminal", "cont"}  # no network reads image or map
     assert data["position"].dtype == torch.float32 and data["cont"].tolist() == [[1, 1, 1, 0]] * 2
     cfg = tools.load_config(["tiny"], ["--encoder.cnn_keys", "image", "--decoder.cnn_keys", "image"])
     data = models.WorldModel(shapes, 2, cfg).preprocess(batch)
@@ -134,16 +149,34 @@ def test_critic_starts_at_zero_with_outscale_zero():
 def test_entropy_head_trains_on_kl_without_touching_the_representation():
     import models
 
-    cfg = tools.load_config(["tiny"], ["--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^",
-                                       "--decoder.mlp_keys", ".*", "--decoder.cnn_keys", "$^"])
+    cfg = tools.load_config(
+        ["tiny"],
+        [
+            "--encoder.mlp_keys",
+            ".*",
+            "--encoder.cnn_keys",
+            "$^",
+            "--decoder.mlp_keys",
+            ".*",
+            "--decoder.cnn_keys",
+            "$^",
+        ],
+    )
     torch.manual_seed(0)
     wm = models.WorldModel({"position": (2,)}, 1, cfg)
-    data = wm.preprocess({"position": torch.randn(2, 5, 2), "action": torch.randn(2, 5, 1),
-                          "reward": torch.randn(2, 5), "is_first": torch.zeros(2, 5), "is_terminal": torch.zeros(2, 5)})
+    data = wm.preprocess(
+        {
+            "position": torch.randn(2, 5, 2),
+            "action": torch.randn(2, 5, 1),
+            "reward": torch.randn(2, 5),
+            "is_first": torch.zeros(2, 5),
+            "is_terminal": torch.zeros(2, 5),
+        }
+    )
     _, _, metrics = wm.loss(data)
     assert "entropy_loss" in metrics
     metrics["entropy_loss"].backward()
-    assert all(p.grad is None for p in wm.encoder.parameters())          # detached h_t: no representation gradient
+    assert all(p.grad is None for p in wm.encoder.parameters())  # detached h_t: no representation gradient
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in wm.heads["entropy"].parameters())
 
 
@@ -153,13 +186,13 @@ def test_entropy_head_trains_on_kl_without_touching_the_representation():
 def test_window_without_state_starts_from_the_initial_state_with_a_zero_action():
     """dreamerv3-torch marks every sampled window's first step is_first; hand-built reference."""
     rssm = tiny_rssm()
-    embed, action = torch.randn(2, 3, 7), torch.ones(2, 3, 3)   # real, non-zero previous actions
+    embed, action = torch.randn(2, 3, 7), torch.ones(2, 3, 3)  # real, non-zero previous actions
     torch.manual_seed(5)
     post, _ = rssm.observe(embed, action, torch.zeros(2, 3))
     with torch.no_grad():
         init = rssm.initial(2)
         x = rssm.img_in(torch.cat([init["stoch"].flatten(1), torch.zeros(2, 3)], -1))
-        deter0 = rssm.cell(x, rssm.cell(x, torch.tanh(rssm.init_deter).expand(2, -1)))   # rec_depth 2
+        deter0 = rssm.cell(x, rssm.cell(x, torch.tanh(rssm.init_deter).expand(2, -1)))  # rec_depth 2
         x_real = rssm.img_in(torch.cat([init["stoch"].flatten(1), action[:, 0]], -1))
         deter0_real_action = rssm.cell(x_real, rssm.cell(x_real, torch.tanh(rssm.init_deter).expand(2, -1)))
     assert torch.allclose(post["deter"][:, 0], deter0, atol=1e-6)
@@ -174,8 +207,9 @@ def test_window_without_state_starts_from_the_initial_state_with_a_zero_action()
 def test_window_with_a_given_state_continues_from_it():
     rssm = tiny_rssm()
     embed, action = torch.randn(2, 2, 7), torch.ones(2, 2, 3)
-    state = {k: v.detach() for k, v in rssm.observe(torch.randn(2, 1, 7), torch.zeros(2, 1, 3),
-                                                    torch.ones(2, 1))[0].items()}
+    state = {
+        k: v.detach() for k, v in rssm.observe(torch.randn(2, 1, 7), torch.zeros(2, 1, 3), torch.ones(2, 1))[0].items()
+    }
     state = {k: v[:, -1] for k, v in state.items()}
     torch.manual_seed(2)
     post, _ = rssm.observe(embed, action, torch.zeros(2, 2), state)
@@ -208,24 +242,40 @@ def test_posterior_input_halves_have_the_std_of_one_fused_layer():
     torch.manual_seed(0)
     deter, embed, hidden = 256, 2048, 256
     rssm = networks.RSSM(stoch=4, deter=deter, hidden=hidden, discrete=4, action_dim=2, embed_dim=embed)
-    expected = (1.0 / ((deter + embed + hidden) / 2)) ** 0.5      # 0.0280; separately the h half had 0.0625
+    expected = (1.0 / ((deter + embed + hidden) / 2)) ** 0.5  # 0.0280; separately the h half had 0.0625
     for layer in (rssm.obs_deter, rssm.obs_embed):
         assert layer.weight.std().item() == pytest.approx(expected, rel=0.05)
-        assert layer.weight.abs().max().item() <= 2 * expected / 0.87962566103423978 + 1e-6   # truncated at 2 sigma
+        assert layer.weight.abs().max().item() <= 2 * expected / 0.87962566103423978 + 1e-6  # truncated at 2 sigma
     assert rssm.obs_embed.bias is None or torch.equal(rssm.obs_embed.bias, torch.zeros_like(rssm.obs_embed.bias))
 
 
 def test_open_loop_prediction_ignores_observations_after_the_context():
     import models
 
-    cfg = tools.load_config(["tiny"], ["--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^",
-                                       "--decoder.mlp_keys", ".*", "--decoder.cnn_keys", "$^"])
+    cfg = tools.load_config(
+        ["tiny"],
+        [
+            "--encoder.mlp_keys",
+            ".*",
+            "--encoder.cnn_keys",
+            "$^",
+            "--decoder.mlp_keys",
+            ".*",
+            "--decoder.cnn_keys",
+            "$^",
+        ],
+    )
     torch.manual_seed(0)
     wm = models.WorldModel({"position": (2,)}, 1, cfg)
-    batch = {"position": torch.randn(2, 6, 2), "action": torch.randn(2, 6, 1), "reward": torch.randn(2, 6),
-             "is_first": torch.zeros(2, 6), "is_terminal": torch.zeros(2, 6)}
+    batch = {
+        "position": torch.randn(2, 6, 2),
+        "action": torch.randn(2, 6, 1),
+        "reward": torch.randn(2, 6),
+        "is_first": torch.zeros(2, 6),
+        "is_terminal": torch.zeros(2, 6),
+    }
     changed = dict(batch, position=batch["position"].clone())
-    changed["position"][:, 3:] += 10.0                          # only what comes after the context
+    changed["position"][:, 3:] += 10.0  # only what comes after the context
     torch.manual_seed(1)
     first = wm.open_loop(wm.preprocess(batch), context=3)
     torch.manual_seed(1)

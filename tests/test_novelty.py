@@ -19,8 +19,6 @@ from tests.test_planner import one_thread  # noqa: F401  (autouse: one thread fo
 from tests.test_training import PUSH_RIGHT, read_metrics
 
 
-
-
 def config(*extra, blocks=("tiny",)):
     """A tiny PushRight agent with the planner on (PUSH_RIGHT turns it off; this turns it back on)."""
     return tools.load_config(list(blocks), [*PUSH_RIGHT, "--logdir", "unused", "--use_plan", "True", *extra])
@@ -45,15 +43,17 @@ def start_feats(agent, result, post):
 
 
 def test_plan_scores_with_a_novelty_term_by_hand():
-    rewards = torch.tensor([[1.0, 0.0], [2.0, 1.0]])            # [H=2, N=2]
+    rewards = torch.tensor([[1.0, 0.0], [2.0, 1.0]])  # [H=2, N=2]
     entropies = torch.tensor([[0.5, 3.0], [0.5, 3.0]])
     novelties = torch.tensor([[4.0, -1.0], [2.0, 0.0]])
     # 1*(1+2) + 1*(0.5+0.5) + 0.5*(4+2) = 7;  1*(0+1) + 1*(3+3) + 0.5*(-1+0) = 6.5
-    assert torch.allclose(candidates.plan_scores(rewards, entropies, 1.0, 1.0, novelties, 0.5),
-                          torch.tensor([7.0, 6.5]))
+    assert torch.allclose(
+        candidates.plan_scores(rewards, entropies, 1.0, 1.0, novelties, 0.5), torch.tensor([7.0, 6.5])
+    )
     # 2*3 + 0*1 + 1*6 = 12;  2*1 + 0*6 + 1*(-1) = 1
-    assert torch.allclose(candidates.plan_scores(rewards, entropies, 2.0, 0.0, novelties, 1.0),
-                          torch.tensor([12.0, 1.0]))
+    assert torch.allclose(
+        candidates.plan_scores(rewards, entropies, 2.0, 0.0, novelties, 1.0), torch.tensor([12.0, 1.0])
+    )
     # weight 0 or no novelties: the paper's two-term score
     two_terms = torch.tensor([4.0, 7.0])
     assert torch.allclose(candidates.plan_scores(rewards, entropies, 1.0, 1.0, novelties, 0.0), two_terms)
@@ -73,8 +73,11 @@ def test_rollout_needs_a_novelty_fn_when_the_weight_is_on():
 def action_disagreement_agent(*extra):
     """A tiny agent whose ensemble (no hidden layer, action-conditioned) has member m predict
     m * a[0] in every target dimension: its disagreement is |a[0]| * std(0, ..., M-1)."""
-    agent = make_agent(config("--disag_action_cond", "True", "--disag_layers", "0", "--disag_log", "False",
-                              "--disag_models", "4", *extra))
+    agent = make_agent(
+        config(
+            "--disag_action_cond", "True", "--disag_layers", "0", "--disag_log", "False", "--disag_models", "4", *extra
+        )
+    )
     ensemble = agent.disagreement_model().ensemble
     feat_dim = agent.world_model.rssm.feat_dim
     with torch.no_grad():
@@ -86,17 +89,25 @@ def action_disagreement_agent(*extra):
 
 
 def test_a_candidate_with_more_disagreement_scores_higher():
-    agent, spread = action_disagreement_agent("--plan_novelty_weight", "2.0", "--plan_reward_weight", "0.0",
-                                              "--plan_entropy_weight", "0.0", "--plan_choices", "32")
+    agent, spread = action_disagreement_agent(
+        "--plan_novelty_weight",
+        "2.0",
+        "--plan_reward_weight",
+        "0.0",
+        "--plan_entropy_weight",
+        "0.0",
+        "--plan_choices",
+        "32",
+    )
     result, _ = plan_once(agent)
-    actions = result.actions[..., 0]                                        # [H, N]
+    actions = result.actions[..., 0]  # [H, N]
     assert torch.allclose(result.novelties, actions.abs() * spread, atol=1e-5)
-    novelty = result.novelties.sum(0)                                       # [N]
+    novelty = result.novelties.sum(0)  # [N]
     assert torch.allclose(result.scores, 2.0 * novelty, atol=1e-5)
     assert int(result.best) == int(novelty.argmax())
-    assert float(novelty.min()) < float(novelty.max())                     # the choice was not trivial
+    assert float(novelty.min()) < float(novelty.max())  # the choice was not trivial
     order = novelty.argsort()
-    assert (result.scores[order].diff() >= 0).all()                         # more disagreement, higher score
+    assert (result.scores[order].diff() >= 0).all()  # more disagreement, higher score
     summary = result.summary_dict()
     assert summary["chosen_novelty"] == pytest.approx(float(result.novelties[:, int(result.best)].mean()), rel=1e-5)
     assert summary["candidate_novelty"] == pytest.approx(float(result.novelties.mean()), rel=1e-5)
@@ -121,22 +132,23 @@ def independent_disagreement(agent, feats, actions):
 
 
 @pytest.mark.parametrize("action_cond", [False, True])
-@pytest.mark.parametrize("blocks, term", [(("tiny", "score_disagreement"), "entropies"),
-                                          (("tiny", "plan_p2e"), "novelties")])
+@pytest.mark.parametrize(
+    "blocks, term", [(("tiny", "score_disagreement"), "entropies"), (("tiny", "plan_p2e"), "novelties")]
+)
 def test_the_disagreement_callable_equals_the_ensembles_disagreement(action_cond, blocks, term):
     agent = make_agent(config("--disag_action_cond", str(action_cond), blocks=blocks))
-    with torch.no_grad():   # a trained-looking ensemble: members that differ more than at init
+    with torch.no_grad():  # a trained-looking ensemble: members that differ more than at init
         for p in agent.disagreement_model().ensemble.parameters():
             p.add_(0.1 * torch.randn_like(p))
     result, post = plan_once(agent)
     with torch.no_grad():
         expected = independent_disagreement(agent, start_feats(agent, result, post), result.actions)
     assert torch.allclose(getattr(result, term), expected, atol=1e-4)
-    if term == "entropies":                          # disagreement instead of the prior entropy
+    if term == "entropies":  # disagreement instead of the prior entropy
         assert torch.allclose(result.novelties, torch.zeros_like(result.novelties))
-    else:                                            # beside the prior entropy
+    else:  # beside the prior entropy
         assert (result.entropies > 0).all()
-    if not action_cond:                              # the first step's input is the real state: shared
+    if not action_cond:  # the first step's input is the real state: shared
         assert torch.allclose(expected[0], expected[0, :1].expand_as(expected[0]))
 
 
@@ -151,7 +163,7 @@ def test_plan_p2e_candidates_come_from_the_exploration_actor_while_it_explores()
     agent.planner.record(0.0, False)
     assert calls["expl"] > 0 and calls["task"] == 0
     calls.update(expl=0)
-    agent.plan(agent.planner, post, prior, embed, 0, 50, explore=False)   # after expl_until; evaluation
+    agent.plan(agent.planner, post, prior, embed, 0, 50, explore=False)  # after expl_until; evaluation
     agent.planner.record(0.0, False)
     assert calls["task"] > 0 and calls["expl"] == 0
 
@@ -171,7 +183,7 @@ def test_the_ensemble_exists_only_when_the_planner_reads_it():
         assert any(k.startswith("novelty.ensemble.") for k in agent.state_dict())
         assert "novelty_ensemble" in agent.optimizer_state()
     p2e = make_agent(config(blocks=("tiny", "plan_p2e")))
-    assert p2e.novelty is None and p2e.disagreement_model() is p2e.explorer   # Plan2Explore's own ensemble
+    assert p2e.novelty is None and p2e.disagreement_model() is p2e.explorer  # Plan2Explore's own ensemble
     assert "novelty_ensemble" not in p2e.optimizer_state()
 
 
@@ -210,12 +222,19 @@ def test_novelty_metrics_are_logged_only_with_a_novelty_term():
     assert "plan_chosen_entropy" in off.planner.log_metrics()
     plan_once(off)
     logs = off.planner.log_metrics()
-    assert "plan_chosen_entropy" in logs and not any("novelty" in k for k in logs)   # a second call's logs, without novelty
+    assert "plan_chosen_entropy" in logs and not any(
+        "novelty" in k for k in logs
+    )  # a second call's logs, without novelty
     on = make_agent(config(blocks=("tiny", "score_entropy_disagreement")))
     plan_once(on)
     logs = on.planner.log_metrics()
-    for key in ("plan_chosen_novelty", "plan_candidate_novelty", "plan_candidate_novelty_std",
-                "plan_chosen_mode_rank", "plan_candidate_entropy_std"):
+    for key in (
+        "plan_chosen_novelty",
+        "plan_candidate_novelty",
+        "plan_candidate_novelty_std",
+        "plan_chosen_mode_rank",
+        "plan_candidate_entropy_std",
+    ):
         assert key in logs and math.isfinite(logs[key]), key
 
 
@@ -243,16 +262,14 @@ def test_plan_p2e_block():
 
 @pytest.mark.slow
 def test_maze_plan_p2e_trains_logs_and_resumes(tmp_path, capsys):
-    argv = ["--configs", "maze", "plan_p2e", "tiny", "--logdir", str(tmp_path), "--log_every", "100",
-            "--device", "cpu"]
+    argv = ["--configs", "maze", "plan_p2e", "tiny", "--logdir", str(tmp_path), "--log_every", "100", "--device", "cpu"]
     assert dreamer.main([*argv, "--steps", "300"]) == 0
     first = read_metrics(tmp_path)
     logged = [m for m in first if "plan_chosen_novelty" in m]
     assert logged, first
-    assert all(math.isfinite(m["plan_chosen_novelty"]) and math.isfinite(m["plan_candidate_novelty"])
-               for m in logged)
+    assert all(math.isfinite(m["plan_chosen_novelty"]) and math.isfinite(m["plan_candidate_novelty"]) for m in logged)
     assert any("expl_ensemble_loss" in m and "expl_intr_reward_mean" in m for m in first)
-    assert any("plan_replans" in m for m in first)                 # the planner acts
+    assert any("plan_replans" in m for m in first)  # the planner acts
     checkpoint = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
     updates_before = checkpoint["counters"]["updates"]
     assert checkpoint["counters"]["step"] == 300 and updates_before > 0
@@ -274,15 +291,30 @@ def test_maze_plan_p2e_trains_logs_and_resumes(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_score_entropy_disagreement_trains_its_own_ensemble_and_resumes(tmp_path):
-    cfg = lambda steps: tools.load_config(["tiny", "score_entropy_disagreement"], [
-        *PUSH_RIGHT, "--use_plan", "True", "--logdir", str(tmp_path), "--steps", str(steps), "--prefill", "100",
-        "--log_every", "40"])
+    cfg = lambda steps: tools.load_config(
+        ["tiny", "score_entropy_disagreement"],
+        [
+            *PUSH_RIGHT,
+            "--use_plan",
+            "True",
+            "--logdir",
+            str(tmp_path),
+            "--steps",
+            str(steps),
+            "--prefill",
+            "100",
+            "--log_every",
+            "40",
+        ],
+    )
     dreamer.train(cfg(160))
     first = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
     dreamer.train(cfg(200))
     second = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
     steps = {float(s["step"]) for s in second["optimizers"]["novelty_ensemble"]["state"].values()}
-    assert steps == {float(second["counters"]["updates"])} and second["counters"]["updates"] > first["counters"]["updates"]
+    assert (
+        steps == {float(second["counters"]["updates"])} and second["counters"]["updates"] > first["counters"]["updates"]
+    )
     metrics = read_metrics(tmp_path)
     assert any("novelty_ensemble_loss" in m for m in metrics)
     assert any("plan_chosen_novelty" in m for m in metrics)

@@ -31,11 +31,14 @@ def push_right_batch(seed=0, batch=4, length=16, first_at=(0,)):
     rng = np.random.default_rng(seed)
     is_first = np.zeros((batch, length), np.float32)
     is_first[:, list(first_at)] = 1.0
-    return {"position": rng.uniform(-1, 1, (batch, length, 1)).astype(np.float32),
-            "action": rng.uniform(-1, 1, (batch, length, 1)).astype(np.float32),
-            "reward": rng.standard_normal((batch, length)).astype(np.float32),
-            "is_first": is_first, "is_last": np.zeros((batch, length), np.float32),
-            "is_terminal": np.zeros((batch, length), np.float32)}
+    return {
+        "position": rng.uniform(-1, 1, (batch, length, 1)).astype(np.float32),
+        "action": rng.uniform(-1, 1, (batch, length, 1)).astype(np.float32),
+        "reward": rng.standard_normal((batch, length)).astype(np.float32),
+        "is_first": is_first,
+        "is_last": np.zeros((batch, length), np.float32),
+        "is_terminal": np.zeros((batch, length), np.float32),
+    }
 
 
 def make_agent(config, seed=0):
@@ -48,14 +51,14 @@ def make_agent(config, seed=0):
 
 def test_disagreement_by_hand():
     # Three members, one state, two target dimensions: [1, 2, 3] has std 1, [0, 0, 6] std sqrt(12).
-    preds = torch.tensor([[[1.0, 0.0]], [[2.0, 0.0]], [[3.0, 6.0]]])          # [M=3, N=1, D=2]
+    preds = torch.tensor([[[1.0, 0.0]], [[2.0, 0.0]], [[3.0, 6.0]]])  # [M=3, N=1, D=2]
     expected = (1.0 + math.sqrt(12.0)) / 2.0
     spread = exploration.disagreement(preds, log=False)
     assert spread.shape == (1, 1)
     assert spread.item() == pytest.approx(expected, rel=1e-6)
     assert torch.allclose(spread, torch.std(preds, 0).mean(-1, keepdim=True))
     assert exploration.disagreement(preds, log=True).item() == pytest.approx(math.log(expected), rel=1e-6)
-    agree = torch.ones(5, 3, 4) * torch.randn(1, 3, 4)                         # every member says the same
+    agree = torch.ones(5, 3, 4) * torch.randn(1, 3, 4)  # every member says the same
     assert torch.equal(exploration.disagreement(agree, log=False), torch.zeros(3, 1))
     assert torch.isfinite(exploration.disagreement(agree, log=True)).all()
 
@@ -66,8 +69,10 @@ def member_forward(ensemble, m, x, norm):
     for i, weight in enumerate(ensemble.weights):
         hidden = hidden @ weight[m]
         if norm:
-            hidden = F.layer_norm(hidden, hidden.shape[-1:], eps=1e-3) * ensemble.norm_scale[i][m, 0] \
+            hidden = (
+                F.layer_norm(hidden, hidden.shape[-1:], eps=1e-3) * ensemble.norm_scale[i][m, 0]
                 + ensemble.norm_shift[i][m, 0]
+            )
         else:
             hidden = hidden + ensemble.biases[i][m, 0]
         hidden = F.silu(hidden)
@@ -94,11 +99,11 @@ def test_intrinsic_reward_is_zero_when_heads_agree_and_grows_with_disagreement()
     config = p2e_config("--disag_log", "False", "--disag_models", "5")
     agent = make_agent(config)
     p2e = agent.explorer
-    feats = torch.randn(3, 4, agent.world_model.rssm.feat_dim)             # [H, N, F]
+    feats = torch.randn(3, 4, agent.world_model.rssm.feat_dim)  # [H, N, F]
     actions = torch.zeros(3, 4, agent.action_dim)
     with torch.no_grad():
         for p in p2e.ensemble.parameters():
-            p.copy_(p[:1].clone().expand_as(p))                                # identical members
+            p.copy_(p[:1].clone().expand_as(p))  # identical members
         assert torch.equal(p2e.reward(feats, actions), torch.zeros(3, 4, 1))
         p2e.ensemble.out_weight[2].add_(0.5 * torch.randn_like(p2e.ensemble.out_weight[2]))
         small = p2e.reward(feats, actions)
@@ -126,8 +131,11 @@ def test_reward_fn_replaces_the_reward_head_and_the_base_path_is_unchanged():
     agent = make_agent(config)
     post, _ = agent.world_model.train_step(agent.world_model.preprocess(agent.to_tensors(push_right_batch())))
     losses, norm_state = {}, {k: v.clone() for k, v in agent.behavior.return_norm.state_dict().items()}
-    for name, reward_fn in [("base", None), ("head", lambda f, a: agent.world_model.heads["reward"](f).mode()),
-                            ("const", lambda f, a: torch.full((*f.shape[:2], 1), 3.0))]:
+    for name, reward_fn in [
+        ("base", None),
+        ("head", lambda f, a: agent.world_model.heads["reward"](f).mode()),
+        ("const", lambda f, a: torch.full((*f.shape[:2], 1), 3.0)),
+    ]:
         torch.manual_seed(1)
         agent.behavior.return_norm.load_state_dict(norm_state)
         losses[name] = agent.behavior.loss(agent.world_model, post, reward_fn)
@@ -142,15 +150,23 @@ def test_reward_fn_replaces_the_reward_head_and_the_base_path_is_unchanged():
 # --------------------------------------------------------------------------- targets and pairs
 
 
-@pytest.mark.parametrize("discrete, stoch", [(4, 16), (0, 4)])      # tiny: dyn_stoch 4, dyn_discrete 4, deter 32
+@pytest.mark.parametrize("discrete, stoch", [(4, 16), (0, 4)])  # tiny: dyn_stoch 4, dyn_discrete 4, deter 32
 @pytest.mark.parametrize("image", [False, True])
 def test_target_sizes(discrete, stoch, image):
     extra = ["--dyn_discrete", str(discrete)]
     if image:  # a 64x64 image through the tiny CNN (depth 4 doubling to 32 channels at 4x4): 512
-        extra += ["--encoder.mlp_keys", "$^", "--encoder.cnn_keys", "image", "--decoder.mlp_keys", "$^",
-                  "--decoder.cnn_keys", "image"]
+        extra += [
+            "--encoder.mlp_keys",
+            "$^",
+            "--encoder.cnn_keys",
+            "image",
+            "--decoder.mlp_keys",
+            "$^",
+            "--decoder.cnn_keys",
+            "image",
+        ]
         obs_space = spaces.Dict({"image": spaces.Box(0, 255, (64, 64, 3), np.uint8)})
-    else:      # the position through the tiny MLP encoder: mlp_units 32
+    else:  # the position through the tiny MLP encoder: mlp_units 32
         obs_space = push_right_spaces()[0]
     embed = 512 if image else 32
     expected = {"stoch": stoch, "deter": 32, "embed": embed, "feat": stoch + 32}
@@ -182,7 +198,7 @@ def test_training_pairs_by_hand():
     inputs, targets, mask = exploration.training_pairs(steps, 100 + steps, None, is_first, offset=2)
     assert inputs[0, :, 0].tolist() == [0, 1, 2, 3]
     assert targets[0, :, 0].tolist() == [102, 103, 104, 105]
-    assert mask[0].tolist() == [1, 0, 0, 1]       # (1, 3) and (2, 4) straddle the episode start at 3
+    assert mask[0].tolist() == [1, 0, 0, 1]  # (1, 3) and (2, 4) straddle the episode start at 3
     inputs, targets, mask = exploration.training_pairs(steps, 100 + steps, 1000 + steps, is_first, offset=1)
     assert inputs[0].tolist() == [[0, 1001], [1, 1002], [2, 1003], [3, 1004], [4, 1005]]  # a_t leads out of t
     assert targets[0, :, 0].tolist() == [101, 102, 103, 104, 105]
@@ -211,7 +227,7 @@ def test_ensemble_loss_uses_the_offset_pairs(action_cond):
                 if b == 1 and t in (2, 3, 4):  # (t, t + 3] holds the episode start at 5
                     continue
                 x = torch.cat([feat[b, t], action[b, t + 1]]) if action_cond else feat[b, t]
-                preds = p2e.ensemble(x)                                          # [M, D]
+                preds = p2e.ensemble(x)  # [M, D]
                 total += 0.5 * (preds - target[b, t + 3]).square().sum(-1).mean()
                 count += 1
     assert loss.item() == pytest.approx(float(total) / count, rel=1e-5)
@@ -256,11 +272,25 @@ def test_tiny_run_explores_then_acts_with_the_task_actor(tmp_path, monkeypatch):
     modes, expl_calls = [], []
     act, expl_act = dreamer.Dreamer.act, exploration.Plan2Explore.act
     monkeypatch.setattr(dreamer.Dreamer, "act", lambda self, post, mode: (modes.append(mode), act(self, post, mode))[1])
-    monkeypatch.setattr(exploration.Plan2Explore, "act",
-                        lambda self, feat: (expl_calls.append(1), expl_act(self, feat))[1])
-    config = tools.load_config(["tiny", "plan2explore"], [*PUSH_RIGHT, "--logdir", str(tmp_path), "--steps", "140",
-                                                          "--prefill", "100", "--expl_until", "120",
-                                                          "--log_every", "40"])
+    monkeypatch.setattr(
+        exploration.Plan2Explore, "act", lambda self, feat: (expl_calls.append(1), expl_act(self, feat))[1]
+    )
+    config = tools.load_config(
+        ["tiny", "plan2explore"],
+        [
+            *PUSH_RIGHT,
+            "--logdir",
+            str(tmp_path),
+            "--steps",
+            "140",
+            "--prefill",
+            "100",
+            "--expl_until",
+            "120",
+            "--log_every",
+            "40",
+        ],
+    )
     dreamer.train(config)
     assert modes == ["explore"] * 20 + ["sample"] * 20
     assert len(expl_calls) == 20
@@ -297,8 +327,15 @@ def test_checkpoint_round_trip(tmp_path):
     expected = agent.update(batch)
     torch.manual_seed(9)
     actual = restored.update(batch)
-    for key in ("expl_ensemble_loss", "expl_actor_loss", "expl_critic_loss", "expl_intr_reward_mean",
-                "expl_return_p95", "model_loss", "actor_loss"):
+    for key in (
+        "expl_ensemble_loss",
+        "expl_actor_loss",
+        "expl_critic_loss",
+        "expl_intr_reward_mean",
+        "expl_return_p95",
+        "model_loss",
+        "actor_loss",
+    ):
         assert torch.equal(expected[key], actual[key]), key
 
 
@@ -314,8 +351,18 @@ def test_greedy_checkpoint_does_not_load_into_plan2explore(tmp_path):
 
 @pytest.mark.slow
 def test_maze_plan2explore_trains_logs_and_resumes(tmp_path, capsys):
-    argv = ["--configs", "maze", "plan2explore", "tiny", "--logdir", str(tmp_path), "--log_every", "200",
-            "--device", "cpu"]
+    argv = [
+        "--configs",
+        "maze",
+        "plan2explore",
+        "tiny",
+        "--logdir",
+        str(tmp_path),
+        "--log_every",
+        "200",
+        "--device",
+        "cpu",
+    ]
     assert dreamer.main([*argv, "--steps", "600"]) == 0
     first = read_metrics(tmp_path)
     assert any("expl_intr_reward_mean" in m for m in first)

@@ -32,12 +32,15 @@ def test_cpu_flags_read_the_first_processor():
     assert precision.cpu_flags("") == set() and precision.cpu_flags("model name: x\n") == set()
 
 
-@pytest.mark.parametrize("cpuinfo, native, words", [
-    (XEON_AMX, True, "the CPU has amx_bf16 and avx512_bf16"),
-    (AVX512_BF16_ONLY, True, "the CPU has avx512_bf16"),
-    (EPYC_AVX2, False, "the CPU has no native bf16"),
-    ("", False, "the CPU has no native bf16"),
-])
+@pytest.mark.parametrize(
+    "cpuinfo, native, words",
+    [
+        (XEON_AMX, True, "the CPU has amx_bf16 and avx512_bf16"),
+        (AVX512_BF16_ONLY, True, "the CPU has avx512_bf16"),
+        (EPYC_AVX2, False, "the CPU has no native bf16"),
+        ("", False, "the CPU has no native bf16"),
+    ],
+)
 def test_native_bf16_from_the_flags(cpuinfo, native, words):
     answer, reason = precision.native_bf16(torch.device("cpu"), cpuinfo)
     assert answer is native and reason.startswith(words)
@@ -70,16 +73,21 @@ def test_without_native_bf16_fp32_is_chosen_without_timing():
     assert reason.startswith("fp32: the CPU has no native bf16")
 
 
-@pytest.mark.parametrize("seconds, expected", [({16: 0.002, 32: 0.02}, 16),   # bf16 10x faster
-                                               ({16: 0.02, 32: 0.002}, 32),   # bf16 10x slower (emulated)
-                                               ({16: 0.019, 32: 0.02}, 32)])  # 5% faster: under the margin
+@pytest.mark.parametrize(
+    "seconds, expected",
+    [
+        ({16: 0.002, 32: 0.02}, 16),  # bf16 10x faster
+        ({16: 0.02, 32: 0.002}, 32),  # bf16 10x slower (emulated)
+        ({16: 0.019, 32: 0.02}, 32),
+    ],
+)  # 5% faster: under the margin
 def test_with_native_bf16_the_faster_precision_is_chosen(seconds, expected, monkeypatch):
     clock = FakeClock()
     monkeypatch.setattr(precision, "time", clock)
     rollout = FakeRollout(seconds, clock)
     choice, reason = precision.choose(rollout, rollout, torch.device("cpu"), cpuinfo=XEON_AMX, repeats=3)
     assert choice == expected and rollout.precision == expected
-    assert rollout.calls == [32] * 4 + [16] * 4        # a warm-up and 3 timed calls each
+    assert rollout.calls == [32] * 4 + [16] * 4  # a warm-up and 3 timed calls each
     assert ("bf16: the CPU has amx_bf16" if expected == 16 else "fp32: the CPU has amx_bf16") in reason
     assert f"{1000 * seconds[16]:.1f} ms in bf16, {1000 * seconds[32]:.1f} ms in fp32" in reason
 
@@ -94,10 +102,28 @@ def test_config_takes_auto_16_and_32_and_names_them_on_a_bad_value():
 def push_right(logdir, *extra):
     from tests import synthetic  # noqa: F401  (registers PushRight-v0)
 
-    return tools.load_config(["tiny"], ["--task", "gym_tests.synthetic:PushRight-v0", "--action_repeat", "1",
-                                        "--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^",
-                                        "--decoder.mlp_keys", ".*", "--decoder.cnn_keys", "$^",
-                                        "--prefill", "20", "--logdir", str(logdir), *extra])
+    return tools.load_config(
+        ["tiny"],
+        [
+            "--task",
+            "gym_tests.synthetic:PushRight-v0",
+            "--action_repeat",
+            "1",
+            "--encoder.mlp_keys",
+            ".*",
+            "--encoder.cnn_keys",
+            "$^",
+            "--decoder.mlp_keys",
+            ".*",
+            "--decoder.cnn_keys",
+            "$^",
+            "--prefill",
+            "20",
+            "--logdir",
+            str(logdir),
+            *extra,
+        ],
+    )
 
 
 def test_a_run_with_auto_prints_and_logs_its_choice(tmp_path, capsys, monkeypatch):
@@ -135,12 +161,15 @@ def test_update_precision_auto_is_fp32_on_avx2_without_timing_and_bf16_only_when
         def time_update(p):
             calls.append(p)
             return seconds[p]
+
         return time_update
 
-    assert precision.choose_update(timer({32: 1.0, 16: 0.1}), cpu, EPYC_AVX2)[0] == 32 and calls == []  # emulated: never timed
+    assert (
+        precision.choose_update(timer({32: 1.0, 16: 0.1}), cpu, EPYC_AVX2)[0] == 32 and calls == []
+    )  # emulated: never timed
     assert precision.choose_update(timer({32: 1.0, 16: 0.5}), cpu, XEON_AMX)[0] == 16
     choice, reason = precision.choose_update(timer({32: 1.0, 16: 0.95}), cpu, XEON_AMX)
-    assert choice == 32 and "10% faster" in reason                                   # within the margin: fp32
+    assert choice == 32 and "10% faster" in reason  # within the margin: fp32
     assert sorted(calls) == [16, 16, 32, 32]
 
 
@@ -153,20 +182,35 @@ def test_cpu_precision_auto_on_an_avx2_cpu_trains_in_fp32_and_logs_it(tmp_path, 
     assert {"step": 0, "cpu_precision": 32.0} in logged
 
 
-def test_cpu_precision_auto_on_a_bf16_cpu_times_the_real_update_and_leaves_the_run_as_it_was(tmp_path, capsys,
-                                                                                            monkeypatch):
+def test_cpu_precision_auto_on_a_bf16_cpu_times_the_real_update_and_leaves_the_run_as_it_was(
+    tmp_path, capsys, monkeypatch
+):
     """The timing runs the agent's own losses in both precisions; the same seed then logs the same
     losses as a run whose precision was forced to the same choice (the timing touched no weights,
     gradients or RNG state)."""
     monkeypatch.setattr(precision, "read_cpuinfo", lambda: XEON_AMX)
-    dreamer.train(push_right(tmp_path / "auto", "--use_plan", "False", "--cpu_precision", "auto", "--steps", "60",
-                             "--log_every", "20"))
+    dreamer.train(
+        push_right(
+            tmp_path / "auto", "--use_plan", "False", "--cpu_precision", "auto", "--steps", "60", "--log_every", "20"
+        )
+    )
     err = capsys.readouterr().err
     assert err.count("cpu_precision auto -> ") == 1 and "an update's forward and backward took" in err
     logged = [json.loads(line) for line in (tmp_path / "auto" / "metrics.jsonl").read_text().splitlines()]
     chosen = int(next(row["cpu_precision"] for row in logged if "cpu_precision" in row))
-    dreamer.train(push_right(tmp_path / "forced", "--use_plan", "False", "--cpu_precision", str(chosen), "--steps", "60",
-                             "--log_every", "20"))
+    dreamer.train(
+        push_right(
+            tmp_path / "forced",
+            "--use_plan",
+            "False",
+            "--cpu_precision",
+            str(chosen),
+            "--steps",
+            "60",
+            "--log_every",
+            "20",
+        )
+    )
     forced = [json.loads(line) for line in (tmp_path / "forced" / "metrics.jsonl").read_text().splitlines()]
     losses = lambda rows: [row["model_loss"] for row in rows if "model_loss" in row]
     assert losses(logged) and losses(logged) == losses(forced)

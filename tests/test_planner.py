@@ -15,7 +15,7 @@ import planner
 import tools
 from planner import candidates, meta
 
-A, E = 2, 5   # action and embedding sizes of the tiny model
+A, E = 2, 5  # action and embedding sizes of the tiny model
 
 
 @pytest.fixture(autouse=True)
@@ -29,8 +29,9 @@ def one_thread():
 
 def tiny_model(seed=0, discrete=4, norm=True):
     torch.manual_seed(seed)
-    rssm = networks.RSSM(stoch=3, deter=6, hidden=8, discrete=discrete, action_dim=A, embed_dim=E, rec_depth=1,
-                         norm=norm, unimix=0.01)
+    rssm = networks.RSSM(
+        stoch=3, deter=6, hidden=8, discrete=discrete, action_dim=A, embed_dim=E, rec_depth=1, norm=norm, unimix=0.01
+    )
     reward = networks.TwoHotHead(rssm.feat_dim, 1, 8, "SiLU", True, 1.0)
     actor = networks.ActorHead(rssm.feat_dim, A, 1, 8, "SiLU", True, "normal", 0.1, 1.0, 0.01, 1.0)
     return rssm, reward, actor
@@ -47,8 +48,18 @@ def planner_config(**overrides):
     return {**{key: defaults[key] for key in planner.PLANNER_KEYS}, **overrides}
 
 
-SMALL = planner_config(plan_max_horizon=4, plan_choices=16, buffer_size=128, buffer_minimum=8, plan_train_every=4,
-                       plan_update_size=32, num_epochs=2, sub_batch_size=8, num_cells=16, seq_length=2)
+SMALL = planner_config(
+    plan_max_horizon=4,
+    plan_choices=16,
+    buffer_size=128,
+    buffer_minimum=8,
+    plan_train_every=4,
+    plan_update_size=32,
+    num_epochs=2,
+    sub_batch_size=8,
+    num_cells=16,
+    seq_length=2,
+)
 
 
 class Driver:
@@ -64,8 +75,17 @@ class Driver:
     def step(self, train_step=None):
         embed = torch.randn(1, E, generator=self.gen)
         post, prior = observe(self.rssm, self.state, self.prev, embed, self.t == 0)
-        action = self.planner.act(self.rssm, self.reward, self.actor, post=post, prior=prior, embed=embed,
-                                  step_in_episode=self.t, time_limit=self.episode_length, is_first=self.t == 0)
+        action = self.planner.act(
+            self.rssm,
+            self.reward,
+            self.actor,
+            post=post,
+            prior=prior,
+            embed=embed,
+            step_in_episode=self.t,
+            time_limit=self.episode_length,
+            is_first=self.t == 0,
+        )
         done = self.t == self.episode_length - 1
         self.planner.record(float(action.sum()), done)
         metrics = self.planner.maybe_train(train_step) if train_step is not None else {}
@@ -102,22 +122,22 @@ def sign_reward_model():
     reward head whose reward is +0.88 for deter[0] > 0 and -0.88 for deter[0] < 0."""
     rssm, reward, actor = tiny_model(norm=False)
     with torch.no_grad():
-        linear = rssm.img_in[0]                          # Linear(stoch_flat + A -> hidden), then SiLU
+        linear = rssm.img_in[0]  # Linear(stoch_flat + A -> hidden), then SiLU
         linear.weight.zero_()
         linear.bias.zero_()
-        linear.weight[0, rssm.stoch_flat] = 1.0          # x0 = SiLU(action[0]): same sign as the action
-        gru = rssm.cell.linear                           # -> [reset | candidate | update], deter 6 each
+        linear.weight[0, rssm.stoch_flat] = 1.0  # x0 = SiLU(action[0]): same sign as the action
+        gru = rssm.cell.linear  # -> [reset | candidate | update], deter 6 each
         deter = rssm.deter
         gru.weight.zero_()
         gru.bias.zero_()
-        gru.bias[:deter] = 20.0                          # reset gate ~1
-        gru.weight[deter + 0, 0] = 500.0                 # candidate[0] = tanh(500 x0) ~ sign(action[0])
-        gru.bias[2 * deter:] = 30.0                      # update gate ~1: deter = candidate
-    head = networks.TwoHotHead(rssm.feat_dim, 0, 8, "SiLU", True, 1.0)   # feat -> Linear -> 255 bins
+        gru.bias[:deter] = 20.0  # reset gate ~1
+        gru.weight[deter + 0, 0] = 500.0  # candidate[0] = tanh(500 x0) ~ sign(action[0])
+        gru.bias[2 * deter :] = 30.0  # update gate ~1: deter = candidate
+    head = networks.TwoHotHead(rssm.feat_dim, 0, 8, "SiLU", True, 1.0)  # feat -> Linear -> 255 bins
     with torch.no_grad():
         head.mlp.out.weight.zero_()
         head.mlp.out.bias.zero_()
-        up, down = 131, 123                              # bins +-0.63 in symlog space: reward +-0.878
+        up, down = 131, 123  # bins +-0.63 in symlog space: reward +-0.878
         head.mlp.out.weight[up, rssm.stoch_flat + 0] = 50.0
         head.mlp.out.weight[down, rssm.stoch_flat + 0] = -50.0
     return rssm, head, actor
@@ -130,14 +150,14 @@ def test_selection_picks_the_argmax_of_a_known_reward():
     rollout = candidates.CandidateRollout(num_candidates=64, horizon=3, reward_weight=1.0, entropy_weight=0.0)
     torch.manual_seed(3)
     result = rollout(rssm, head, actor, start)
-    positives = (result.actions[..., 0] > 0).sum(0)            # [N]: steps with a positive action
+    positives = (result.actions[..., 0] > 0).sum(0)  # [N]: steps with a positive action
     # The reward follows the action's sign, so the best plan has the most positive actions.
-    expected = torch.sign(result.actions[..., 0]) * (math.exp(0.63) - 1.0)   # symexp(+-0.63) = +-0.878
-    clear = result.actions[..., 0].abs() > 1e-3                               # |a| ~ 0 is not saturated
+    expected = torch.sign(result.actions[..., 0]) * (math.exp(0.63) - 1.0)  # symexp(+-0.63) = +-0.878
+    clear = result.actions[..., 0].abs() > 1e-3  # |a| ~ 0 is not saturated
     assert torch.allclose(result.rewards[clear], expected[clear], atol=0.01)
     best = int(result.best)
     assert int(positives[best]) == int(positives.max())
-    assert int(positives.min()) < int(positives.max())          # the choice was not trivial
+    assert int(positives.min()) < int(positives.max())  # the choice was not trivial
     assert best == int(torch.argmax(candidates.plan_scores(result.rewards, result.entropies, 1.0, 0.0)))
     assert torch.equal(result.plan_actions, result.actions[:, best])
     assert torch.equal(result.final_feat, result.feats[-1, best])
@@ -162,18 +182,20 @@ def test_summary_spreads_and_mode_rank_are_recomputed_from_the_candidates():
     rssm, head, actor = sign_reward_model()
     with torch.no_grad():
         start = rssm.initial(1)
-        mode = actor(rssm.get_feat(start)).mode()[0]                        # [A]
+        mode = actor(rssm.get_feat(start)).mode()[0]  # [A]
     rollout = candidates.CandidateRollout(num_candidates=64, horizon=3, reward_weight=1.0, entropy_weight=0.0)
     torch.manual_seed(3)
     result = rollout(rssm, head, actor, start)
     summary = result.summary_dict()
     scores = result.scores
-    assert math.isclose(summary["candidate_score_std"], float(((scores - scores.mean()) ** 2).mean().sqrt()),
-                        rel_tol=1e-4, abs_tol=1e-5)
-    assert summary["candidate_score_std"] > 0.1                          # the candidates do differ here
+    assert math.isclose(
+        summary["candidate_score_std"], float(((scores - scores.mean()) ** 2).mean().sqrt()), rel_tol=1e-4, abs_tol=1e-5
+    )
+    assert summary["candidate_score_std"] > 0.1  # the candidates do differ here
     per_candidate_reward = result.rewards.mean(0)
-    assert math.isclose(summary["candidate_reward_std"], float(per_candidate_reward.std(correction=0)),
-                        rel_tol=1e-4, abs_tol=1e-5)
+    assert math.isclose(
+        summary["candidate_reward_std"], float(per_candidate_reward.std(correction=0)), rel_tol=1e-4, abs_tol=1e-5
+    )
     distance = [float((result.actions[0, n] - mode).norm()) for n in range(64)]
     best = int(result.best)
     assert math.isclose(summary["candidate_mode_distance"], sum(distance) / 64, rel_tol=1e-4)
@@ -200,7 +222,7 @@ def test_candidate_entropies_equal_the_prior_entropy_recomputed_independently(di
     with torch.no_grad():
         state = {k: v.expand(N, *v.shape[1:]) for k, v in start.items()}
         for h in range(H):
-            prior = rssm.img_step(state, result.actions[h].clone())   # deterministic given state and action
+            prior = rssm.img_step(state, result.actions[h].clone())  # deterministic given state and action
             if discrete:
                 probs = D.unimix_probs(prior["logits"], 0.01)
                 expected = -(probs * probs.log()).sum((-2, -1))
@@ -211,8 +233,10 @@ def test_candidate_entropies_equal_the_prior_entropy_recomputed_independently(di
             assert torch.allclose(feat[:, stoch_size:], prior["deter"], atol=1e-5)
             assert torch.allclose(result.rewards[h], reward(feat).mode().squeeze(-1), atol=1e-5)
             stoch = feat[:, :stoch_size]
-            state = {"deter": feat[:, stoch_size:],
-                     "stoch": stoch.reshape(N, rssm.stoch, discrete) if discrete else stoch}
+            state = {
+                "deter": feat[:, stoch_size:],
+                "stoch": stoch.reshape(N, rssm.stoch, discrete) if discrete else stoch,
+            }
 
 
 def test_fp32_rescoring_reproduces_an_fp32_rollout_exactly():
@@ -246,7 +270,7 @@ def test_bfloat16_rollout_agrees_with_fp32_on_the_same_trajectories():
         spread = float(check["scores"].std())
         errors.append(float(check["score_error"].abs().max()) / spread)
         agree.append(float(check["agree"]))
-    assert max(errors) > 0.0          # not fp32 in disguise
+    assert max(errors) > 0.0  # not fp32 in disguise
     assert max(errors) <= 0.10, errors
     assert sum(agree) >= 18, agree
     with pytest.raises(ValueError, match="plan_precision"):
@@ -268,7 +292,7 @@ def test_one_rollout_switches_between_fp32_and_bf16():
         result = rollout(rssm, reward, actor, start)
         results.setdefault(precision, []).append(result.scores.clone())
     assert torch.equal(results[32][0], results[32][1])
-    assert not torch.equal(results[16][0], results[32][0])        # the bf16 call really ran in bf16
+    assert not torch.equal(results[16][0], results[32][0])  # the bf16 call really ran in bf16
     assert torch.allclose(results[16][0], results[32][0], atol=0.1 * float(results[32][0].std()) + 1e-3)
 
 
@@ -284,7 +308,7 @@ def test_rollout_reuses_its_buffers_and_draws_nothing_to_allocate():
     torch.manual_seed(5)
     second = rollout(rssm, reward, actor, start)
     assert second.actions.data_ptr() == pointer
-    assert torch.equal(second.actions, first_actions)      # allocation probe did not consume RNG
+    assert torch.equal(second.actions, first_actions)  # allocation probe did not consume RNG
     fresh = candidates.CandidateRollout(8, 3)
     torch.manual_seed(5)
     assert torch.equal(fresh(rssm, reward, actor, start).actions, first_actions)
@@ -322,8 +346,8 @@ def test_p_squared_squash_and_replan_draw():
     probs = [meta.replan_probability(i, 5) for i in range(5)]
     assert probs == pytest.approx([0.0, 0.0625, 0.25, 0.5625, 1.0])
     assert meta.replan_draw(0.25, 0.2) and not meta.replan_draw(0.25, 0.3)
-    assert not meta.replan_draw(meta.replan_probability(0, 5), 0.0)          # p = 0 never replans
-    assert meta.replan_draw(meta.replan_probability(4, 5), 0.9999)           # p = 1 always does
+    assert not meta.replan_draw(meta.replan_probability(0, 5), 0.0)  # p = 0 never replans
+    assert meta.replan_draw(meta.replan_probability(4, 5), 0.9999)  # p = 1 always does
     assert meta.replan_draw(meta.replan_probability(2, 5), 0.2499) and not meta.replan_draw(0.25, 0.25)
     assert torch.allclose(meta.meta_values(5), torch.tensor([0.0, 0.25, 0.5, 0.75, 1.0]))
     tensor_probs = meta.replan_probability(torch.arange(5), 5)
@@ -338,7 +362,7 @@ def test_initial_meta_policy_favours_intermediate_values(obs_dim):
     with torch.no_grad():
         probs = head.actor(obs).probs
     middle, ends = probs[:, 1:4], probs[:, [0, 4]]
-    assert (middle.min(1).values > ends.max(1).values).all()   # for every observation
+    assert (middle.min(1).values > ends.max(1).values).all()  # for every observation
     assert float(middle.sum(1).mean()) > 0.75
     linear = head.actor.net[0]
     assert math.isclose(float(linear.weight.detach().std()), math.sqrt(2.0 / obs_dim), rel_tol=0.05)  # He init
@@ -369,11 +393,11 @@ def test_meta_reward_on_a_hand_computed_sequence_with_an_episode_end():
     for t in range(6):
         buffer.add(torch.zeros(3), 0, 0.0, False, False, entropy[t], reward[t], bool(done[t]))
         if t == 2:
-            assert buffer.ready_until == 3      # the episode end completes t = 0, 1, 2 at once
+            assert buffer.ready_until == 3  # the episode end completes t = 0, 1, 2 at once
     assert buffer.ready_until == 4 and buffer.num_ready == 4
     assert buffer.meta_reward[:4].tolist() == [66.0, 55.0, 33.0, 165.0]
     assert np.isnan(buffer.meta_reward[4:6]).all()
-    buffer.end_episode()                        # a restart without done cuts at the newest step
+    buffer.end_episode()  # a restart without done cuts at the newest step
     assert buffer.ready_until == 6 and buffer.meta_reward[4:6].tolist() == [55.0 + 66.0, 66.0]
 
 
@@ -384,7 +408,7 @@ def test_meta_buffer_is_a_fifo():
     assert len(buffer) == 5 and buffer.oldest == 3 and buffer.total == 8
     start, stop = buffer.newest_ready(0)
     rows = buffer.rows(start, stop)
-    assert buffer.obs[torch.as_tensor(rows), 0].tolist() == [3.0, 4.0, 5.0, 6.0]   # 7 still waits for t+1
+    assert buffer.obs[torch.as_tensor(rows), 0].tolist() == [3.0, 4.0, 5.0, 6.0]  # 7 still waits for t+1
     assert buffer.meta_reward[rows].tolist() == [0.5 * (3 + 4), 0.5 * (4 + 5), 0.5 * (5 + 6), 0.5 * (6 + 7)]
 
 
@@ -394,28 +418,28 @@ def test_meta_buffer_is_a_fifo():
 def test_forced_replan_at_the_end_of_a_plan_and_on_episode_start():
     model = tiny_model()
     p = planner.Planner(SMALL, model[0].feat_dim, E, A)
-    set_meta_bias(p, 0)                           # p = 0: the meta-head never asks for a replan
+    set_meta_bias(p, 0)  # p = 0: the meta-head never asks for a replan
     calls = count_rollouts(p)
     drive = Driver(p, model, episode_length=10)
     H = SMALL["plan_max_horizon"]
-    drive.step()                                  # episode start: forced
+    drive.step()  # episode start: forced
     assert len(calls) == 1
     for _ in range(H - 1):
         drive.step()
-    assert len(calls) == 1                        # the plan runs to its end
-    drive.step()                                  # used up: forced
+    assert len(calls) == 1  # the plan runs to its end
+    drive.step()  # used up: forced
     assert len(calls) == 2
-    for _ in range(10 - H - 1):                   # rest of the episode: plan 2 ends at step 8, forced again
+    for _ in range(10 - H - 1):  # rest of the episode: plan 2 ends at step 8, forced again
         drive.step()
     assert len(calls) == 3
     metrics = p.episode_metrics()
     assert metrics["plan_replans"] == 3 and metrics["plan_forced_replans"] == 3
     assert metrics["plan_length_max"] == H and metrics["plan_replan_prob_max"] == 0.0
     assert metrics["plan_length_mean"] == pytest.approx((4 + 4 + 2) / 3)
-    assert metrics["plan_length_std"] == pytest.approx(np.std([4, 4, 2]))     # population std, 0.943
-    drive.step()                                  # the next episode's first step: forced
+    assert metrics["plan_length_std"] == pytest.approx(np.std([4, 4, 2]))  # population std, 0.943
+    drive.step()  # the next episode's first step: forced
     assert len(calls) == 4
-    assert p.episode_metrics() == {}              # consumed
+    assert p.episode_metrics() == {}  # consumed
 
 
 def test_episode_start_forces_a_replan_mid_plan():
@@ -423,7 +447,7 @@ def test_episode_start_forces_a_replan_mid_plan():
     p = planner.Planner(SMALL, model[0].feat_dim, E, A)
     set_meta_bias(p, 0)
     calls = count_rollouts(p)
-    drive = Driver(p, model, episode_length=2)    # episodes shorter than the plan
+    drive = Driver(p, model, episode_length=2)  # episodes shorter than the plan
     for _ in range(6):
         drive.step()
     assert len(calls) == 3
@@ -456,7 +480,7 @@ def test_plan_actions_are_executed_in_order():
     plan = p.plan_actions.clone()
     executed = [first] + [drive.step()[0] for _ in range(SMALL["plan_max_horizon"] - 1)]
     assert torch.equal(torch.cat(executed), plan)
-    nxt, _ = drive.step()                         # a new plan
+    nxt, _ = drive.step()  # a new plan
     assert torch.equal(nxt[0], p.plan_actions[0])
 
 
@@ -469,15 +493,38 @@ def test_act_and_record_must_alternate():
     drive.step()
     rssm, reward, actor = model
     post, prior = observe(rssm, drive.state, drive.prev, torch.zeros(1, E), False)
-    p.act(rssm, reward, actor, post=post, prior=prior, embed=torch.zeros(1, E), step_in_episode=1, time_limit=10,
-          is_first=False)
+    p.act(
+        rssm,
+        reward,
+        actor,
+        post=post,
+        prior=prior,
+        embed=torch.zeros(1, E),
+        step_in_episode=1,
+        time_limit=10,
+        is_first=False,
+    )
     with pytest.raises(RuntimeError, match="twice"):
-        p.act(rssm, reward, actor, post=post, prior=prior, embed=torch.zeros(1, E), step_in_episode=1,
-              time_limit=10, is_first=False)
+        p.act(
+            rssm,
+            reward,
+            actor,
+            post=post,
+            prior=prior,
+            embed=torch.zeros(1, E),
+            step_in_episode=1,
+            time_limit=10,
+            is_first=False,
+        )
 
 
 def test_meta_observation_layout():
-    embed, feat, greedy, final = torch.ones(1, 3), torch.full((1, 4), 2.0), torch.full((1, 2), -1.0), torch.full((1, 4), 5.0)
+    embed, feat, greedy, final = (
+        torch.ones(1, 3),
+        torch.full((1, 4), 2.0),
+        torch.full((1, 2), -1.0),
+        torch.full((1, 4), 5.0),
+    )
     obs = meta.meta_observation(embed, feat, 0.25, greedy, 0.5, True, final)
     assert obs.shape == (1, meta.observation_dim(3, 4, 2))
     assert obs[0].tolist() == [1.0] * 3 + [2.0] * 4 + [0.25] + [-1.0] * 2 + [0.5, 1.0] + [5.0] * 4
@@ -485,7 +532,7 @@ def test_meta_observation_layout():
 
 def test_config_comes_from_configs_yaml_and_is_validated():
     defaults = tools.load_config()
-    cfg = planner.resolve_config(defaults)          # a whole agent config: the planner takes its keys
+    cfg = planner.resolve_config(defaults)  # a whole agent config: the planner takes its keys
     assert cfg == {key: defaults[key] for key in planner.PLANNER_KEYS}
     assert "num_meta_action_lwr" not in cfg
     # The planner holds no default values of its own: a partial config names what is missing.
@@ -530,10 +577,13 @@ def test_meta_paper_is_the_listing_alone_and_the_default_adds_the_remedies():
 def test_meta_head_trains_on_schedule_and_logs(monkeypatch):
     model = tiny_model()
     p = planner.Planner(SMALL, model[0].feat_dim, E, A)
-    scores = []                                   # every planning call's candidate scores [N]
+    scores = []  # every planning call's candidate scores [N]
     call = candidates.CandidateRollout.__call__
-    monkeypatch.setattr(candidates.CandidateRollout, "__call__",
-                        lambda self, *a, **k: (result := call(self, *a, **k), scores.append(result.scores.clone()))[0])
+    monkeypatch.setattr(
+        candidates.CandidateRollout,
+        "__call__",
+        lambda self, *a, **k: (result := call(self, *a, **k), scores.append(result.scores.clone()))[0],
+    )
     drive = Driver(p, model, episode_length=10)
     updates_at = []
     for step in range(1, 41):
@@ -544,14 +594,23 @@ def test_meta_head_trains_on_schedule_and_logs(monkeypatch):
     # buffer_minimum 8 with seq_length 2: 8 ready at step 10 (episode end), then every 4 steps
     assert updates_at == [10, 14, 18, 22, 26, 30, 34, 38]
     logs = p.log_metrics()
-    for key in ("plan_latency_median", "plan_ppo_seconds", "meta_policy_loss", "meta_value_loss", "meta_entropy",
-                "plan_chosen_score", "plan_candidate_score", "plan_chosen_entropy", "plan_candidate_entropy"):
+    for key in (
+        "plan_latency_median",
+        "plan_ppo_seconds",
+        "meta_policy_loss",
+        "meta_value_loss",
+        "meta_entropy",
+        "plan_chosen_score",
+        "plan_candidate_score",
+        "plan_chosen_entropy",
+        "plan_candidate_entropy",
+    ):
         assert key in logs and math.isfinite(logs[key]), key
     # the logged scores are the means over the calls of each call's best and mean candidate score
     assert len(scores) == logs["plan_calls"] > 1
     assert logs["plan_chosen_score"] == pytest.approx(float(np.mean([float(s.max()) for s in scores])), rel=1e-5)
     assert logs["plan_candidate_score"] == pytest.approx(float(np.mean([float(s.mean()) for s in scores])), rel=1e-5)
-    assert p.log_metrics().get("plan_calls") is None   # reset after reading
+    assert p.log_metrics().get("plan_calls") is None  # reset after reading
 
 
 def test_state_dict_round_trip_gives_the_same_next_actions():
@@ -564,12 +623,12 @@ def test_state_dict_round_trip_gives_the_same_next_actions():
     buffer = io.BytesIO()
     torch.save(p.state_dict(), buffer)
     buffer.seek(0)
-    torch.manual_seed(123)                                   # a differently initialised planner
+    torch.manual_seed(123)  # a differently initialised planner
     q = planner.Planner(SMALL, model[0].feat_dim, E, A)
     q.load_state_dict(torch.load(buffer, weights_only=False))
     assert q.buffer.total == p.buffer.total and q.plan_pos == p.plan_pos
     keep = max(SMALL["plan_update_size"], SMALL["plan_train_every"] + SMALL["seq_length"]) + SMALL["seq_length"] + 1
-    assert keep == 35                                               # what later updates can read
+    assert keep == 35  # what later updates can read
     assert len(p.buffer) == 45 and len(q.buffer) == keep
     for name, value in p.head.state_dict().items():
         assert torch.equal(value, q.head.state_dict()[name]), name
@@ -584,7 +643,7 @@ def test_state_dict_round_trip_gives_the_same_next_actions():
         assert torch.equal(a, b), step
         assert ma.keys() == mb.keys()
     assert p.updates == q.updates > 0
-    for name, value in p.head.state_dict().items():           # same updates: same optimiser state too
+    for name, value in p.head.state_dict().items():  # same updates: same optimiser state too
         assert torch.equal(value, q.head.state_dict()[name]), name
     with pytest.raises(ValueError, match="checkpoint"):
         planner.Planner(SMALL, model[0].feat_dim, E + 1, A).load_state_dict(p.state_dict())
@@ -606,16 +665,31 @@ def test_bench_script_runs_on_a_tiny_model(tmp_path, capsys):
     assert {(c["H"], c["N"]) for c in result["latency"]} == {(16, 256), (16, 32), (16, 2), (4, 256), (4, 32), (4, 2)}
     assert all(c["flops"] > 0 and c["ratio"] > 0 for c in result["latency"])
     assert result["ppo_update"][0]["L"] == 8
-    check = result["precision_check"]           # bf16 against fp32 on the same trajectories
+    check = result["precision_check"]  # bf16 against fp32 on the same trajectories
     assert check["calls"] == 20 and check["bf16_median_s"] > 0
-    assert check["score_error_over_std_max"] > 0.0              # the bf16 call did run in bf16
+    assert check["score_error_over_std_max"] > 0.0  # the bf16 call did run in bf16
     assert "| H \\ N |" in capsys.readouterr().out
     # --key value overrides after the blocks, and the maze's two image keys at its size.
-    bench.main(["--configs", "maze", "tiny", "--quick", "--no-ppo", "--device", "cpu", "--repeats", "1",
-                "--dyn_deter", "24", "--out", str(out)])
+    bench.main(
+        [
+            "--configs",
+            "maze",
+            "tiny",
+            "--quick",
+            "--no-ppo",
+            "--device",
+            "cpu",
+            "--repeats",
+            "1",
+            "--dyn_deter",
+            "24",
+            "--out",
+            str(out),
+        ]
+    )
     result = json.loads(out.read_text())
     assert result["overrides"] == ["--dyn_deter", "24"] and bench.OBS_SHAPES.keys() == {"image", "map"}
-    assert bench.ACTION_DIM == 3 and "feat 40," in capsys.readouterr().out      # 4 x 4 stoch + 24 deter
+    assert bench.ACTION_DIM == 3 and "feat 40," in capsys.readouterr().out  # 4 x 4 stoch + 24 deter
     with pytest.raises(SystemExit, match="closest valid names"):
         bench.main(["--configs", "tiny", "--dyn_detr", "24", "--out", str(out)])
 
@@ -631,19 +705,19 @@ def stored(p, name):
 def test_implemented_is_the_meta_heads_signal_and_forced_replans_are_flagged():
     model = tiny_model()
     never = planner.Planner(SMALL, model[0].feat_dim, E, A)
-    set_meta_bias(never, 0)                       # p = 0: never signals; replans only when forced
+    set_meta_bias(never, 0)  # p = 0: never signals; replans only when forced
     drive = Driver(never, model, episode_length=10)
     for _ in range(10):
         drive.step()
     assert stored(never, "implemented") == [0.0] * 10
-    assert stored(never, "forced") == [1.0 if t in (0, 4, 8) else 0.0 for t in range(10)]   # H = 4
+    assert stored(never, "forced") == [1.0 if t in (0, 4, 8) else 0.0 for t in range(10)]  # H = 4
     always = planner.Planner(SMALL, model[0].feat_dim, E, A)
-    set_meta_bias(always, 4)                      # p = 1: signals every step, so a plan never runs out
+    set_meta_bias(always, 4)  # p = 1: signals every step, so a plan never runs out
     drive = Driver(always, model, episode_length=5)
     for _ in range(10):
         drive.step()
     assert stored(always, "implemented") == [1.0] * 10
-    assert stored(always, "forced") == [1.0, 0, 0, 0, 0] * 2                           # episode starts only
+    assert stored(always, "forced") == [1.0, 0, 0, 0, 0] * 2  # episode starts only
 
 
 def test_ppo_policy_loss_leaves_masked_samples_out():
@@ -651,9 +725,14 @@ def test_ppo_policy_loss_leaves_masked_samples_out():
     update on the masked-in samples alone (the critic still sees them all)."""
     torch.manual_seed(0)
     obs = torch.randn(6, 4)
-    batch = {"obs": obs, "action": torch.tensor([0, 1, 2, 0, 1, 2]), "log_prob": torch.full((6,), math.log(1 / 3)),
-             "advantage": torch.tensor([1.0, -1.0, 0.5, 100.0, -50.0, 30.0]), "return": torch.randn(6),
-             "policy_mask": torch.tensor([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])}
+    batch = {
+        "obs": obs,
+        "action": torch.tensor([0, 1, 2, 0, 1, 2]),
+        "log_prob": torch.full((6,), math.log(1 / 3)),
+        "advantage": torch.tensor([1.0, -1.0, 0.5, 100.0, -50.0, 30.0]),
+        "return": torch.randn(6),
+        "policy_mask": torch.tensor([1.0, 1.0, 1.0, 0.0, 0.0, 0.0]),
+    }
     keep = slice(0, 3)
     subset = {k: v[keep] for k, v in batch.items() if k != "policy_mask"}
     results = []
@@ -662,15 +741,23 @@ def test_ppo_policy_loss_leaves_masked_samples_out():
         actor = meta.CategoricalPolicy(4, 3, 8)
         critic = planner.ppo.ValueNet(4, 8)
         opts = (torch.optim.Adam(actor.parameters(), 1e-2), torch.optim.Adam(critic.parameters(), 1e-2))
-        planner.ppo.ppo_update(actor, critic, opts, data, num_epochs=1, sub_batch_size=6, clip_epsilon=0.2,
-                               entropy_eps=0.1)
+        planner.ppo.ppo_update(
+            actor, critic, opts, data, num_epochs=1, sub_batch_size=6, clip_epsilon=0.2, entropy_eps=0.1
+        )
         results.append(torch.cat([p.detach().flatten() for p in actor.parameters()]))
     assert torch.allclose(results[0], results[1], atol=1e-6)
     torch.manual_seed(1)
     unmasked_actor = meta.CategoricalPolicy(4, 3, 8)
-    planner.ppo.ppo_update(unmasked_actor, planner.ppo.ValueNet(4, 8),
-                           torch.optim.Adam(unmasked_actor.parameters(), 1e-2),
-                           {k: v for k, v in batch.items() if k != "policy_mask"}, 1, 6, 0.2, 0.1)
+    planner.ppo.ppo_update(
+        unmasked_actor,
+        planner.ppo.ValueNet(4, 8),
+        torch.optim.Adam(unmasked_actor.parameters(), 1e-2),
+        {k: v for k, v in batch.items() if k != "policy_mask"},
+        1,
+        6,
+        0.2,
+        0.1,
+    )
     assert not torch.allclose(torch.cat([p.detach().flatten() for p in unmasked_actor.parameters()]), results[0])
 
 
@@ -685,7 +772,7 @@ def test_masked_normalisation_uses_the_masked_in_entries():
 def test_meta_update_trains_the_policy_on_decided_steps_only_and_logs_the_critic():
     model = tiny_model()
     p = planner.Planner(SMALL, model[0].feat_dim, E, A)
-    set_meta_bias(p, 0)                           # never signals: a third of the steps are forced
+    set_meta_bias(p, 0)  # never signals: a third of the steps are forced
     drive = Driver(p, model, episode_length=6)
     for _ in range(24):
         drive.step()
@@ -700,16 +787,16 @@ def test_meta_update_trains_the_policy_on_decided_steps_only_and_logs_the_critic
 
 def test_return_normaliser_statistics_and_value_scale():
     stats = meta.ReturnStats(decay=0.9)
-    stats.update(torch.tensor([1000.0, 3000.0]))             # the first batch sets them
+    stats.update(torch.tensor([1000.0, 3000.0]))  # the first batch sets them
     assert stats.mean.item() == 2000.0 and stats.var.item() == 1e6
     stats.update(torch.tensor([0.0, 0.0]))
     assert stats.mean.item() == pytest.approx(1800.0) and stats.var.item() == pytest.approx(9e5)
     head = meta.MetaHead(4, 5, 8, 1e-3, return_norm=True)
     head.return_stats.update(torch.tensor([1000.0, 3000.0]))
     obs = torch.randn(3, 4)
-    assert torch.allclose(head.value(obs), head.critic(obs) * 1000.0 + 2000.0)   # std sqrt(1e6), mean 2000
-    assert "return_stats.mean" in head.state_dict()               # checkpointed with the head
-    assert meta.MetaHead(4, 5, 8, 1e-3).return_stats is None      # off by default (as in the paper)
+    assert torch.allclose(head.value(obs), head.critic(obs) * 1000.0 + 2000.0)  # std sqrt(1e6), mean 2000
+    assert "return_stats.mean" in head.state_dict()  # checkpointed with the head
+    assert meta.MetaHead(4, 5, 8, 1e-3).return_stats is None  # off by default (as in the paper)
 
 
 def test_meta_critic_with_the_normaliser_fits_large_returns_sooner():
@@ -764,8 +851,8 @@ def test_every_ready_meta_transition_is_trained_even_when_an_episode_end_readies
         drive.step(train_step=step)
     assert len(windows) > 10
     for previous, window in zip(windows, windows[1:]):
-        assert window[0] == min(previous[1], window[1] - 4)       # no gap after the previous window
+        assert window[0] == min(previous[1], window[1] - 4)  # no gap after the previous window
     sizes = [w[1] - w[0] for w in windows]
-    assert min(sizes) == 4 and max(sizes) == 4 + 3                  # up to 4 + L after an episode end
+    assert min(sizes) == 4 and max(sizes) == 4 + 3  # up to 4 + L after an episode end
     skipped = [f[0] - w[1] for w, f in zip(windows, fixed[1:]) if f[0] > w[1]]
-    assert len(skipped) >= 6 and max(skipped) == 3                  # the fixed window: up to L skipped per episode end
+    assert len(skipped) >= 6 and max(skipped) == 3  # the fixed window: up to L skipped per episode end

@@ -106,7 +106,13 @@ def write_run(root: pathlib.Path, experiment, task, method, seed, lines, config:
 
 def test_read_metrics_drops_what_a_resumed_run_rewrote(tmp_path):
     path = tmp_path / "metrics.jsonl"
-    lines = [{"step": 0, "a": 1}, {"step": 10, "a": 2}, {"step": 20, "a": 3}, {"step": 10, "a": 20}, {"step": 30, "a": 4}]
+    lines = [
+        {"step": 0, "a": 1},
+        {"step": 10, "a": 2},
+        {"step": 20, "a": 3},
+        {"step": 10, "a": 20},
+        {"step": 30, "a": 4},
+    ]
     path.write_text("".join(json.dumps(line) + "\n" for line in lines) + '{"step": 40, "a"')  # cut last line
     records = plot.read_metrics(path)
     assert [(r["step"], r["a"]) for r in records] == [(0, 1), (10, 20), (30, 4)]
@@ -118,11 +124,16 @@ def test_read_metrics_drops_what_a_resumed_run_rewrote(tmp_path):
 def test_labels_from_any_root_level_and_porosity_from_config(tmp_path):
     episode = [{"step": 100, "episode_length": 50.0}]
     write_run(tmp_path, "mazes", "maze_p0.25", "plan", 0, episode)
-    write_run(tmp_path, "mazes", "maze", "plan", 1, episode, config="task: maze\nmaze:\n  porosity: 0.75\n  num_rows: 8\n")
+    write_run(
+        tmp_path, "mazes", "maze", "plan", 1, episode, config="task: maze\nmaze:\n  porosity: 0.75\n  num_rows: 8\n"
+    )
     both = {("mazes", "maze_p0.25", "plan", "0"), ("mazes", "maze", "plan", "1")}
     # the same labels whether the root is above the experiment, the experiment or one run itself
-    for root, expected in ((tmp_path, both), (tmp_path / "mazes", both),
-                           (tmp_path / "mazes" / "maze_p0.25" / "plan" / "0", {("mazes", "maze_p0.25", "plan", "0")})):
+    for root, expected in (
+        (tmp_path, both),
+        (tmp_path / "mazes", both),
+        (tmp_path / "mazes" / "maze_p0.25" / "plan" / "0", {("mazes", "maze_p0.25", "plan", "0")}),
+    ):
         runs = plot.find_runs([str(root)])
         assert {(r.experiment, r.task, r.method, r.seed) for r in runs} == expected, root
     runs = {r.task: r for r in plot.find_runs([str(tmp_path)])}
@@ -157,24 +168,47 @@ def synthetic_root(root: pathlib.Path) -> None:
             for seed in (0, 1):
                 lines = []
                 for step in STEPS:
-                    episode = {"step": step, "episode_return": step / 1000.0 + seed, "episodes": step / 1000.0,
-                               "episode_length": LENGTH[method] + 1000 * porosity + 100 * seed}
+                    episode = {
+                        "step": step,
+                        "episode_return": step / 1000.0 + seed,
+                        "episodes": step / 1000.0,
+                        "episode_length": LENGTH[method] + 1000 * porosity + 100 * seed,
+                    }
                     if method == "plan":
-                        episode.update(plan_replan_prob_mean=0.5 + 0.1 * seed, plan_replan_prob_std=0.1,
-                                       plan_replan_prob_max=1.0, plan_length_mean=2.0 + seed,
-                                       plan_length_std=1.0, plan_length_max=8.0)
+                        episode.update(
+                            plan_replan_prob_mean=0.5 + 0.1 * seed,
+                            plan_replan_prob_std=0.1,
+                            plan_replan_prob_max=1.0,
+                            plan_length_mean=2.0 + seed,
+                            plan_length_std=1.0,
+                            plan_length_max=8.0,
+                        )
                     lines += [episode, {"step": step, "fps": 30.0, "plan_latency_median": 0.05}]
                 write_run(root, "maze", f"maze_p{porosity:g}", method, seed, lines)  # maze_p0, maze_p0.5
     for method in ("plan", "dreamer"):
         for seed in (0, 1):
-            lines = [{"step": s, "episode_return": s / 1e3, "crafter_score": 1.0 + seed,
-                      "log_achievement_collect_wood": 2.0, "success_rate_collect_wood": 50.0 + seed,
-                      "success_rate_place_table": 10.0} for s in STEPS]
+            lines = [
+                {
+                    "step": s,
+                    "episode_return": s / 1e3,
+                    "crafter_score": 1.0 + seed,
+                    "log_achievement_collect_wood": 2.0,
+                    "success_rate_collect_wood": 50.0 + seed,
+                    "success_rate_place_table": 10.0,
+                }
+                for s in STEPS
+            ]
             write_run(root, "crafter", "crafter_reward", method, seed, lines)
     for method in ("plan", "plan_mpc"):
         for seed in (0, 1):
-            write_run(root, "variants", "maze_p0.5", method, seed,
-                      [{"step": s, "episode_length": 800.0 + seed} for s in STEPS])
+            write_run(
+                root,
+                "variants",
+                "maze_p0.5",
+                method,
+                seed,
+                [{"step": s, "episode_length": 800.0 + seed} for s in STEPS],
+            )
 
 
 def read_csv(path: pathlib.Path) -> list[dict]:
@@ -194,9 +228,18 @@ def figures(tmp_path_factory):
 def test_the_figures_are_written_and_not_blank(figures):
     import matplotlib.image
 
-    expected = ["curves_maze", "maze_porosity_maze", "replan_prob_maze", "plan_length_maze", "curves_crafter",
-                "crafter_crafter", "crafter_success_rates_crafter_crafter_reward",
-                "crafter_achievement_counts_crafter_crafter_reward", "curves_variants", "ablations"]
+    expected = [
+        "curves_maze",
+        "maze_porosity_maze",
+        "replan_prob_maze",
+        "plan_length_maze",
+        "curves_crafter",
+        "crafter_crafter",
+        "crafter_success_rates_crafter_crafter_reward",
+        "crafter_achievement_counts_crafter_crafter_reward",
+        "curves_variants",
+        "ablations",
+    ]
     for name in expected:
         png = figures / f"{name}.png"
         assert png.stat().st_size > 10_000, name
@@ -241,7 +284,7 @@ def test_planner_csv_mean_std_band_and_max(figures):
     maxima = [r for r in rows if r["metric"] == "plan_replan_prob_max"]
     assert maxima and all(float(r["y"]) == pytest.approx(1.0) for r in maxima)
     lengths = [r for r in read_csv(figures / "plan_length_maze.csv") if r["metric"] == "plan_length_mean"]
-    assert lengths and all(float(r["y"]) == pytest.approx(2.5) for r in lengths)    # seeds 2 and 3
+    assert lengths and all(float(r["y"]) == pytest.approx(2.5) for r in lengths)  # seeds 2 and 3
 
 
 def test_ablations_take_only_ablation_experiments(figures):
@@ -255,8 +298,11 @@ def test_final_table_markdown_and_csv(figures):
     assert "| maze | maze_p0.5 | episode_length | dreamer | 2 | 1050 ± 50 |" in markdown
     assert "plan_mpc" in markdown and "crafter_score" in markdown
     rows = read_csv(figures / "final_table.csv")
-    row = next(r for r in rows if (r["experiment"], r["task"], r["method"], r["metric"])
-               == ("maze", "maze_p0", "plan", "episode_length"))
+    row = next(
+        r
+        for r in rows
+        if (r["experiment"], r["task"], r["method"], r["metric"]) == ("maze", "maze_p0", "plan", "episode_length")
+    )
     assert float(row["mean"]) == pytest.approx(350.0) and float(row["sem"]) == pytest.approx(50.0)
     assert row["seeds"] == "0 1"
     if plot.rliable_library() is not None:
@@ -268,14 +314,21 @@ def test_common_steps_ends_every_final_window_where_the_shortest_run_ends(tmp_pa
     # dreamer ran 1000 steps, plan was stopped by a time budget at 500: plan's value is 1 throughout,
     # dreamer's is 1 up to step 500 and 9 after, so only an equal-steps final window shows them equal
     steps = list(range(0, 1001, 50))
-    write_run(tmp_path, "maze", "maze_p0.4", "dreamer", 0, [{"step": s, "episode_length": 1.0 if s <= 500 else 9.0}
-                                                            for s in steps])
+    write_run(
+        tmp_path,
+        "maze",
+        "maze_p0.4",
+        "dreamer",
+        0,
+        [{"step": s, "episode_length": 1.0 if s <= 500 else 9.0} for s in steps],
+    )
     write_run(tmp_path, "maze", "maze_p0.4", "plan", 0, [{"step": s, "episode_length": 1.0} for s in steps if s <= 500])
     own, common = tmp_path / "own", tmp_path / "common"
     assert plot.main([str(tmp_path / "maze"), "--out", str(own), "--points", "5"]) == 0
     assert plot.main([str(tmp_path / "maze"), "--out", str(common), "--points", "5", "--common_steps"]) == 0
-    pick = lambda out, method: next(r for r in read_csv(out / "final_table.csv")
-                                    if r["method"] == method and r["metric"] == "episode_length")
+    pick = lambda out, method: next(
+        r for r in read_csv(out / "final_table.csv") if r["method"] == method and r["metric"] == "episode_length"
+    )
     assert float(pick(own, "dreamer")["mean"]) == 9.0 and float(pick(own, "dreamer")["until_step"]) == 1000
     # the last 10% of 0..500: steps 450 and 500
     assert float(pick(common, "dreamer")["mean"]) == 1.0 and float(pick(common, "dreamer")["until_step"]) == 500
@@ -287,7 +340,9 @@ def test_common_steps_ends_every_final_window_where_the_shortest_run_ends(tmp_pa
 def test_iqm_curves(tmp_path):
     synthetic_root(tmp_path / "runs")
     out = tmp_path / "out"
-    assert plot.main([str(tmp_path / "runs" / "maze"), "--out", str(out), "--points", "5", "--reps", "100", "--iqm"]) == 0
+    assert (
+        plot.main([str(tmp_path / "runs" / "maze"), "--out", str(out), "--points", "5", "--reps", "100", "--iqm"]) == 0
+    )
     rows = [r for r in read_csv(out / "curves_maze.csv") if r["task"] == "maze_p0" and r["method"] == "plan"]
     assert rows and all(r["stat"] == "iqm" and float(r["y"]) == pytest.approx(350.0) for r in rows)
     assert all(300.0 <= float(r["low"]) <= 350.0 <= float(r["high"]) <= 400.0 for r in rows)
@@ -299,7 +354,7 @@ def test_sem_flag_widens_the_band(tmp_path):
     out = tmp_path / "out"
     assert plot.main([str(tmp_path), "--out", str(out), "--points", "3", "--sem", "2"]) == 0
     rows = read_csv(out / "curves_dmc.csv")
-    assert len(rows) == 3   # --points 3
+    assert len(rows) == 3  # --points 3
     # mean 20, SEM 10: --sem 2 draws 20 +- 20
     assert all(float(r["low"]) == pytest.approx(0.0) and float(r["high"]) == pytest.approx(40.0) for r in rows)
 

@@ -24,7 +24,7 @@ def test_gae_matches_hand_computed_values_and_dones_cut_bootstrapping():
 def test_gae_lambda_limits_and_trailing_axes():
     torch.manual_seed(0)
     rewards, values = torch.randn(5, 3), torch.randn(5, 3)
-    next_values = torch.cat([values[1:], torch.randn(1, 3)])   # V(s_{t+1}) plus one bootstrap value
+    next_values = torch.cat([values[1:], torch.randn(1, 3)])  # V(s_{t+1}) plus one bootstrap value
     dones = torch.zeros(5, 3)
     dones[2, 1] = 1.0
     # lambda 0: one-step TD errors.
@@ -90,10 +90,16 @@ def test_ppo_update_moves_the_policy_toward_the_advantaged_action():
         log_prob = dist.log_prob(action)
         before = dist.probs[:, 1].mean()
     advantage = (action == 1).float() * 2.0 - 1.0
-    batch = {"obs": obs, "action": action, "log_prob": log_prob, "advantage": advantage,
-             "return": torch.full((256,), 5.0)}
-    metrics = ppo.ppo_update(actor, critic, opts, batch, num_epochs=4, sub_batch_size=64, clip_epsilon=0.2,
-                             entropy_eps=0.0)
+    batch = {
+        "obs": obs,
+        "action": action,
+        "log_prob": log_prob,
+        "advantage": advantage,
+        "return": torch.full((256,), 5.0),
+    }
+    metrics = ppo.ppo_update(
+        actor, critic, opts, batch, num_epochs=4, sub_batch_size=64, clip_epsilon=0.2, entropy_eps=0.0
+    )
     with torch.no_grad():
         after = actor(obs).probs[:, 1].mean()
     assert after > before + 0.05
@@ -121,8 +127,13 @@ def _one_sided_batch(actor, size=64, obs_dim=4):
         action = dist.sample()
         log_prob = dist.log_prob(action)
     advantage = (action == 1).float() * 2.0 - 1.0
-    return {"obs": obs, "action": action, "log_prob": log_prob, "advantage": advantage,
-            "return": torch.full((size,), 5.0)}
+    return {
+        "obs": obs,
+        "action": action,
+        "log_prob": log_prob,
+        "advantage": advantage,
+        "return": torch.full((size,), 5.0),
+    }
 
 
 def test_target_kl_stops_the_policy_but_not_the_critic():
@@ -135,17 +146,26 @@ def test_target_kl_stops_the_policy_but_not_the_critic():
         opts = (ppo.adam(actor.parameters(), 1e-2), ppo.adam(critic.parameters(), 1e-2))
         batch = _one_sided_batch(actor)
         critic_before = [p.clone() for p in critic.parameters()]
-        metrics = ppo.ppo_update(actor, critic, opts, batch, num_epochs=30, sub_batch_size=64, clip_epsilon=0.2,
-                                 entropy_eps=0.0, target_kl=target)
+        metrics = ppo.ppo_update(
+            actor,
+            critic,
+            opts,
+            batch,
+            num_epochs=30,
+            sub_batch_size=64,
+            clip_epsilon=0.2,
+            entropy_eps=0.0,
+            target_kl=target,
+        )
         with torch.no_grad():
             kls[target] = float((batch["log_prob"] - actor(batch["obs"]).log_prob(batch["action"])).mean())
-        assert metrics["minibatches"] == 30.0                                   # the critic's steps
+        assert metrics["minibatches"] == 30.0  # the critic's steps
         assert any(not torch.equal(a, b) for a, b in zip(critic_before, critic.parameters()))
         if target is None:
             assert metrics["policy_steps"] == 30.0 and metrics["kl_stopped"] == 0.0
         else:
             assert 1.0 <= metrics["policy_steps"] < 30.0 and metrics["kl_stopped"] == 1.0
-            assert metrics["kl_move"] > target     # the check that stopped it
+            assert metrics["kl_move"] > target  # the check that stopped it
     assert kls[None] > 10 * kls[0.01] and kls[0.01] < 0.1
 
 
@@ -160,21 +180,23 @@ def test_target_kl_measures_this_updates_move_not_the_distance_to_the_acting_pol
     with torch.no_grad():
         start = actor(batch["obs"]).logits.clone()
     batch["log_prob"] = batch["log_prob"] + 1.0
-    metrics = ppo.ppo_update(actor, critic, opts, batch, num_epochs=30, sub_batch_size=64, clip_epsilon=0.2,
-                             entropy_eps=0.0, target_kl=0.02)
+    metrics = ppo.ppo_update(
+        actor, critic, opts, batch, num_epochs=30, sub_batch_size=64, clip_epsilon=0.2, entropy_eps=0.0, target_kl=0.02
+    )
     assert 1.0 <= metrics["policy_steps"] < 30.0 and metrics["kl_move"] > 0.02
     with torch.no_grad():
-        moved = torch.distributions.kl_divergence(torch.distributions.Categorical(logits=start),
-                                                  actor(batch["obs"])).mean()
-    assert float(moved) < 0.2                     # one Adam step of lr 1e-2 past 0.02, not 30
+        moved = torch.distributions.kl_divergence(
+            torch.distributions.Categorical(logits=start), actor(batch["obs"])
+        ).mean()
+    assert float(moved) < 0.2  # one Adam step of lr 1e-2 past 0.02, not 30
 
 
 def test_running_norm_matches_the_statistics_of_everything_folded_in():
     torch.manual_seed(0)
     data = torch.randn(100, 3) * torch.tensor([1.0, 10.0, 0.1]) + torch.tensor([5.0, -3.0, 0.0])
     norm = meta.RunningNorm(3, clip=10.0)
-    assert torch.equal(norm(data[:2]), data[:2])              # nothing seen: the identity
-    for chunk in (data[:1], data[1:33], data[33:]):           # uneven batches: the same exact statistics
+    assert torch.equal(norm(data[:2]), data[:2])  # nothing seen: the identity
+    for chunk in (data[:1], data[1:33], data[33:]):  # uneven batches: the same exact statistics
         norm.update(chunk)
     assert float(norm.count) == 100
     assert torch.allclose(norm.mean, data.mean(0), atol=1e-5)
@@ -183,7 +205,7 @@ def test_running_norm_matches_the_statistics_of_everything_folded_in():
     assert torch.allclose(out.mean(0), torch.zeros(3), atol=1e-4)
     assert torch.allclose(out.std(0, unbiased=False), torch.ones(3), atol=1e-3)
     far = norm(torch.tensor([[1e6, 0.0, 0.0]]))
-    assert far[0, 0] == 10.0                                  # clipped
+    assert far[0, 0] == 10.0  # clipped
     head = meta.MetaHead(3, 5, 8, 1e-3, obs_norm=True)
     assert {"obs_norm.mean", "obs_norm.m2", "obs_norm.count", "obs_norm.seen_until"} <= set(head.state_dict())
     head.obs_norm.update(data)
@@ -197,11 +219,19 @@ def test_train_meta_head_folds_each_new_transition_into_the_statistics_once():
     buffer = meta.MetaBuffer(256, dim, seq_length=2, rew_multiplier=1.0, ent_multiplier=1.0)
     rows = torch.randn(40, dim) * 3 + 1
     for t in range(40):
-        buffer.add(rows[t:t + 1], action=t % 5, log_prob=-1.6, implemented=False, forced=False,
-                   entropy=1.0, reward=0.0, done=t == 39)
+        buffer.add(
+            rows[t : t + 1],
+            action=t % 5,
+            log_prob=-1.6,
+            implemented=False,
+            forced=False,
+            entropy=1.0,
+            reward=0.0,
+            done=t == 39,
+        )
     meta.train_meta_head(head, buffer, (30, 40), 0.99, 0.95, 2, 8, 0.2, 0.1)
-    assert int(head.obs_norm.seen_until) == 40 and float(head.obs_norm.count) == 40   # all stored, not the window
+    assert int(head.obs_norm.seen_until) == 40 and float(head.obs_norm.count) == 40  # all stored, not the window
     assert torch.allclose(head.obs_norm.mean, rows.mean(0), atol=1e-5)
     metrics = meta.train_meta_head(head, buffer, (30, 40), 0.99, 0.95, 2, 8, 0.2, 0.1)
-    assert float(head.obs_norm.count) == 40                   # nothing new: nothing folded in twice
+    assert float(head.obs_norm.count) == 40  # nothing new: nothing folded in twice
     assert {"entropy_final", "approx_kl_final"} <= set(metrics)

@@ -77,11 +77,14 @@ def test_continuous_head_shapes_finite_log_probs_and_clipped_env_actions():
     box = spaces.Box(-1.0, 1.0, (3,), np.float32)
     net = ppo_baseline.ActorCritic(shapes, box, "image|map", "velocity", head_config().ppo)
     assert set(net.cnn_shapes) == {"image", "map"} and set(net.mlp_shapes) == {"velocity"}
-    obs = {"image": torch.randint(0, 256, (7, 64, 64, 3), dtype=torch.uint8),
-           "map": torch.randint(0, 256, (7, 64, 64, 3), dtype=torch.uint8), "velocity": torch.randn(7, 5) * 100}
+    obs = {
+        "image": torch.randint(0, 256, (7, 64, 64, 3), dtype=torch.uint8),
+        "map": torch.randint(0, 256, (7, 64, 64, 3), dtype=torch.uint8),
+        "velocity": torch.randn(7, 5) * 100,
+    }
     feat = net.features(obs)
     policy, value = net.dist(feat), net.value(feat)
-    action = policy.sample((50,)).reshape(350, 3)   # many samples: some fall outside [-1, 1]
+    action = policy.sample((50,)).reshape(350, 3)  # many samples: some fall outside [-1, 1]
     assert value.shape == (7,) and policy.sample().shape == (7, 3)
     log_prob = net.dist(feat.repeat(50, 1)).log_prob(action)
     assert log_prob.shape == (350,) and torch.isfinite(log_prob).all()
@@ -122,7 +125,7 @@ def test_encoder_keys_that_select_nothing_are_a_config_error():
         ppo_baseline.ActorCritic({"image": (64, 64, 3)}, box, "$^", "$^", head_config().ppo)
     with pytest.raises(tools.ConfigError, match="too small"):
         ppo_baseline.ActorCritic({"image": (16, 16, 3)}, box, "image", "$^", head_config().ppo)
-    small = ppo_baseline.ActorCritic({"image": (32, 32, 3)}, box, "image", "$^", head_config().ppo)   # maze_small
+    small = ppo_baseline.ActorCritic({"image": (32, 32, 3)}, box, "image", "$^", head_config().ppo)  # maze_small
     assert small.features({"image": torch.zeros(2, 32, 32, 3, dtype=torch.uint8)}).shape[0] == 2
 
 
@@ -159,11 +162,32 @@ def corridor_returns(policy, episodes=30, seed=0):
 @pytest.mark.slow
 def test_ppo_learns_a_discrete_task_a_random_policy_does_not_solve(tmp_path):
     random_returns = corridor_returns(lambda obs, rng: int(rng.integers(3)))
-    config = tools.load_config([], [*VECTOR_KEYS, "--task", "gym_Corridor-v0", "--action_repeat", "1",
-                                    "--time_limit", "20", "--steps", "8000", "--log_every", "1000",
-                                    "--checkpoint_every", "1e9", "--logdir", str(tmp_path),
-                                    "--ppo.rollout_length", "256", "--ppo.minibatch_size", "64",
-                                    "--ppo.lr", "1e-3"])
+    config = tools.load_config(
+        [],
+        [
+            *VECTOR_KEYS,
+            "--task",
+            "gym_Corridor-v0",
+            "--action_repeat",
+            "1",
+            "--time_limit",
+            "20",
+            "--steps",
+            "8000",
+            "--log_every",
+            "1000",
+            "--checkpoint_every",
+            "1e9",
+            "--logdir",
+            str(tmp_path),
+            "--ppo.rollout_length",
+            "256",
+            "--ppo.minibatch_size",
+            "64",
+            "--ppo.lr",
+            "1e-3",
+        ],
+    )
     counters = ppo_baseline.train(config)
     assert counters["step"] == 8000 and counters["updates"] == 8000 // 256
     metrics = read_metrics(tmp_path)
@@ -171,8 +195,17 @@ def test_ppo_learns_a_discrete_task_a_random_policy_does_not_solve(tmp_path):
     learned = float(np.mean(returns[-20:]))
     assert np.mean(random_returns) < 3.0
     assert learned > 14.0, (learned, np.mean(random_returns))
-    assert {"ppo_policy_loss", "ppo_value_loss", "ppo_entropy", "ppo_approx_kl", "ppo_clip_fraction",
-            "ppo_explained_variance", "fps", "episode_length", "episodes"} <= set().union(*metrics)
+    assert {
+        "ppo_policy_loss",
+        "ppo_value_loss",
+        "ppo_entropy",
+        "ppo_approx_kl",
+        "ppo_clip_fraction",
+        "ppo_explained_variance",
+        "fps",
+        "episode_length",
+        "episodes",
+    } <= set().union(*metrics)
 
 
 # --------------------------------------------------------------------------- runs
@@ -180,13 +213,33 @@ def test_ppo_learns_a_discrete_task_a_random_policy_does_not_solve(tmp_path):
 
 def run_script(*args, **kwargs):
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": "1"}
-    return subprocess.run([sys.executable, "scripts/ppo.py", *args], cwd=ROOT, env=env, capture_output=True,
-                          text=True, timeout=kwargs.get("timeout", 300))
+    return subprocess.run(
+        [sys.executable, "scripts/ppo.py", *args],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=kwargs.get("timeout", 300),
+    )
 
 
-PUSH_RIGHT = ["--task", "gym_tests.synthetic:PushRight-v0", "--action_repeat", "2", "--time_limit", "100",
-              *VECTOR_KEYS, "--ppo.rollout_length", "64", "--ppo.minibatch_size", "32", "--log_every", "100",
-              "--checkpoint_every", "1e9"]
+PUSH_RIGHT = [
+    "--task",
+    "gym_tests.synthetic:PushRight-v0",
+    "--action_repeat",
+    "2",
+    "--time_limit",
+    "100",
+    *VECTOR_KEYS,
+    "--ppo.rollout_length",
+    "64",
+    "--ppo.minibatch_size",
+    "32",
+    "--log_every",
+    "100",
+    "--checkpoint_every",
+    "1e9",
+]
 
 
 @pytest.mark.slow
@@ -210,14 +263,14 @@ def test_stopped_run_resumes_from_its_step_without_repeating_metric_steps(tmp_pa
     before = read_metrics(logdir)
     assert before[-1]["step"] <= step * 2
 
-    target = (step // 50 + 3) * 50 * 2   # [frames]: three more PushRight episodes
+    target = (step // 50 + 3) * 50 * 2  # [frames]: three more PushRight episodes
     result = run_script(*PUSH_RIGHT, "--steps", str(target), "--logdir", str(logdir))
     assert result.returncode == 0, result.stderr[-3000:]
     assert f"Resuming {logdir} at step {step}" in result.stderr
     final = torch.load(logdir / "checkpoint.pt", weights_only=False)["counters"]
     assert final["step"] == target // 2 and final["updates"] >= stopped["counters"]["updates"]
     metrics = read_metrics(logdir)
-    assert metrics[:len(before)] == before            # the stopped run's lines are kept
+    assert metrics[: len(before)] == before  # the stopped run's lines are kept
     for key in ("episode_return", "fps"):
         steps = [m["step"] for m in metrics if key in m]
         assert steps, key
@@ -227,7 +280,7 @@ def test_stopped_run_resumes_from_its_step_without_repeating_metric_steps(tmp_pa
     again = run_script(*PUSH_RIGHT, "--steps", str(target), "--logdir", str(logdir))
     assert again.returncode == 0 and "has finished" in again.stderr
     assert read_metrics(logdir) == metrics
-    done = tools.read_done_marker(logdir)             # the experiment runner skips it
+    done = tools.read_done_marker(logdir)  # the experiment runner skips it
     assert done is not None and done["frames"] >= target and done["reason"] == "steps"
 
 
@@ -245,8 +298,10 @@ def test_config_errors_exit_2_with_one_line(tmp_path, capsys):
     assert ppo_baseline.main(["--configs", "maze", "--ppo.rollout_lenght", "5", "--logdir", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "ppo.rollout_length" in err
-    assert ppo_baseline.main([*VECTOR_KEYS, "--task", "gym_Corridor-v0", "--ppo.epochs", "0",
-                              "--logdir", str(tmp_path)]) == 2
+    assert (
+        ppo_baseline.main([*VECTOR_KEYS, "--task", "gym_Corridor-v0", "--ppo.epochs", "0", "--logdir", str(tmp_path)])
+        == 2
+    )
     assert "ppo.epochs" in capsys.readouterr().err
     assert ppo_baseline.main(["--task", "nosuite_x", "--logdir", str(tmp_path / "b")]) == 2
     assert "unknown suite" in capsys.readouterr().err

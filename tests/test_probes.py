@@ -15,8 +15,7 @@ import random_probe  # noqa: E402
 
 @pytest.fixture(scope="module")
 def env():
-    args = random_probe.parser().parse_args(["--forward", "0.3", "--turn", "30", "--range", "3.75",
-                                             "--baseline", "-1"])
+    args = random_probe.parser().parse_args(["--forward", "0.3", "--turn", "30", "--range", "3.75", "--baseline", "-1"])
     maze = random_probe.make_env(args)
     yield maze
     maze.close()
@@ -42,7 +41,7 @@ def test_reflex_walks_ahead_turns_only_when_stopped_and_covers_more_than_random(
         actions, coverage = run_episode(env, seed, reflex)
         reflex_coverage.append(coverage)
         turning = actions[:, 2] != 0
-        assert set(map(tuple, actions[~turning])) == {(1.0, 0.0, 0.0)}     # full steps ahead otherwise
+        assert set(map(tuple, actions[~turning])) == {(1.0, 0.0, 0.0)}  # full steps ahead otherwise
         # a turn lasts 1-3 steps and then it walks again: a turn, which moves nothing, never counts
         # as being stopped by a wall (it would turn forever in place)
         runs = np.diff(np.flatnonzero(np.diff(np.r_[0, turning.astype(int), 0])))[::2]
@@ -57,18 +56,24 @@ def test_same_run_finds_equal_trainings_and_names_what_differs(tmp_path):
     -> that metric and step, compared only up to the last step both logged."""
     import json
 
-    import same_run   # scripts/cpu is on the path (above)
+    import same_run  # scripts/cpu is on the path (above)
 
     a = [{"step": 100, "model_loss": 2.5, "fps": 10.0}, {"step": 200, "model_loss": 2.0, "kl": 1.0}]
-    b = [{"step": 100, "model_loss": 2.5, "fps": 99.0}, {"step": 200, "model_loss": 2.0, "kl": 1.0},
-         {"step": 300, "model_loss": 7.0}]
+    b = [
+        {"step": 100, "model_loss": 2.5, "fps": 99.0},
+        {"step": 200, "model_loss": 2.0, "kl": 1.0},
+        {"step": 300, "model_loss": 7.0},
+    ]
+
     def write(name, rows):
         (tmp_path / name).write_text("".join(json.dumps(r) + "\n" for r in rows))
         return str(tmp_path / name)
 
-    assert same_run.main([write("a", a), write("b", b)]) == 0          # step 300 is past a's last
+    assert same_run.main([write("a", a), write("b", b)]) == 0  # step 300 is past a's last
     b[1]["kl"] = 1.5
-    count, differ, last = same_run.compare(same_run.values(tmp_path / "a"), same_run.values(pathlib.Path(write("b", b))))
+    count, differ, last = same_run.compare(
+        same_run.values(tmp_path / "a"), same_run.values(pathlib.Path(write("b", b)))
+    )
     assert (count, differ, last) == (3, [(200.0, "kl")], 200.0)
     assert same_run.main([str(tmp_path / "a"), str(tmp_path / "b")]) == 1
 
@@ -81,7 +86,7 @@ def _meta_checkpoint(path, collapsed: bool, transitions: int = 600, dim: int = 1
     from planner import meta
 
     torch.manual_seed(0)
-    head = meta.MetaHead(dim, 5, 256, 3e-3)       # the config's num_cells: the tool builds that size
+    head = meta.MetaHead(dim, 5, 256, 3e-3)  # the config's num_cells: the tool builds that size
     if collapsed:
         with torch.no_grad():
             head.actor.net[-1].weight.zero_()
@@ -90,11 +95,27 @@ def _meta_checkpoint(path, collapsed: bool, transitions: int = 600, dim: int = 1
     buffer = meta.MetaBuffer(32768, dim, 8, 1.0, 1.0)
     rng = np.random.default_rng(0)
     for t in range(transitions):
-        buffer.add(torch.as_tensor(rng.standard_normal(dim), dtype=torch.float32), 0, 0.0, False, False,
-                   float(66 + rng.standard_normal()), -1.0, (t + 1) % 300 == 0)
-    torch.save({"planner": {"buffer": buffer.state_dict(), "meta_head": head.state_dict(),
-                            "meta_optimizers": head.optimizer_state(),
-                            "counters": {"updates": 3, "trained_until": 560}}}, path)
+        buffer.add(
+            torch.as_tensor(rng.standard_normal(dim), dtype=torch.float32),
+            0,
+            0.0,
+            False,
+            False,
+            float(66 + rng.standard_normal()),
+            -1.0,
+            (t + 1) % 300 == 0,
+        )
+    torch.save(
+        {
+            "planner": {
+                "buffer": buffer.state_dict(),
+                "meta_head": head.state_dict(),
+                "meta_optimizers": head.optimizer_state(),
+                "counters": {"updates": 3, "trained_until": 560},
+            }
+        },
+        path,
+    )
 
 
 def test_meta_collapse_windows_shows_a_collapsed_meta_head_cannot_move(tmp_path):
@@ -107,9 +128,11 @@ def test_meta_collapse_windows_shows_a_collapsed_meta_head_cannot_move(tmp_path)
     # all 600 are ready (the done at 599 closes the last sums): blocks 0-31 ... 544-599 (the last
     # reaching to the newest), and the next update's window from trained_until 560 (560-599), per setting
     assert len(rows) == 2 * (600 // 32 + 1)
-    assert sum("544-599 | yes |" in row for row in rows) == 2 and sum("560-599 (the next update's) | yes |" in row
-                                                                     for row in rows) == 2
-    assert sum("| 288-319 | yes |" in row for row in rows) == 2   # the episode end at 299
+    assert (
+        sum("544-599 | yes |" in row for row in rows) == 2
+        and sum("560-599 (the next update's) | yes |" in row for row in rows) == 2
+    )
+    assert sum("| 288-319 | yes |" in row for row in rows) == 2  # the episode end at 299
     # probability 1 - e^-45 on the stored action: the gradients are ~1e-20, so no update moves it
     assert all(row.endswith("| 0.000 | 0.00 -> 0.00 |") for row in rows)
 
@@ -123,8 +146,11 @@ def test_meta_collapse_bandit_trains_on_the_planners_schedule(tmp_path, capsys):
 
     cfg = resolve_config(tools.load_config(["maze", "maze_cpu"], []))
     rng = np.random.default_rng(0)
-    stream = {"obs": torch.as_tensor(rng.standard_normal((600, 12)), dtype=torch.float32),
-              "entropy": 66 + rng.standard_normal(600), "reward": -np.ones(600)}
+    stream = {
+        "obs": torch.as_tensor(rng.standard_normal((600, 12)), dtype=torch.float32),
+        "entropy": 66 + rng.standard_normal(600),
+        "reward": -np.ones(600),
+    }
     rec = meta_collapse.bandit_run(stream, cfg, cfg["lr"], 2, 0.0, 3, 300, seed=0)
     # as Planner.maybe_train: the first update once buffer_minimum transitions have a meta reward
     # (each needs its L later steps), then one every plan_train_every steps
@@ -132,8 +158,22 @@ def test_meta_collapse_bandit_trains_on_the_planners_schedule(tmp_path, capsys):
     assert np.diff(rec["step"]).tolist() == [cfg["plan_train_every"]] * 2
     assert len(rec["approx_kl"]) == 3 and np.isfinite(rec["approx_kl"]).all()
     _meta_checkpoint(tmp_path / "c.pt", collapsed=False)
-    meta_collapse.main(["bandit", "--checkpoint", str(tmp_path / "c.pt"), "--updates", "2", "--seeds", "1",
-                        "--effects", "0", "--return-norm", "off", "on"])
+    meta_collapse.main(
+        [
+            "bandit",
+            "--checkpoint",
+            str(tmp_path / "c.pt"),
+            "--updates",
+            "2",
+            "--seeds",
+            "1",
+            "--effects",
+            "0",
+            "--return-norm",
+            "off",
+            "on",
+        ]
+    )
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| 0 | 1 |")]
     # the paper's settings and the gentle ones, each with the raw and the standardised critic
     assert len(rows) == 4
@@ -157,8 +197,13 @@ def test_evaluation_table_pairs_each_policy_with_the_sampled_actor_by_episode(tm
 
     def write(name, policy, coverage, seed=1000409):
         episodes = [{"map_coverage": c, "boxes_found": 1.0, "success": 0.0} for c in coverage]
-        result = {"logdir": "/runs/maze_porosity_cpu/maze_p0.4/plan/409", "policy": policy, "seed": seed,
-                  "episodes": len(episodes), "per_episode": episodes}
+        result = {
+            "logdir": "/runs/maze_porosity_cpu/maze_p0.4/plan/409",
+            "policy": policy,
+            "seed": seed,
+            "episodes": len(episodes),
+            "per_episode": episodes,
+        }
         (tmp_path / name).write_text(json.dumps(result))
         return str(tmp_path / name)
 
@@ -169,5 +214,5 @@ def test_evaluation_table_pairs_each_policy_with_the_sampled_actor_by_episode(tm
     assert "| plan/409 | sampled actor | 2 | 0.300 +- 0.100 | 1.000 +- 0.000 | 0.000 +- 0.000 | 0 |" in text
     assert "| plan/409 | planner | 2 | 0.500 +- 0.200 | 1.000 +- 0.000 | 0.000 +- 0.000 | 0.200 +- 0.100 |" in text
     assert text.index("sampled actor") < text.index("| planner")
-    with pytest.raises(SystemExit, match="different env seeds"):   # other mazes cannot pair
+    with pytest.raises(SystemExit, match="different env seeds"):  # other mazes cannot pair
         table.load([*paths, write("g.json", "greedy actor", [0.1, 0.1], seed=7)])

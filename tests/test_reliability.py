@@ -21,8 +21,22 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def config(logdir, *extra, task="gym_tests.synthetic:PushRight-v0"):
-    args = [*PUSH_RIGHT, "--task", task, "--logdir", str(logdir), "--prefill", "60", "--steps", "120",
-            "--checkpoint_every", "40", "--log_every", "40", *extra]
+    args = [
+        *PUSH_RIGHT,
+        "--task",
+        task,
+        "--logdir",
+        str(logdir),
+        "--prefill",
+        "60",
+        "--steps",
+        "120",
+        "--checkpoint_every",
+        "40",
+        "--log_every",
+        "40",
+        *extra,
+    ]
     return tools.load_config(["tiny"], args)
 
 
@@ -35,8 +49,8 @@ def test_a_second_process_on_a_logdir_is_refused_and_a_dead_ones_lock_is_taken_o
     finally:
         holder.kill()
         holder.wait()
-    dreamer.train(config(tmp_path))                 # its process is gone: the lock is taken over
-    assert not (tmp_path / "lock").exists()         # and released at the end
+    dreamer.train(config(tmp_path))  # its process is gone: the lock is taken over
+    assert not (tmp_path / "lock").exists()  # and released at the end
     assert torch.load(tmp_path / "checkpoint.pt", weights_only=False)["counters"]["step"] == 120
 
 
@@ -75,7 +89,7 @@ def test_a_non_finite_update_is_skipped_counted_and_never_checkpointed(tmp_path,
         if calls["n"] == 2:
             before.update({k: v.clone() for k, v in self.world_model.state_dict().items()})
         metrics = original_update(self, batch)
-        if calls["n"] == 4:   # two skipped updates: the world model is as it was after update 2
+        if calls["n"] == 4:  # two skipped updates: the world model is as it was after update 2
             for k, v in self.world_model.state_dict().items():
                 assert torch.equal(v, before[k]), k
         return metrics
@@ -84,17 +98,39 @@ def test_a_non_finite_update_is_skipped_counted_and_never_checkpointed(tmp_path,
     counters = dreamer.train(config(tmp_path))
     assert counters["nonfinite_updates"] == 2 and calls["n"] > 4
     checkpoint = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
-    assert all(torch.isfinite(v).all() for v in checkpoint["agent"].values()
-               if isinstance(v, torch.Tensor) and v.is_floating_point())
+    assert all(
+        torch.isfinite(v).all()
+        for v in checkpoint["agent"].values()
+        if isinstance(v, torch.Tensor) and v.is_floating_point()
+    )
     assert any(m.get("nonfinite_updates") == 2.0 for m in read_metrics(tmp_path))
 
 
 def test_non_finite_updates_in_a_row_stop_the_run_in_one_line(tmp_path, monkeypatch, capsys):
     original = models.WorldModel.loss
-    monkeypatch.setattr(models.WorldModel, "loss",
-                        lambda self, data: (lambda out: (out[0] * float("nan"), out[1], out[2]))(original(self, data)))
-    assert dreamer.main(["--configs", "tiny", *PUSH_RIGHT, "--logdir", str(tmp_path), "--prefill", "60",
-                         "--steps", "120", "--max_nonfinite_updates", "3"]) == 1
+    monkeypatch.setattr(
+        models.WorldModel,
+        "loss",
+        lambda self, data: (lambda out: (out[0] * float("nan"), out[1], out[2]))(original(self, data)),
+    )
+    assert (
+        dreamer.main(
+            [
+                "--configs",
+                "tiny",
+                *PUSH_RIGHT,
+                "--logdir",
+                str(tmp_path),
+                "--prefill",
+                "60",
+                "--steps",
+                "120",
+                "--max_nonfinite_updates",
+                "3",
+            ]
+        )
+        == 1
+    )
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("error: 3 updates in a row had a non-finite loss")
     assert "Traceback" not in "\n".join(err)
@@ -105,7 +141,7 @@ def test_an_env_error_mid_episode_keeps_the_steps_and_the_run_goes_on(tmp_path, 
     counters = dreamer.train(config(tmp_path, "--steps", "160", task="gym_tests.synthetic:FlakyPushRight-v0"))
     assert synthetic.FlakyPushRight.raised and counters["env_errors"] == 1 and counters["step"] == 160
     lengths = sorted(int(p.stem.rsplit("-", 1)[1]) for p in (tmp_path / "train_eps").glob("*.npz"))
-    assert 30 in lengths                     # the cut episode is on disk: its first observation and 29 steps
+    assert 30 in lengths  # the cut episode is on disk: its first observation and 29 steps
     cut = [p for p in (tmp_path / "train_eps").glob("*-30.npz")][0]
     with np.load(cut) as data:
         assert data["is_last"][-1] == 1.0 and data["is_first"][0] == 1.0
@@ -113,8 +149,20 @@ def test_an_env_error_mid_episode_keeps_the_steps_and_the_run_goes_on(tmp_path, 
 
 
 def test_an_env_that_fails_every_reset_stops_the_run_in_one_line(tmp_path, capsys):
-    assert dreamer.main(["--configs", "tiny", *PUSH_RIGHT, "--task", "gym_tests.synthetic:BrokenReset-v0",
-                         "--logdir", str(tmp_path)]) == 1
+    assert (
+        dreamer.main(
+            [
+                "--configs",
+                "tiny",
+                *PUSH_RIGHT,
+                "--task",
+                "gym_tests.synthetic:BrokenReset-v0",
+                "--logdir",
+                str(tmp_path),
+            ]
+        )
+        == 1
+    )
     err = capsys.readouterr().err.strip().splitlines()
     assert "fails on every reset" in err[-1] and "BrokenReset" in err[-1]
 
@@ -123,24 +171,40 @@ def test_a_full_disk_keeps_the_previous_files_and_stops_in_one_line(tmp_path, mo
     dreamer.train(config(tmp_path))
     before = {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.suffix == ".pt"}
     episodes = sorted((tmp_path / "train_eps").glob("*.npz"))
-    assert "checkpoint.pt" in before and len(episodes) == 2     # something to keep: 120 steps, two episodes
+    assert "checkpoint.pt" in before and len(episodes) == 2  # something to keep: 120 steps, two episodes
     real_open = open
 
     def full_disk_open(path, mode="r", *args, **kwargs):
         name = pathlib.Path(path).name
-        if "w" in mode and name.startswith(".") and not name.startswith(".config"):   # checkpoints, episodes
+        if "w" in mode and name.startswith(".") and not name.startswith(".config"):  # checkpoints, episodes
             raise OSError(errno.ENOSPC, "No space left on device", str(path))
         return real_open(path, mode, *args, **kwargs)
 
     monkeypatch.setattr("builtins.open", full_disk_open)
-    assert dreamer.main(["--configs", "tiny", *PUSH_RIGHT, "--logdir", str(tmp_path), "--prefill", "60",
-                         "--steps", "200", "--checkpoint_every", "40"]) == 1
+    assert (
+        dreamer.main(
+            [
+                "--configs",
+                "tiny",
+                *PUSH_RIGHT,
+                "--logdir",
+                str(tmp_path),
+                "--prefill",
+                "60",
+                "--steps",
+                "200",
+                "--checkpoint_every",
+                "40",
+            ]
+        )
+        == 1
+    )
     monkeypatch.undo()
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("error: disk full while writing") and "intact" in err[-1]
     assert {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.suffix == ".pt"} == before
     assert sorted((tmp_path / "train_eps").glob("*.npz")) == episodes
-    assert not [p for p in tmp_path.rglob(".*tmp*")]          # no half-written temp files left
+    assert not [p for p in tmp_path.rglob(".*tmp*")]  # no half-written temp files left
 
 
 def test_a_full_disk_at_start_up_is_one_line_too(tmp_path, monkeypatch, capsys):
@@ -164,16 +228,16 @@ def test_checkpoint_rotation_keeps_the_current_file_present_and_stale_temp_files
     assert path.read_bytes() == b"two" and prev.read_bytes() == b"one"
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
-    (tmp_path / f".checkpoint.pt.tmp{dead.pid}").write_bytes(b"half")      # a write a kill interrupted
-    (tmp_path / f".checkpoint.pt.tmp{os.getpid()}").write_bytes(b"mine")   # this process's own: kept
+    (tmp_path / f".checkpoint.pt.tmp{dead.pid}").write_bytes(b"half")  # a write a kill interrupted
+    (tmp_path / f".checkpoint.pt.tmp{os.getpid()}").write_bytes(b"mine")  # this process's own: kept
     assert tools.remove_stale_temp_files(tmp_path) == 1
     assert (tmp_path / f".checkpoint.pt.tmp{os.getpid()}").exists()
 
 
 def test_a_run_restarted_from_its_episodes_counts_env_steps(tmp_path):
     """An episode file holds the first observation and one entry per env step."""
-    dreamer.train(config(tmp_path, "--steps", "100", "--checkpoint_every", "1000"))   # two 50-step episodes
+    dreamer.train(config(tmp_path, "--steps", "100", "--checkpoint_every", "1000"))  # two 50-step episodes
     (tmp_path / "checkpoint.pt").unlink()
     dreamer.previous_checkpoint(tmp_path / "checkpoint.pt").unlink(missing_ok=True)
     counters = dreamer.train(config(tmp_path, "--steps", "100", "--checkpoint_every", "1000"))
-    assert counters["step"] == 100 and counters["episodes"] == 2                    # nothing more to do
+    assert counters["step"] == 100 and counters["episodes"] == 2  # nothing more to do

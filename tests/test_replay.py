@@ -53,13 +53,13 @@ def test_episodes_round_trip_newest_first_capped(tmp_path):
 def test_a_damaged_episode_is_quarantined_and_loading_goes_on(tmp_path, capsys):
     episodes = [{k: np.stack([step(i)[k] for i in range(n)]) for k in step(0)} for n in (3, 4)]
     paths = [replay_lib.save_episode(tmp_path, episode) for episode in episodes]
-    paths[0].write_bytes(paths[0].read_bytes()[:40])          # truncated on disk after it was written
+    paths[0].write_bytes(paths[0].read_bytes()[:40])  # truncated on disk after it was written
     loaded = replay_lib.load_episodes(tmp_path)
     assert [len(e["reward"]) for e in loaded] == [4]
-    assert not paths[0].exists() and (tmp_path / "damaged" / paths[0].name).exists()   # moved, not deleted
+    assert not paths[0].exists() and (tmp_path / "damaged" / paths[0].name).exists()  # moved, not deleted
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and paths[0].name in err and "damaged" in err
-    assert [len(e["reward"]) for e in replay_lib.load_episodes(tmp_path)] == [4]       # quiet the second time
+    assert [len(e["reward"]) for e in replay_lib.load_episodes(tmp_path)] == [4]  # quiet the second time
     assert capsys.readouterr().err == ""
 
 
@@ -84,9 +84,17 @@ def test_a_large_ring_costs_memory_only_as_steps_arrive_even_with_freed_memory_k
         "for array in ring._arrays.values():\n"
         "    while array.base is not None and not isinstance(array.base, memoryview): array = array.base\n"
         "    assert isinstance(array.base, memoryview) and isinstance(array.base.obj, mmap.mmap), 'heap-backed'\n"
-        "print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) // 1024)\n")
-    grown_mb = int(subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True,
-                                  cwd=pathlib.Path(__file__).resolve().parents[1]).stdout)
+        "print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) // 1024)\n"
+    )
+    grown_mb = int(
+        subprocess.run(
+            [sys.executable, "-c", script],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=pathlib.Path(__file__).resolve().parents[1],
+        ).stdout
+    )
     assert grown_mb < 100, grown_mb
 
 
@@ -98,8 +106,11 @@ def test_lazy_zeros_is_a_writable_zero_array_of_the_shape_and_dtype():
 
 
 def test_episode_batch_is_one_sequence_without_the_episode_only_keys():
-    episode = {"reward": np.arange(5, dtype=np.float32), "plan_replan": np.ones(5, bool),
-               "image": np.zeros((5, 2, 2, 3), np.uint8)}
+    episode = {
+        "reward": np.arange(5, dtype=np.float32),
+        "plan_replan": np.ones(5, bool),
+        "image": np.zeros((5, 2, 2, 3), np.uint8),
+    }
     batch = replay_lib.episode_batch(episode)
     assert set(batch) == {"reward", "image"} and batch["image"].shape == (1, 5, 2, 2, 3)
     assert batch["reward"].tolist() == [[0, 1, 2, 3, 4]]

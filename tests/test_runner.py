@@ -22,8 +22,21 @@ import run_experiments as rx  # noqa: E402
 
 SPEC = rx.load_experiments()
 # Two real dreamer.py runs at tiny size: the small maze (32x32, 4x4 cells) with the tiny model.
-TINY_MAZE = ["maze_porosity_small", "--tasks", "maze_p0.8", "--methods", "dreamer", "--blocks", "tiny",
-             "--steps", "300", "--set", "log_every=100", "--threads", "1"]
+TINY_MAZE = [
+    "maze_porosity_small",
+    "--tasks",
+    "maze_p0.8",
+    "--methods",
+    "dreamer",
+    "--blocks",
+    "tiny",
+    "--steps",
+    "300",
+    "--set",
+    "log_every=100",
+    "--threads",
+    "1",
+]
 
 
 def runs(experiment, **kwargs):
@@ -33,14 +46,24 @@ def runs(experiment, **kwargs):
 # --------------------------------------------------------------------------- the grid
 
 
-@pytest.mark.parametrize("experiment, count", [
-    ("maze_porosity", 6 * 4 * 5), ("dmc", 6 * 3 * 5), ("crafter", 3 * 5),
-    ("maze_porosity_small", 6 * 4 * 3), ("dmc_small", 6 * 3 * 3), ("crafter_small", 3 * 3),
-    ("ablate_mpc", 2 * 3 * 5), ("ablate_mpc_small", 2 * 3 * 3),
-    ("ablate_meta_reward", (4 * 4 + 4) * 5), ("sweep_choices", (4 * 3 + 3) * 5),
-    ("sweep_seq_length", (4 * 4 + 5) * 5),
-    ("ablate_score_source", (1 + 4) * 6 * 5), ("ablate_score_source_small", (1 + 4) * 6 * 3),
-])
+@pytest.mark.parametrize(
+    "experiment, count",
+    [
+        ("maze_porosity", 6 * 4 * 5),
+        ("dmc", 6 * 3 * 5),
+        ("crafter", 3 * 5),
+        ("maze_porosity_small", 6 * 4 * 3),
+        ("dmc_small", 6 * 3 * 3),
+        ("crafter_small", 3 * 3),
+        ("ablate_mpc", 2 * 3 * 5),
+        ("ablate_mpc_small", 2 * 3 * 3),
+        ("ablate_meta_reward", (4 * 4 + 4) * 5),
+        ("sweep_choices", (4 * 3 + 3) * 5),
+        ("sweep_seq_length", (4 * 4 + 5) * 5),
+        ("ablate_score_source", (1 + 4) * 6 * 5),
+        ("ablate_score_source_small", (1 + 4) * 6 * 3),
+    ],
+)
 def test_grid_expands_to_the_papers_runs(experiment, count):
     expanded = runs(experiment)
     assert len(expanded) == count
@@ -55,8 +78,20 @@ def test_maze_porosity_logdirs_and_commands():
     assert set(by_method) == {"dreamer", "plan", "plan2explore", "ppo"}
     run = by_method["plan2explore"]
     assert run.logdir == pathlib.Path("/r/maze_porosity/maze_p0.1/plan2explore/409")
-    assert run.command("python") == ["python", "dreamer.py", "--configs", "maze", "no_plan", "plan2explore",
-                                     "--maze.porosity", "0.1", "--seed", "409", "--logdir", str(run.logdir)]
+    assert run.command("python") == [
+        "python",
+        "dreamer.py",
+        "--configs",
+        "maze",
+        "no_plan",
+        "plan2explore",
+        "--maze.porosity",
+        "0.1",
+        "--seed",
+        "409",
+        "--logdir",
+        str(run.logdir),
+    ]
     assert by_method["dreamer"].configs == ("maze", "no_plan")
     assert by_method["plan"].configs == ("maze",)
     assert by_method["ppo"].script == "scripts/ppo.py" and by_method["ppo"].configs == ("maze",)
@@ -66,9 +101,20 @@ def test_dmc_and_crafter_commands_carry_task_seeds_and_the_24h_budget():
     dmc = runs("dmc")
     assert {r.seed for r in dmc} == {0, 413, 604, 765, 891}
     run = next(r for r in dmc if r.task == "dmc_hopper_hop" and r.method == "plan" and r.seed == 413)
-    assert run.command("python") == ["python", "dreamer.py", "--configs", "dmc_vision", "--time_budget", "24h",
-                                     "--task", "dmc_hopper_hop", "--seed", "413", "--logdir",
-                                     "/r/dmc/dmc_hopper_hop/plan/413"]
+    assert run.command("python") == [
+        "python",
+        "dreamer.py",
+        "--configs",
+        "dmc_vision",
+        "--time_budget",
+        "24h",
+        "--task",
+        "dmc_hopper_hop",
+        "--seed",
+        "413",
+        "--logdir",
+        "/r/dmc/dmc_hopper_hop/plan/413",
+    ]
     assert {r.seed for r in runs("crafter")} == {0, 11, 413, 891, 920}
     assert {r.task for r in runs("crafter")} == {"crafter_reward"}
 
@@ -99,10 +145,12 @@ def test_every_run_of_every_experiment_resolves_to_a_valid_config(blocks_read_on
             if (run.configs, run.overrides) in seen:
                 continue
             seen.add((run.configs, run.overrides))
-            config = tools.load_config(run.configs, [*run.overrides, "--seed", str(run.seed)])   # ppo keys too
-            if run.script == "dreamer.py":   # the planner is on in every method but the baselines
-                assert config.use_plan == (run.method not in ("dreamer", "dreamer_bf16", "plan2explore", "random")), \
-                    (name, run.method)
+            config = tools.load_config(run.configs, [*run.overrides, "--seed", str(run.seed)])  # ppo keys too
+            if run.script == "dreamer.py":  # the planner is on in every method but the baselines
+                assert config.use_plan == (run.method not in ("dreamer", "dreamer_bf16", "plan2explore", "random")), (
+                    name,
+                    run.method,
+                )
 
 
 def _behaviour(config):
@@ -115,15 +163,25 @@ def _behaviour(config):
     return json.dumps(data, sort_keys=True)
 
 
-@pytest.mark.parametrize("experiment", ["ablate_mpc", "ablate_meta_reward", "sweep_choices", "sweep_seq_length",
-                                        "ablate_meta_reward_small", "ablate_score_source",
-                                        "ablate_score_source_small"])
+@pytest.mark.parametrize(
+    "experiment",
+    [
+        "ablate_mpc",
+        "ablate_meta_reward",
+        "sweep_choices",
+        "sweep_seq_length",
+        "ablate_meta_reward_small",
+        "ablate_score_source",
+        "ablate_score_source_small",
+    ],
+)
 def test_no_two_variants_of_an_ablation_train_the_same(experiment, blocks_read_once):
     groups = {}
     for run in runs(experiment, seeds=1):
         groups.setdefault(run.task, []).append(
-            _behaviour(tools.load_config(run.configs, [*run.overrides, "--seed", "0"])))
-    assert groups and all(len(behaviours) >= 2 for behaviours in groups.values()), groups.keys()   # variants to compare
+            _behaviour(tools.load_config(run.configs, [*run.overrides, "--seed", "0"]))
+        )
+    assert groups and all(len(behaviours) >= 2 for behaviours in groups.values()), groups.keys()  # variants to compare
     for task, behaviours in groups.items():
         assert len(set(behaviours)) == len(behaviours), task
 
@@ -138,17 +196,27 @@ def test_score_source_ablation_scores_prior_disagreement_and_both_beside_its_ref
     for experiment in ("ablate_score_source", "ablate_score_source_small"):
         for task in ("maze_p0", "dmc_walker_walk"):
             expanded = {r.method: r for r in runs(experiment, seeds=1) if r.task == task}
-            assert set(expanded) == {"dreamer", "plan2explore", "plan", "score_disagreement",
-                                     "score_entropy_disagreement", "plan_p2e"}
+            assert set(expanded) == {
+                "dreamer",
+                "plan2explore",
+                "plan",
+                "score_disagreement",
+                "score_entropy_disagreement",
+                "plan_p2e",
+            }
             resolved = {m: tools.load_config(r.configs, [*r.overrides, "--seed", "0"]) for m, r in expanded.items()}
-            source = {m: (c.use_plan, c.expl_behavior, c.plan_entropy_source, c.plan_novelty_weight)
-                      for m, c in resolved.items()}
-            assert source == {"dreamer": (False, "greedy", "prior", 0.0),
-                              "plan2explore": (False, "plan2explore", "prior", 0.0),
-                              "plan": (True, "greedy", "prior", 0.0),
-                              "score_disagreement": (True, "greedy", "disagreement", 0.0),
-                              "score_entropy_disagreement": (True, "greedy", "prior", 1.0),
-                              "plan_p2e": (True, "plan2explore", "prior", 1.0)}, (experiment, task)
+            source = {
+                m: (c.use_plan, c.expl_behavior, c.plan_entropy_source, c.plan_novelty_weight)
+                for m, c in resolved.items()
+            }
+            assert source == {
+                "dreamer": (False, "greedy", "prior", 0.0),
+                "plan2explore": (False, "plan2explore", "prior", 0.0),
+                "plan": (True, "greedy", "prior", 0.0),
+                "score_disagreement": (True, "greedy", "disagreement", 0.0),
+                "score_entropy_disagreement": (True, "greedy", "prior", 1.0),
+                "plan_p2e": (True, "plan2explore", "prior", 1.0),
+            }, (experiment, task)
     assert runs("ablate_score_source_small", seeds=1)[0].configs[:2] == ("maze", "maze_small")
 
 
@@ -163,8 +231,15 @@ def test_mpc_runs_get_ninety_percent_of_the_steps():
 
 
 def test_overrides_seeds_blocks_and_filters_pass_through():
-    expanded = runs("maze_porosity_small", steps=500, seeds=2, sets=["train_ratio=64", "--maze.blur=1"],
-                    blocks=["tiny"], methods=["dreamer", "plan"], tasks=["maze_p0.2"])
+    expanded = runs(
+        "maze_porosity_small",
+        steps=500,
+        seeds=2,
+        sets=["train_ratio=64", "--maze.blur=1"],
+        blocks=["tiny"],
+        methods=["dreamer", "plan"],
+        tasks=["maze_p0.2"],
+    )
     assert len(expanded) == 2 * 2
     for run in expanded:
         assert run.configs[-1] == "tiny"
@@ -192,22 +267,42 @@ def test_dry_run_lists_every_run_with_its_command(capsys):
 
 
 def test_a_finished_run_is_skipped_and_a_shorter_or_unfinished_one_is_not(tmp_path, capsys):
-    run = rx.expand(SPEC, "maze_porosity_small", tmp_path, tasks=["maze_p0"], methods=["plan"], seeds=1,
-                    steps=500)[0]
+    run = rx.expand(SPEC, "maze_porosity_small", tmp_path, tasks=["maze_p0"], methods=["plan"], seeds=1, steps=500)[0]
     run.logdir.mkdir(parents=True)
     assert not rx.is_finished(run)  # no marker (never run, or interrupted)
     tools.write_done_marker(run.logdir, frames=400, elapsed_s=10.0, reason="steps")
     assert not rx.is_finished(run)  # finished at 400 frames, asked for 500: relaunch to continue
     tools.write_done_marker(run.logdir, frames=500, elapsed_s=10.0, reason="steps")
     assert rx.is_finished(run)
-    budget = rx.expand(SPEC, "maze_porosity_small", tmp_path / "b", tasks=["maze_p0"], methods=["plan"], seeds=1,
-                       steps=500, sets=["time_budget=5s"])[0]
+    budget = rx.expand(
+        SPEC,
+        "maze_porosity_small",
+        tmp_path / "b",
+        tasks=["maze_p0"],
+        methods=["plan"],
+        seeds=1,
+        steps=500,
+        sets=["time_budget=5s"],
+    )[0]
     budget.logdir.mkdir(parents=True)
     tools.write_done_marker(budget.logdir, frames=100, elapsed_s=5.2, reason="time_budget")
     assert rx.is_finished(budget)
     # The runner starts nothing for it and says so.
-    code = rx.main(["maze_porosity_small", "--tasks", "maze_p0", "--methods", "plan", "--seeds", "1",
-                    "--steps", "500", "--root", str(tmp_path)])
+    code = rx.main(
+        [
+            "maze_porosity_small",
+            "--tasks",
+            "maze_p0",
+            "--methods",
+            "plan",
+            "--seeds",
+            "1",
+            "--steps",
+            "500",
+            "--root",
+            str(tmp_path),
+        ]
+    )
     out = capsys.readouterr().out
     assert code == 0 and "skip   maze_porosity_small/maze_p0/plan/0" in out
     assert "0 done, 0 failed, 1 skipped" in out and not run.log_path.exists()
@@ -218,12 +313,13 @@ def test_a_run_collected_into_committed_results_is_skipped_on_a_fresh_root(tmp_p
     into results/ (no logdir on the new machine), and only the missing seeds are trained."""
     args = ["maze_porosity_small", "--tasks", "maze_p0", "--methods", "plan", "--seeds", "2", "--steps", "500"]
     fresh, collected = tmp_path / "fresh_root", tmp_path / "results_runs"
-    first, second = rx.expand(SPEC, "maze_porosity_small", fresh, tasks=["maze_p0"], methods=["plan"], seeds=2,
-                              steps=500)
+    first, second = rx.expand(
+        SPEC, "maze_porosity_small", fresh, tasks=["maze_p0"], methods=["plan"], seeds=2, steps=500
+    )
     copy = rx.collected_dir(first, collected)
     copy.mkdir(parents=True)
     tools.write_done_marker(copy, frames=400, elapsed_s=10.0, reason="steps")
-    assert not rx.is_finished(first, collected)          # a shorter copied run does not count
+    assert not rx.is_finished(first, collected)  # a shorter copied run does not count
     tools.write_done_marker(copy, frames=500, elapsed_s=10.0, reason="steps")
     assert rx.is_finished(first, collected) and not rx.is_finished(first)
     assert not rx.is_finished(second, collected)
@@ -245,13 +341,17 @@ def test_a_run_collected_into_committed_results_is_skipped_on_a_fresh_root(tmp_p
 
 
 def test_failed_runs_are_reported_with_their_log_and_the_others_carry_on(tmp_path, capsys):
-    ok = tmp_path / "ok.py"   # "trains" and marks its logdir finished, as dreamer.py does
-    ok.write_text("import json, pathlib, sys; print('trained', sys.argv[1:]); "
-                  "logdir = pathlib.Path(sys.argv[sys.argv.index('--logdir') + 1]); "
-                  "(logdir / 'done.json').write_text(json.dumps({'frames': 10**9}))\n")
-    spec = {"methods": {"good": {"script": str(ok)}, "bad": {"script": "scripts/no_such_script.py"}},
-            "suites": {"s": {"blocks": ["tiny"], "seeds": [0, 1]}},
-            "experiments": {"e": {"groups": [{"suite": "s", "tasks": ["t"], "methods": ["bad", "good"]}]}}}
+    ok = tmp_path / "ok.py"  # "trains" and marks its logdir finished, as dreamer.py does
+    ok.write_text(
+        "import json, pathlib, sys; print('trained', sys.argv[1:]); "
+        "logdir = pathlib.Path(sys.argv[sys.argv.index('--logdir') + 1]); "
+        "(logdir / 'done.json').write_text(json.dumps({'frames': 10**9}))\n"
+    )
+    spec = {
+        "methods": {"good": {"script": str(ok)}, "bad": {"script": "scripts/no_such_script.py"}},
+        "suites": {"s": {"blocks": ["tiny"], "seeds": [0, 1]}},
+        "experiments": {"e": {"groups": [{"suite": "s", "tasks": ["t"], "methods": ["bad", "good"]}]}},
+    }
     path = tmp_path / "experiments.yaml"
     path.write_text(json.dumps(spec))  # JSON is YAML
     code = rx.main(["e", "--experiments", str(path), "--root", str(tmp_path / "runs"), "--workers", "2"])
@@ -268,8 +368,11 @@ def test_a_run_that_exits_0_without_finishing_is_interrupted_not_done(tmp_path, 
     """dreamer.py exits 0 when a signal from elsewhere stops it; only done.json means finished."""
     quits = tmp_path / "quits.py"
     quits.write_text("print('stopped by SIGTERM, checkpoint written')\n")
-    spec = {"methods": {"quits": {"script": str(quits)}}, "suites": {"s": {"blocks": ["tiny"], "seeds": [0]}},
-            "experiments": {"e": {"groups": [{"suite": "s", "tasks": ["t"], "methods": ["quits"]}]}}}
+    spec = {
+        "methods": {"quits": {"script": str(quits)}},
+        "suites": {"s": {"blocks": ["tiny"], "seeds": [0]}},
+        "experiments": {"e": {"groups": [{"suite": "s", "tasks": ["t"], "methods": ["quits"]}]}},
+    }
     path = tmp_path / "experiments.yaml"
     path.write_text(json.dumps(spec))
     code = rx.main(["e", "--experiments", str(path), "--root", str(tmp_path / "runs")])
@@ -280,9 +383,24 @@ def test_a_run_that_exits_0_without_finishing_is_interrupted_not_done(tmp_path, 
 # --------------------------------------------------------------------------- time_budget
 
 
-@pytest.mark.parametrize("text, seconds", [("24h", 86400.0), ("90m", 5400.0), ("3600s", 3600.0), ("3600", 3600.0),
-                                           (3600, 3600.0), (2.5, 2.5), ("1h30m", 5400.0), ("1.5d", 129600.0),
-                                           (None, None), (0, None), ("0", None), ("null", None), ("", None)])
+@pytest.mark.parametrize(
+    "text, seconds",
+    [
+        ("24h", 86400.0),
+        ("90m", 5400.0),
+        ("3600s", 3600.0),
+        ("3600", 3600.0),
+        (3600, 3600.0),
+        (2.5, 2.5),
+        ("1h30m", 5400.0),
+        ("1.5d", 129600.0),
+        (None, None),
+        (0, None),
+        ("0", None),
+        ("null", None),
+        ("", None),
+    ],
+)
 def test_parse_duration(text, seconds):
     assert tools.parse_duration(text) == seconds
 
@@ -302,15 +420,41 @@ def test_bad_time_budget_is_a_one_line_config_error():
     assert tools.load_config([]).time_budget is None
 
 
-PUSH_RIGHT = ["--use_plan", "False", "--task", "gym_tests.synthetic:PushRight-v0", "--action_repeat", "1",
-              "--time_limit", "50", "--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^", "--decoder.mlp_keys", ".*",
-              "--decoder.cnn_keys", "$^", "--device", "cpu", "--steps", "1e6", "--prefill", "50",
-              "--log_every", "50", "--checkpoint_every", "1e9"]
+PUSH_RIGHT = [
+    "--use_plan",
+    "False",
+    "--task",
+    "gym_tests.synthetic:PushRight-v0",
+    "--action_repeat",
+    "1",
+    "--time_limit",
+    "50",
+    "--encoder.mlp_keys",
+    ".*",
+    "--encoder.cnn_keys",
+    "$^",
+    "--decoder.mlp_keys",
+    ".*",
+    "--decoder.cnn_keys",
+    "$^",
+    "--device",
+    "cpu",
+    "--steps",
+    "1e6",
+    "--prefill",
+    "50",
+    "--log_every",
+    "50",
+    "--checkpoint_every",
+    "1e9",
+]
 
 
 @pytest.mark.slow
 def test_time_budget_stops_early_and_a_resumed_run_counts_the_time_spent(tmp_path):
-    config = lambda budget: tools.load_config(["tiny"], [*PUSH_RIGHT, "--logdir", str(tmp_path), "--time_budget", budget])
+    config = lambda budget: tools.load_config(
+        ["tiny"], [*PUSH_RIGHT, "--logdir", str(tmp_path), "--time_budget", budget]
+    )
     first = dreamer.train(config("3s"))
     assert 3.0 <= first["elapsed"] < 6.0 and 0 < first["step"] < 1e6
     marker = tools.read_done_marker(tmp_path)
@@ -336,19 +480,19 @@ def test_a_machine_record_names_the_machine_and_leaves_the_random_stream_alone(t
     expected = torch.rand(3)
     torch.manual_seed(5)
     record = tools.append_machine_record(tmp_path, torch.device("cpu"), step=40)
-    assert torch.equal(torch.rand(3), expected)          # the matmul probe drew from its own generator
+    assert torch.equal(torch.rand(3), expected)  # the matmul probe drew from its own generator
     assert record["step"] == 40 and record["threads"] == torch.get_num_threads()
     assert record["matmul_gflops"] > 0 and record["copy_gbs"] > 0
     assert 1 <= record["cores"] <= os.cpu_count() and record["torch"] == torch.__version__ and record["cpu"]
-    if pathlib.Path("/proc/sys/kernel/random/boot_id").exists():   # Linux: the boot it ran in
+    if pathlib.Path("/proc/sys/kernel/random/boot_id").exists():  # Linux: the boot it ran in
         assert record["boot_id"] == pathlib.Path("/proc/sys/kernel/random/boot_id").read_text().strip()
     with open(tmp_path / tools.MACHINE_RECORD, "ab") as f:
-        f.write(b'{"step": 80, "cpu": "cut sho\xc3')    # a line a kill cut short, mid-character, is skipped
+        f.write(b'{"step": 80, "cpu": "cut sho\xc3')  # a line a kill cut short, mid-character, is skipped
     assert tools.read_machine_records(tmp_path) == [json.loads(json.dumps(record))]
-    tools.append_machine_record(tmp_path, torch.device("cpu"), step=80)   # starts a line of its own
+    tools.append_machine_record(tmp_path, torch.device("cpu"), step=80)  # starts a line of its own
     tools.append_machine_record(tmp_path, torch.device("cpu"), step=120)
     assert [r["step"] for r in tools.read_machine_records(tmp_path)] == [40, 80, 120]
-    assert (tmp_path / tools.MACHINE_RECORD).read_bytes().count(b"\n") == 4    # no blank lines
+    assert (tmp_path / tools.MACHINE_RECORD).read_bytes().count(b"\n") == 4  # no blank lines
     assert tools.read_machine_records(tmp_path / "elsewhere") == []
 
 
@@ -357,7 +501,9 @@ def test_a_machine_record_names_the_machine_and_leaves_the_random_stream_alone(t
 
 def _check_finished(logdir, frames):
     marker = tools.read_done_marker(logdir)
-    assert marker is not None and marker["frames"] == frames and marker["reason"] == "steps", (logdir / "run.log").read_text()[-3000:]
+    assert marker is not None and marker["frames"] == frames and marker["reason"] == "steps", (
+        logdir / "run.log"
+    ).read_text()[-3000:]
 
 
 @pytest.mark.slow
@@ -380,8 +526,19 @@ def test_local_backend_runs_two_tiny_runs_in_parallel(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_an_interrupted_run_resumes_where_it_stopped(tmp_path):
-    cmd = [sys.executable, "scripts/run_experiments.py", *TINY_MAZE, "--seeds", "1", "--root", str(tmp_path),
-           "--set", "checkpoint_every=50", "--steps", "600"]  # 600: time to stop it before it ends
+    cmd = [
+        sys.executable,
+        "scripts/run_experiments.py",
+        *TINY_MAZE,
+        "--seeds",
+        "1",
+        "--root",
+        str(tmp_path),
+        "--set",
+        "checkpoint_every=50",
+        "--steps",
+        "600",
+    ]  # 600: time to stop it before it ends
     logdir = tmp_path / "maze_porosity_small" / "maze_p0.8" / "dreamer" / "0"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     runner = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -443,18 +600,32 @@ def _alive(pid: int) -> bool:
 @pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
 def test_a_runner_killed_with_sigkill_takes_its_runs_with_it_and_the_rerun_resumes_both(tmp_path):
-    cmd = [sys.executable, "scripts/run_experiments.py", *TINY_MAZE, "--seeds", "2", "--workers", "2",
-           "--root", str(tmp_path), "--set", "checkpoint_every=50", "--steps", "600"]
+    cmd = [
+        sys.executable,
+        "scripts/run_experiments.py",
+        *TINY_MAZE,
+        "--seeds",
+        "2",
+        "--workers",
+        "2",
+        "--root",
+        str(tmp_path),
+        "--set",
+        "checkpoint_every=50",
+        "--steps",
+        "600",
+    ]
     logdirs = [tmp_path / "maze_porosity_small" / "maze_p0.8" / "dreamer" / seed for seed in ("0", "409")]
-    runner = subprocess.Popen(cmd, cwd=ROOT, env={**os.environ, "PYTHONUNBUFFERED": "1"},
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    runner = subprocess.Popen(
+        cmd, cwd=ROOT, env={**os.environ, "PYTHONUNBUFFERED": "1"}, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     deadline = time.time() + 300
     while time.time() < deadline and not all((d / "checkpoint.pt").exists() for d in logdirs):
         assert runner.poll() is None
         time.sleep(0.2)
     children = _children_of(runner.pid)
     assert len(children) == 2
-    runner.kill()                        # no handler runs: only the death signal can reach them
+    runner.kill()  # no handler runs: only the death signal can reach them
     runner.wait()
     deadline = time.time() + 60
     while time.time() < deadline and any(_alive(pid) for pid in children):
@@ -489,8 +660,11 @@ def test_ray_retries_a_run_whose_worker_was_killed_and_the_retry_resumes(tmp_pat
             time.sleep(0.2)
         time.sleep(1.0)
         before["episodes"] = sorted(p.name for p in (logdir / "train_eps").glob("*.npz"))
-        run_pids = [int(p.name) for p in pathlib.Path("/proc").glob("[0-9]*")
-                    if str(logdir) in _cmdline(int(p.name)) and "dreamer.py" in _cmdline(int(p.name))]
+        run_pids = [
+            int(p.name)
+            for p in pathlib.Path("/proc").glob("[0-9]*")
+            if str(logdir) in _cmdline(int(p.name)) and "dreamer.py" in _cmdline(int(p.name))
+        ]
         assert len(run_pids) == 1, run_pids
         worker = int(pathlib.Path(f"/proc/{run_pids[0]}/stat").read_text().rsplit(")", 1)[1].split()[1])
         before["step"] = __import__("torch").load(logdir / "checkpoint.pt", weights_only=False)["counters"]["step"]
@@ -501,8 +675,21 @@ def test_ray_retries_a_run_whose_worker_was_killed_and_the_retry_resumes(tmp_pat
     killer = threading.Thread(target=kill_the_worker_after_a_checkpoint, daemon=True)
     killer.start()
     try:
-        code = rx.main([*TINY_MAZE, "--seeds", "1", "--backend", "ray", "--root", str(tmp_path),
-                        "--set", "checkpoint_every=50", "--steps", "600"])
+        code = rx.main(
+            [
+                *TINY_MAZE,
+                "--seeds",
+                "1",
+                "--backend",
+                "ray",
+                "--root",
+                str(tmp_path),
+                "--set",
+                "checkpoint_every=50",
+                "--steps",
+                "600",
+            ]
+        )
     finally:
         ray.shutdown()
     killer.join(timeout=5)
@@ -538,7 +725,11 @@ def test_ray_refuses_a_root_a_worker_does_not_see_in_one_line(tmp_path, capsys, 
     finally:
         ray.shutdown()
     captured = capsys.readouterr()
-    assert code == 2 and "is not the driver's folder on Ray node(s)" in captured.err and "nothing was submitted" in captured.err
+    assert (
+        code == 2
+        and "is not the driver's folder on Ray node(s)" in captured.err
+        and "nothing was submitted" in captured.err
+    )
     assert "submitted" not in captured.out
     assert not (tmp_path / "maze_porosity_small").exists()
-    assert not list(tmp_path.glob(".root_probe_*"))          # the token is cleaned up
+    assert not list(tmp_path.glob(".root_probe_*"))  # the token is cleaned up

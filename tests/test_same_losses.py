@@ -25,20 +25,60 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 FIXTURE = ROOT / "tests" / "fixtures" / "tiny_losses.json"
-VECTOR = ["--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^", "--decoder.mlp_keys", ".*", "--decoder.cnn_keys", "$^"]
+VECTOR = [
+    "--encoder.mlp_keys",
+    ".*",
+    "--encoder.cnn_keys",
+    "$^",
+    "--decoder.mlp_keys",
+    ".*",
+    "--decoder.cnn_keys",
+    "$^",
+]
 SUITES = {
     "maze": ["--configs", "maze", "tiny"],
     "dmc": ["--configs", "dmc_proprio", "tiny", "--task", "dmc_walker_stand"],
     "gym": ["--configs", "tiny", "--task", "gym_Pendulum-v1", *VECTOR],
 }
-COMMON = ["--seed", "3", "--steps", "150", "--prefill", "100", "--log_every", "70", "--eval_every", "1e9",
-          "--checkpoint_every", "1e9", "--action_repeat", "1", "--device", "cpu"]
-RUNS = {f"{suite}_{'plan' if plan else 'no_plan'}": [*args, *COMMON, "--use_plan", str(plan)]
-        for suite, args in SUITES.items() for plan in (True, False)}
+COMMON = [
+    "--seed",
+    "3",
+    "--steps",
+    "150",
+    "--prefill",
+    "100",
+    "--log_every",
+    "70",
+    "--eval_every",
+    "1e9",
+    "--checkpoint_every",
+    "1e9",
+    "--action_repeat",
+    "1",
+    "--device",
+    "cpu",
+]
+RUNS = {
+    f"{suite}_{'plan' if plan else 'no_plan'}": [*args, *COMMON, "--use_plan", str(plan)]
+    for suite, args in SUITES.items()
+    for plan in (True, False)
+}
 # The metrics compared: the world model's, the actor-critic's and (planner on) the planner's and meta-head's.
-KEYS = ("model_loss", "kl", "reward_loss", "cont_loss", "prior_entropy", "actor_loss", "critic_loss",
-        "actor_entropy", "imag_return", "plan_chosen_score", "plan_candidate_entropy", "meta_value_loss",
-        "meta_entropy")
+KEYS = (
+    "model_loss",
+    "kl",
+    "reward_loss",
+    "cont_loss",
+    "prior_entropy",
+    "actor_loss",
+    "critic_loss",
+    "actor_entropy",
+    "imag_return",
+    "plan_chosen_score",
+    "plan_candidate_entropy",
+    "meta_value_loss",
+    "meta_entropy",
+)
 RTOL = 2e-3
 
 
@@ -60,8 +100,11 @@ def test_a_seeded_tiny_run_logs_the_recorded_losses(name, tmp_path):
     measured = run(name, tmp_path / name)
     assert measured["step"] == recorded["step"]
     assert set(measured) == set(recorded), f"metrics logged changed: {sorted(set(measured) ^ set(recorded))}"
-    off = {k: (recorded[k], measured[k]) for k in recorded
-           if not math.isclose(measured[k], recorded[k], rel_tol=RTOL, abs_tol=1e-6)}
+    off = {
+        k: (recorded[k], measured[k])
+        for k in recorded
+        if not math.isclose(measured[k], recorded[k], rel_tol=RTOL, abs_tol=1e-6)
+    }
     assert not off, f"{name}: recorded vs measured {off}"
 
 
@@ -73,8 +116,10 @@ def record() -> None:
             print(name, runs[name], flush=True)
     cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")), "?")
     FIXTURE.parent.mkdir(exist_ok=True)
-    FIXTURE.write_text(json.dumps({"recorded_on": cpu, "commands": {k: " ".join(v) for k, v in RUNS.items()},
-                                   "runs": runs}, indent=1) + "\n")
+    FIXTURE.write_text(
+        json.dumps({"recorded_on": cpu, "commands": {k: " ".join(v) for k, v in RUNS.items()}, "runs": runs}, indent=1)
+        + "\n"
+    )
 
 
 if __name__ == "__main__":

@@ -18,11 +18,14 @@ def factory_env(blocks, *argv):
     return config, envs.make_env(config.task, dreamer.env_config(config, schedule), seed=0)
 
 
-@pytest.mark.parametrize("blocks, keys, discrete", [
-    (["dmc_vision", "tiny"], {"image"}, False),
-    (["crafter", "tiny"], {"image"}, True),
-    (["maze", "tiny"], {"image", "map"}, False),
-])
+@pytest.mark.parametrize(
+    "blocks, keys, discrete",
+    [
+        (["dmc_vision", "tiny"], {"image"}, False),
+        (["crafter", "tiny"], {"image"}, True),
+        (["maze", "tiny"], {"image", "map"}, False),
+    ],
+)
 def test_factory_observations_fit_the_agent(blocks, keys, discrete):
     config, env = factory_env(blocks)
     obs, _ = env.reset(seed=0)
@@ -31,8 +34,9 @@ def test_factory_observations_fit_the_agent(blocks, keys, discrete):
         assert obs[key].shape == (64, 64, 3) and obs[key].dtype == np.uint8
         assert env.observation_space[key].shape == (64, 64, 3)
     assert bool(getattr(env.action_space, "discrete", False)) == discrete
-    cnn, mlp = networks.select_keys({k: v.shape for k, v in env.observation_space.spaces.items()},
-                                    config.encoder.cnn_keys, config.encoder.mlp_keys)
+    cnn, mlp = networks.select_keys(
+        {k: v.shape for k, v in env.observation_space.spaces.items()}, config.encoder.cnn_keys, config.encoder.mlp_keys
+    )
     assert set(cnn) == keys and not mlp  # the block's regexes select every image
     action = np.eye(env.action_space.shape[0], dtype=np.float32)[0] if discrete else env.action_space.sample()
     obs, reward, terminated, truncated, _ = env.step(action)
@@ -50,8 +54,20 @@ def test_unknown_suite_tasks():
 @pytest.mark.slow
 @pytest.mark.parametrize("block, logged", [("crafter", "log_achievement_collect_wood"), ("maze", "boxes_found")])
 def test_tiny_training_logs_and_resumes(tmp_path, block, logged):
-    argv = ["--logdir", str(tmp_path), "--time_limit", "60", "--prefill", "60", "--log_every", "40",
-            "--checkpoint_every", "1000", "--device", "cpu"]
+    argv = [
+        "--logdir",
+        str(tmp_path),
+        "--time_limit",
+        "60",
+        "--prefill",
+        "60",
+        "--log_every",
+        "40",
+        "--checkpoint_every",
+        "1000",
+        "--device",
+        "cpu",
+    ]
     dreamer.train(tools.load_config([block, "tiny"], [*argv, "--steps", "120"]))
     first = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert any(logged in m for m in first) and any("model_loss" in m for m in first)
@@ -71,11 +87,34 @@ def test_tiny_training_logs_and_resumes(tmp_path, block, logged):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("blocks", [["dmc_vision", "tiny", "plan_mpc"], ["crafter", "tiny", "plan_mpc"],
-                                    ["maze", "tiny", "plan_mpc"], ["dmc_vision", "tiny", "score_entropy_head"]])
+@pytest.mark.parametrize(
+    "blocks",
+    [
+        ["dmc_vision", "tiny", "plan_mpc"],
+        ["crafter", "tiny", "plan_mpc"],
+        ["maze", "tiny", "plan_mpc"],
+        ["dmc_vision", "tiny", "score_entropy_head"],
+    ],
+)
 def test_planner_variants_run_end_to_end(tmp_path, blocks):
-    argv = ["--logdir", str(tmp_path), "--time_limit", "40", "--prefill", "40", "--steps", "120",
-            "--log_every", "40", "--device", "cpu", "--eval_every", "120", "--eval_plan", "True"]
+    argv = [
+        "--logdir",
+        str(tmp_path),
+        "--time_limit",
+        "40",
+        "--prefill",
+        "40",
+        "--steps",
+        "120",
+        "--log_every",
+        "40",
+        "--device",
+        "cpu",
+        "--eval_every",
+        "120",
+        "--eval_plan",
+        "True",
+    ]
     config = tools.load_config(blocks, argv)
     dreamer.train(config)
     metrics = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]

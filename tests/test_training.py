@@ -18,9 +18,26 @@ import tools
 from tests import synthetic  # noqa: F401  (registers PushRight-v0)
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-PUSH_RIGHT = ["--use_plan", "False", "--task", "gym_tests.synthetic:PushRight-v0", "--action_repeat", "1", "--time_limit", "50",
-              "--encoder.mlp_keys", ".*", "--encoder.cnn_keys", "$^", "--decoder.mlp_keys", ".*",
-              "--decoder.cnn_keys", "$^", "--device", "cpu"]
+PUSH_RIGHT = [
+    "--use_plan",
+    "False",
+    "--task",
+    "gym_tests.synthetic:PushRight-v0",
+    "--action_repeat",
+    "1",
+    "--time_limit",
+    "50",
+    "--encoder.mlp_keys",
+    ".*",
+    "--encoder.cnn_keys",
+    "$^",
+    "--decoder.mlp_keys",
+    ".*",
+    "--decoder.cnn_keys",
+    "$^",
+    "--device",
+    "cpu",
+]
 
 
 def read_metrics(logdir):
@@ -36,11 +53,26 @@ def push_right_config(logdir, *extra):
 # far from fit after 800 steps (reward loss ~2.5), and the actor followed that model into the left
 # wall in 4 of 10 seeds; see test_tiny_agent_learns_push_right_and_a_frozen_actor_does_not.
 LEARN_STEPS = 800
-LEARN_ARGS = ["--steps", str(LEARN_STEPS), "--eval_every", str(LEARN_STEPS), "--eval_episode_num", "5",
-              "--train_ratio", "64", "--log_every", "400", "--actor.entropy", "0.01", "--pretrain", "100",
-              "--model_lr", "1e-3"]
+LEARN_ARGS = [
+    "--steps",
+    str(LEARN_STEPS),
+    "--eval_every",
+    str(LEARN_STEPS),
+    "--eval_episode_num",
+    "5",
+    "--train_ratio",
+    "64",
+    "--log_every",
+    "400",
+    "--actor.entropy",
+    "0.01",
+    "--pretrain",
+    "100",
+    "--model_lr",
+    "1e-3",
+]
 LEARN_SEEDS = (1, 2, 3)
-LEARN_BAR = 30.0        # a return a constant push right of 0.25 earns (0.2: 25.5, 0.5: 40.5, 1: 45.5)
+LEARN_BAR = 30.0  # a return a constant push right of 0.25 earns (0.2: 25.5, 0.5: 40.5, 1: 45.5)
 
 
 def push_right_final_return(logdir, seed: int, frozen_actor: bool = False, extra=()) -> float:
@@ -68,16 +100,20 @@ def test_seed_gives_identical_losses(tmp_path):
 def push_right_batch() -> dict[str, np.ndarray]:
     """A fixed PushRight-shaped training batch [4, 16] (seeded): one episode start per sequence."""
     rng = np.random.default_rng(0)
-    return {"position": rng.uniform(-1, 1, (4, 16, 1)).astype(np.float32),
-            "action": rng.uniform(-1, 1, (4, 16, 1)).astype(np.float32),
-            "reward": rng.standard_normal((4, 16)).astype(np.float32),
-            "is_first": np.eye(16, dtype=np.float32)[None, 0].repeat(4, 0),
-            "is_last": np.zeros((4, 16), np.float32), "is_terminal": np.zeros((4, 16), np.float32)}
+    return {
+        "position": rng.uniform(-1, 1, (4, 16, 1)).astype(np.float32),
+        "action": rng.uniform(-1, 1, (4, 16, 1)).astype(np.float32),
+        "reward": rng.standard_normal((4, 16)).astype(np.float32),
+        "is_first": np.eye(16, dtype=np.float32)[None, 0].repeat(4, 0),
+        "is_last": np.zeros((4, 16), np.float32),
+        "is_terminal": np.zeros((4, 16), np.float32),
+    }
 
 
 def test_checkpoint_round_trip_gives_identical_next_loss(tmp_path):
     config = push_right_config(tmp_path)
     import envs
+
     env = envs.make_env(config.task, dreamer.env_config(config, dreamer.Schedule.from_config(config)), seed=0)
     device = torch.device("cpu")
     batch = push_right_batch()
@@ -114,7 +150,7 @@ def test_actor_lr_0_freezes_the_actor_and_nothing_else(tmp_path):
     snapshot = lambda module: {k: v.detach().clone() for k, v in module.state_dict().items()}
     actor, critic, model = snapshot(behavior.actor), snapshot(behavior.critic), snapshot(agent.world_model)
     grad_norms = [float(agent.update(batch)["actor_grad_norm"]) for _ in range(10)]
-    assert min(grad_norms) > 0                                          # the actor had gradients to follow
+    assert min(grad_norms) > 0  # the actor had gradients to follow
     assert all(torch.equal(v, behavior.actor.state_dict()[k]) for k, v in actor.items())
     assert not all(torch.equal(v, behavior.critic.state_dict()[k]) for k, v in critic.items())
     assert not all(torch.equal(v, agent.world_model.state_dict()[k]) for k, v in model.items())
@@ -126,28 +162,53 @@ def test_cpu_bfloat16_updates_track_the_fp32_losses():
     six within 6% (critic too), the actor loss within 0.04; and not equal, so bf16 did run."""
     import gymnasium
 
-    obs_space = gymnasium.spaces.Dict({
-        "image": gymnasium.spaces.Box(0, 255, (16, 16, 3), np.uint8),
-        "position": gymnasium.spaces.Box(-1, 1, (2,), np.float32)})
+    obs_space = gymnasium.spaces.Dict(
+        {
+            "image": gymnasium.spaces.Box(0, 255, (16, 16, 3), np.uint8),
+            "position": gymnasium.spaces.Box(-1, 1, (2,), np.float32),
+        }
+    )
     action_space = gymnasium.spaces.Box(-1, 1, (2,), np.float32)
     rng = np.random.default_rng(0)
-    batch = {"image": rng.integers(0, 256, (4, 16, 16, 16, 3), dtype=np.uint8),
-             "position": rng.uniform(-1, 1, (4, 16, 2)).astype(np.float32),
-             "action": rng.uniform(-1, 1, (4, 16, 2)).astype(np.float32),
-             "reward": rng.standard_normal((4, 16)).astype(np.float32),
-             "is_first": np.eye(16, dtype=np.float32)[None, 0].repeat(4, 0),
-             "is_last": np.zeros((4, 16), np.float32), "is_terminal": np.zeros((4, 16), np.float32)}
+    batch = {
+        "image": rng.integers(0, 256, (4, 16, 16, 16, 3), dtype=np.uint8),
+        "position": rng.uniform(-1, 1, (4, 16, 2)).astype(np.float32),
+        "action": rng.uniform(-1, 1, (4, 16, 2)).astype(np.float32),
+        "reward": rng.standard_normal((4, 16)).astype(np.float32),
+        "is_first": np.eye(16, dtype=np.float32)[None, 0].repeat(4, 0),
+        "is_last": np.zeros((4, 16), np.float32),
+        "is_terminal": np.zeros((4, 16), np.float32),
+    }
     losses = {}
     for precision in (32, 16):
-        config = tools.load_config(["tiny"], ["--size", "[16, 16]", "--encoder.mlp_keys", "position",
-                                              "--decoder.mlp_keys", "position", "--units", "64",
-                                              "--encoder.cnn_depth", "8", "--decoder.cnn_depth", "8",
-                                              "--cpu_precision", str(precision), "--device", "cpu"])
+        config = tools.load_config(
+            ["tiny"],
+            [
+                "--size",
+                "[16, 16]",
+                "--encoder.mlp_keys",
+                "position",
+                "--decoder.mlp_keys",
+                "position",
+                "--units",
+                "64",
+                "--encoder.cnn_depth",
+                "8",
+                "--decoder.cnn_depth",
+                "8",
+                "--cpu_precision",
+                str(precision),
+                "--device",
+                "cpu",
+            ],
+        )
         torch.manual_seed(0)
         agent = dreamer.Dreamer(obs_space, action_space, config, torch.device("cpu"))
         runs = [agent.update(batch) for _ in range(6)]
-        losses[precision] = {k: [float(m[k].detach()) for m in runs] for k in
-                             ("image_loss", "position_loss", "reward_loss", "kl", "actor_loss", "critic_loss")}
+        losses[precision] = {
+            k: [float(m[k].detach()) for m in runs]
+            for k in ("image_loss", "position_loss", "reward_loss", "kl", "actor_loss", "critic_loss")
+        }
     assert losses[16] != losses[32]
     world = ("image_loss", "position_loss", "reward_loss", "kl")
     # The first update starts from the same weights and draws the same random numbers: what
@@ -158,8 +219,9 @@ def test_cpu_bfloat16_updates_track_the_fp32_losses():
     np.testing.assert_allclose(losses[16]["critic_loss"], losses[32]["critic_loss"], rtol=0.06)
     np.testing.assert_allclose(losses[16]["actor_loss"], losses[32]["actor_loss"], atol=0.04)
     with pytest.raises(ValueError, match=r"cpu_precision.*16 \(bfloat16 autocast\) or 32"):
-        dreamer.Dreamer(obs_space, action_space, tools.load_config(["tiny"], ["--cpu_precision", "8"]),
-                        torch.device("cpu"))
+        dreamer.Dreamer(
+            obs_space, action_space, tools.load_config(["tiny"], ["--cpu_precision", "8"]), torch.device("cpu")
+        )
 
 
 def test_checkpoint_that_does_not_fit_is_a_clear_error(tmp_path):
@@ -178,9 +240,9 @@ def test_resume_leaves_out_observation_keys_the_env_no_longer_has(tmp_path, caps
         np.savez(path, **episode)
     dreamer.train(push_right_config(tmp_path, "--steps", "150", "--prefill", "100"))
     assert "hold image, which this env does not observe" in capsys.readouterr().err
-    assert json.loads((tmp_path / "done.json").read_text())["frames"] == 150       # trained on to the end
+    assert json.loads((tmp_path / "done.json").read_text())["frames"] == 150  # trained on to the end
     with np.load(next((tmp_path / "train_eps").glob("*.npz"))) as data:
-        assert "image" in data.files                        # the files on disk are left as they were
+        assert "image" in data.files  # the files on disk are left as they were
 
 
 def test_resume_without_the_replay_says_the_prefill_will_not_run_again(tmp_path, capsys):
@@ -189,17 +251,17 @@ def test_resume_without_the_replay_says_the_prefill_will_not_run_again(tmp_path,
     for path in (tmp_path / "train_eps").glob("*.npz"):
         path.unlink()
     capsys.readouterr()
-    dreamer.train(push_right_config(tmp_path, "--steps", "170", "--prefill", "100"))   # one 50-step episode
+    dreamer.train(push_right_config(tmp_path, "--steps", "170", "--prefill", "100"))  # one 50-step episode
     err = capsys.readouterr().err
     assert "holds no episodes" in err and "without a prefill" in err and "checkpoint.pt" in err
-    dreamer.train(push_right_config(tmp_path, "--steps", "180", "--prefill", "100"))   # an episode on disk again
+    dreamer.train(push_right_config(tmp_path, "--steps", "180", "--prefill", "100"))  # an episode on disk again
     assert "holds no episodes" not in capsys.readouterr().err
 
 
 def test_a_planner_checkpoint_that_does_not_fit_is_a_clear_error(tmp_path):
     planned = ["--use_plan", "True", "--prefill", "100"]
     dreamer.train(push_right_config(tmp_path, "--steps", "110", *planned))
-    with pytest.raises(tools.ConfigError, match="cannot resume.*planner"):   # the meta critic's state differs
+    with pytest.raises(tools.ConfigError, match="cannot resume.*planner"):  # the meta critic's state differs
         dreamer.train(push_right_config(tmp_path, "--steps", "120", *planned, "--meta_return_norm", "True"))
 
 
@@ -247,9 +309,25 @@ def test_tiny_agent_learns_push_right_and_a_frozen_actor_does_not(tmp_path):
 @pytest.mark.slow
 def test_dmc_tiny_run_writes_metrics_checkpoints_and_resumes_after_sigkill(tmp_path):
     logdir = tmp_path / "run"
-    cmd = [sys.executable, "dreamer.py", "--configs", "dmc_vision", "tiny", "--task", "dmc_cartpole_swingup",
-           "--steps", "700", "--time_limit", "100", "--checkpoint_every", "100", "--log_every", "100",
-           "--logdir", str(logdir)]
+    cmd = [
+        sys.executable,
+        "dreamer.py",
+        "--configs",
+        "dmc_vision",
+        "tiny",
+        "--task",
+        "dmc_cartpole_swingup",
+        "--steps",
+        "700",
+        "--time_limit",
+        "100",
+        "--checkpoint_every",
+        "100",
+        "--log_every",
+        "100",
+        "--logdir",
+        str(logdir),
+    ]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     deadline = time.time() + 300
@@ -273,8 +351,19 @@ def test_dmc_tiny_run_writes_metrics_checkpoints_and_resumes_after_sigkill(tmp_p
     metrics = read_metrics(logdir)
     steps = [m["step"] for m in metrics if "model_loss" in m]
     assert steps == sorted(steps) and len(set(steps)) == len(steps)  # resumed logging does not repeat steps
-    assert {"model_loss", "kl", "prior_entropy", "posterior_entropy", "fps", "updates_per_second",
-            "actor_loss", "critic_loss", "image_loss", "reward_loss", "cont_loss"} <= set().union(*metrics)
+    assert {
+        "model_loss",
+        "kl",
+        "prior_entropy",
+        "posterior_entropy",
+        "fps",
+        "updates_per_second",
+        "actor_loss",
+        "critic_loss",
+        "image_loss",
+        "reward_loss",
+        "cont_loss",
+    } <= set().union(*metrics)
     assert list(logdir.glob("events.out.tfevents.*"))
     assert (logdir / "config.yaml").exists()
 
@@ -303,8 +392,21 @@ def start_and_signal_when(cmd, marker: str, timeout: float = 300.0, delay: float
 @pytest.mark.slow
 def test_sigterm_during_pretrain_stops_within_seconds_and_the_resumed_run_does_the_rest(tmp_path):
     logdir = tmp_path / "run"
-    cmd = [sys.executable, "dreamer.py", "--configs", "tiny", *PUSH_RIGHT, "--steps", "130", "--prefill", "100",
-           "--pretrain", "400", "--logdir", str(logdir)]
+    cmd = [
+        sys.executable,
+        "dreamer.py",
+        "--configs",
+        "tiny",
+        *PUSH_RIGHT,
+        "--steps",
+        "130",
+        "--prefill",
+        "100",
+        "--pretrain",
+        "400",
+        "--logdir",
+        str(logdir),
+    ]
     proc, seconds, stderr = start_and_signal_when(cmd, "pretraining: 400 updates", delay=2.0)
     assert proc.returncode == 0 and seconds < 15, (proc.returncode, seconds, stderr[-2000:])
     assert "stopped at step" in stderr and "rerun the same command to resume" in stderr
@@ -324,9 +426,9 @@ def test_a_stop_request_abandons_an_evaluation(tmp_path):
     env = envs.make_env(config.task, dreamer.env_config(config, dreamer.Schedule.from_config(config)), seed=0)
     agent = dreamer.Dreamer(env.observation_space, env.action_space, config, torch.device("cpu"))
     calls = []
-    should_stop = lambda: calls.append(1) or len(calls) > 30        # a request arrives at step 30
+    should_stop = lambda: calls.append(1) or len(calls) > 30  # a request arrives at step 30
     assert dreamer.run_episodes(env, agent, 3, seed=0, time_limit=50, should_stop=should_stop) is None
-    assert len(calls) == 31 and agent.training                         # stopped mid-episode, back in train mode
+    assert len(calls) == 31 and agent.training  # stopped mid-episode, back in train mode
     summaries = dreamer.run_episodes(env, agent, 2, seed=0, time_limit=50)
     assert len(summaries) == 2 and all(s["eval_length"] == 50 for s in summaries)
 
@@ -336,31 +438,60 @@ def test_a_stop_request_ends_the_meta_heads_ppo_update_between_epochs():
 
     torch.manual_seed(0)
     actor, critic = planner.meta.CategoricalPolicy(4, 3, 8), planner.ppo.ValueNet(4, 8)
-    batch = {"obs": torch.randn(16, 4), "action": torch.randint(0, 3, (16,)), "log_prob": torch.full((16,), -1.1),
-             "advantage": torch.randn(16), "return": torch.randn(16)}
+    batch = {
+        "obs": torch.randn(16, 4),
+        "action": torch.randint(0, 3, (16,)),
+        "log_prob": torch.full((16,), -1.1),
+        "advantage": torch.randn(16),
+        "return": torch.randn(16),
+    }
     opt = torch.optim.Adam([*actor.parameters(), *critic.parameters()], 1e-3)
     asked = []
-    metrics = planner.ppo.ppo_update(actor, critic, opt, batch, num_epochs=30, sub_batch_size=8, clip_epsilon=0.2,
-                                     entropy_eps=0.0, should_stop=lambda: asked.append(1) or len(asked) >= 2)
-    assert metrics["minibatches"] == 2 * 2                               # two epochs of two minibatches, then stop
+    metrics = planner.ppo.ppo_update(
+        actor,
+        critic,
+        opt,
+        batch,
+        num_epochs=30,
+        sub_batch_size=8,
+        clip_epsilon=0.2,
+        entropy_eps=0.0,
+        should_stop=lambda: asked.append(1) or len(asked) >= 2,
+    )
+    assert metrics["minibatches"] == 2 * 2  # two epochs of two minibatches, then stop
 
 
 @pytest.mark.slow
 def test_sigterm_during_an_update_burst_keeps_the_unrun_updates_for_the_resumed_run(tmp_path):
     logdir = tmp_path / "run"
     # train_ratio 6400 at batch 4 x 16: 100 updates after every policy step.
-    cmd = [sys.executable, "dreamer.py", "--configs", "tiny", *PUSH_RIGHT, "--steps", "80", "--prefill", "60",
-           "--pretrain", "1", "--train_ratio", "6400", "--logdir", str(logdir)]
+    cmd = [
+        sys.executable,
+        "dreamer.py",
+        "--configs",
+        "tiny",
+        *PUSH_RIGHT,
+        "--steps",
+        "80",
+        "--prefill",
+        "60",
+        "--pretrain",
+        "1",
+        "--train_ratio",
+        "6400",
+        "--logdir",
+        str(logdir),
+    ]
     proc, seconds, stderr = start_and_signal_when(cmd, "pretraining: 1 updates", delay=2.0)
     assert proc.returncode == 0 and seconds < 15, (proc.returncode, seconds, stderr[-2000:])
     counters = torch.load(logdir / "checkpoint.pt", weights_only=False)["counters"]
-    assert counters["train_credit"] >= 1 and counters["step"] < 80     # stopped inside a burst; the rest is owed
+    assert counters["train_credit"] >= 1 and counters["step"] < 80  # stopped inside a burst; the rest is owed
     owed = counters["updates"] + counters["train_credit"]
     result = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert result.returncode == 0, result.stderr[-2000:]
     final = torch.load(logdir / "checkpoint.pt", weights_only=False)["counters"]
     steps_left = 80 - counters["step"]
-    assert final["updates"] == pytest.approx(owed + 100 * steps_left, abs=1)   # none lost, none repeated
+    assert final["updates"] == pytest.approx(owed + 100 * steps_left, abs=1)  # none lost, none repeated
 
 
 def test_every_log_carries_memory_and_a_leak_warns_once(tmp_path, monkeypatch, capsys):
@@ -369,12 +500,23 @@ def test_every_log_carries_memory_and_a_leak_warns_once(tmp_path, monkeypatch, c
     figures."""
     # factor 1.2 for both: a test worker's baseline is whatever earlier tests left resident, so the
     # bar is relative; 9 logs after prefill leak 9 x 128 MB in the second run
-    args = ("--steps", "200", "--prefill", "60", "--log_every", "20", "--train_ratio", "8", "--memory_warn_factor", "1.2")
+    args = (
+        "--steps",
+        "200",
+        "--prefill",
+        "60",
+        "--log_every",
+        "20",
+        "--train_ratio",
+        "8",
+        "--memory_warn_factor",
+        "1.2",
+    )
     dreamer.train(push_right_config(tmp_path / "normal", *args))
     logs = [m for m in read_metrics(tmp_path / "normal") if "fps" in m]
     assert logs and all(m["memory_rss_gib"] > 0.05 and "replay_gib" in m for m in logs)
     replay = [m["replay_gib"] for m in logs]
-    assert replay == sorted(replay) and replay[-1] > replay[0] > 0     # grows with the stored steps
+    assert replay == sorted(replay) and replay[-1] > replay[0] > 0  # grows with the stored steps
     assert "resident memory" not in capsys.readouterr().err
     monkeypatch.setenv("DREAMER_TEST_LEAK_MB", "128")
     dreamer.train(push_right_config(tmp_path / "leak", *args))

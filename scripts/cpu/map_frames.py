@@ -49,11 +49,16 @@ def main(argv=None) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 1
     length = max(STEPS) + 1
-    batch = replay_lib.sample_windows(episodes[-args.episodes:], args.windows, length, np.random.default_rng(args.seed))
+    batch = replay_lib.sample_windows(
+        episodes[-args.episodes :], args.windows, length, np.random.default_rng(args.seed)
+    )
     decoded = agent.world_model.heads["decoder"].cnn_shapes
     if batch is None or args.key not in decoded:
-        print(f"error: {args.logdir} has no {length}-step windows of a decoded image key {args.key!r} "
-              f"(decoded: {', '.join(decoded) or 'none'})", file=sys.stderr)
+        print(
+            f"error: {args.logdir} has no {length}-step windows of a decoded image key {args.key!r} "
+            f"(decoded: {', '.join(decoded) or 'none'})",
+            file=sys.stderr,
+        )
         return 1
     torch.manual_seed(args.seed)
     with torch.no_grad():

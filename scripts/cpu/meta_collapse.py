@@ -60,42 +60,68 @@ def settings(cfg: dict) -> list[tuple[str, float, int]]:
     return [("paper", cfg["lr"], cfg["num_epochs"]), ("gentle", cfg["lr"] / 10, 10)]
 
 
-def bandit_run(stream: dict, cfg: dict, lr: float, epochs: int, effect: float, updates: int, time_limit: int,
-               seed: int, return_norm: bool = False) -> dict:
+def bandit_run(
+    stream: dict,
+    cfg: dict,
+    lr: float,
+    epochs: int,
+    effect: float,
+    updates: int,
+    time_limit: int,
+    seed: int,
+    return_norm: bool = False,
+) -> dict:
     """A fresh meta-head trained on ``updates`` PPO updates of the stream -> its per-update record
     (``entropy``, ``approx_kl`` (ppo_update's mean), ``probs``, and ``step``: the stream step at which
     each update ran): ``scripts/studies/meta_bandit.py``'s ``run`` at this lr, epoch count and critic."""
-    record = meta_bandit.run(stream, dict(cfg, lr=lr, num_epochs=epochs, meta_return_norm=return_norm), effect,
-                             updates, seed, time_limit=time_limit)
-    return {"entropy": record["entropy"], "approx_kl": record["approx_kl_update"], "probs": record["probs"],
-            "step": record["step"]}
+    record = meta_bandit.run(
+        stream,
+        dict(cfg, lr=lr, num_epochs=epochs, meta_return_norm=return_norm),
+        effect,
+        updates,
+        seed,
+        time_limit=time_limit,
+    )
+    return {
+        "entropy": record["entropy"],
+        "approx_kl": record["approx_kl_update"],
+        "probs": record["probs"],
+        "step": record["step"],
+    }
 
 
 def bandit(args, state: dict, cfg: dict, config) -> list[str]:
     stored = state["buffer"]
     obs = stored["obs"].float()
     values = meta.meta_values(cfg["meta_action_quant"]).tolist()
-    lines = [f"Stream: the {len(obs)} stored transitions of `{args.checkpoint}` (obs dim {obs.shape[1]}, norm "
-             f"{float(obs.norm(dim=1).mean()):.1f}; prior entropy {np.mean(stored['entropy']):.2f} +- "
-             f"{np.std(stored['entropy']):.2f} nats a step), cycled; window {cfg['plan_update_size']}, an update "
-             f"every {cfg['plan_train_every']} steps, L = {cfg['seq_length']}, entropy bonus {cfg['entropy_eps']}.",
-             "", "| effect (nats x p^2) | obs scale | critic | PPO | seed | entropy after 1 / 10 / 30 / last update "
-             "| approx KL, update 1 | ends on p (its probability) |", "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"Stream: the {len(obs)} stored transitions of `{args.checkpoint}` (obs dim {obs.shape[1]}, norm "
+        f"{float(obs.norm(dim=1).mean()):.1f}; prior entropy {np.mean(stored['entropy']):.2f} +- "
+        f"{np.std(stored['entropy']):.2f} nats a step), cycled; window {cfg['plan_update_size']}, an update "
+        f"every {cfg['plan_train_every']} steps, L = {cfg['seq_length']}, entropy bonus {cfg['entropy_eps']}.",
+        "",
+        "| effect (nats x p^2) | obs scale | critic | PPO | seed | entropy after 1 / 10 / 30 / last update "
+        "| approx KL, update 1 | ends on p (its probability) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     print("\n".join(lines), flush=True)
     time_limit = int(config.time_limit) // int(config.action_repeat)
     entropy, reward = np.asarray(stored["entropy"]), np.asarray(stored["reward"])
     streams = {scale: {"obs": obs * scale, "entropy": entropy, "reward": reward} for scale in args.obs_scales}
     rows = itertools.product(args.effects, args.obs_scales, args.return_norm, settings(cfg), range(args.seeds))
     for effect, scale, norm, (name, lr, epochs), seed in rows:
-        rec = bandit_run(streams[scale], cfg, lr, epochs, effect, args.updates, time_limit, seed,
-                         return_norm=norm == "on")
+        rec = bandit_run(
+            streams[scale], cfg, lr, epochs, effect, args.updates, time_limit, seed, return_norm=norm == "on"
+        )
         ent = rec["entropy"]
         at = [ent[min(i, len(ent)) - 1] for i in (1, 10, 30, len(ent))]
         final = rec["probs"][-1]
         critic = "standardised returns" if norm == "on" else "raw returns"
-        line = (f"| {effect:g} | {scale:g} | {critic} | {name} (lr {lr:g}, {epochs} epochs) | {seed} | "
-                f"{' / '.join(f'{e:.2f}' for e in at)} | {rec['approx_kl'][0]:.3f} | "
-                f"{values[int(final.argmax())]:.2f} ({final.max():.2f}) |")
+        line = (
+            f"| {effect:g} | {scale:g} | {critic} | {name} (lr {lr:g}, {epochs} epochs) | {seed} | "
+            f"{' / '.join(f'{e:.2f}' for e in at)} | {rec['approx_kl'][0]:.3f} | "
+            f"{values[int(final.argmax())]:.2f} ({final.max():.2f}) |"
+        )
         print(line, flush=True)
         lines.append(line)
     lines.append(f"\nMaximum entropy over {len(values)} values: {np.log(len(values)):.2f} nats.")
@@ -117,13 +143,16 @@ def windows(args, state: dict, cfg: dict) -> list[str]:
     gap = (top2[:, 0] - top2[:, 1]).numpy()
     probs = logits.softmax(-1).mean(0).tolist()
     argmax = np.bincount(logits.argmax(-1).numpy(), minlength=cfg["meta_action_quant"]).tolist()
-    lines = [f"Its policy on the stored transitions: mean probability per value {[round(q, 3) for q in probs]}, "
-             f"most probable value counts {argmax}, gap from the top logit to the second {gap.min():.1f} / "
-             f"{np.median(gap):.1f} / {gap.max():.1f} nats (min / median / max).",
-             f"The meta-head of `{args.checkpoint}` ({state['counters']['updates']} PPO updates) from its own state, "
-             f"on each stored window of {size} transitions (global indices; episode ends at {ends}).", "",
-             "| PPO | window | holds an episode end | value target std | approx KL | entropy before -> after |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        f"Its policy on the stored transitions: mean probability per value {[round(q, 3) for q in probs]}, "
+        f"most probable value counts {argmax}, gap from the top logit to the second {gap.min():.1f} / "
+        f"{np.median(gap):.1f} / {gap.max():.1f} nats (min / median / max).",
+        f"The meta-head of `{args.checkpoint}` ({state['counters']['updates']} PPO updates) from its own state, "
+        f"on each stored window of {size} transitions (global indices; episode ends at {ends}).",
+        "",
+        "| PPO | window | holds an episode end | value target std | approx KL | entropy before -> after |",
+        "|---|---|---|---|---|---|",
+    ]
     print("\n".join(lines), flush=True)
     starts = list(range(buffer.oldest, buffer.ready_until - size + 1, size))
     blocks = [(a, b) for a, b in zip(starts, starts[1:] + [buffer.ready_until])]
@@ -143,13 +172,24 @@ def windows(args, state: dict, cfg: dict) -> list[str]:
             window = (start, stop)
             obs = buffer.obs[torch.as_tensor(buffer.rows(*window))]
             before = policy_entropy(head, obs)
-            metrics = meta.train_meta_head(head, buffer, window, cfg["gamma"], cfg["lmbda"], epochs,
-                                           cfg["sub_batch_size"], cfg["clip_epsilon"], cfg["entropy_eps"])
+            metrics = meta.train_meta_head(
+                head,
+                buffer,
+                window,
+                cfg["gamma"],
+                cfg["lmbda"],
+                epochs,
+                cfg["sub_batch_size"],
+                cfg["clip_epsilon"],
+                cfg["entropy_eps"],
+            )
             end = any(start <= g < stop for g in ends)
             label = f"{start}-{stop - 1}" + (" (the next update's)" if (start, stop) == upcoming else "")
-            line = (f"| {name} (lr {lr:g}, {epochs} epochs) | {label} | {'yes' if end else ''} | "
-                    f"{metrics['value_target_std']:.0f} | {metrics['approx_kl']:.3f} | "
-                    f"{before:.2f} -> {policy_entropy(head, obs):.2f} |")
+            line = (
+                f"| {name} (lr {lr:g}, {epochs} epochs) | {label} | {'yes' if end else ''} | "
+                f"{metrics['value_target_std']:.0f} | {metrics['approx_kl']:.3f} | "
+                f"{before:.2f} -> {policy_entropy(head, obs):.2f} |"
+            )
             print(line, flush=True)
             lines.append(line)
     return lines
@@ -161,11 +201,21 @@ def main(argv=None) -> None:
     parser.add_argument("--checkpoint", type=pathlib.Path, required=True, help="a plan run's checkpoint.pt")
     parser.add_argument("--updates", type=int, default=40, help="bandit: PPO updates per row")
     parser.add_argument("--seeds", type=int, default=2, help="bandit: seeds per row")
-    parser.add_argument("--effects", type=float, nargs="+", default=[0.0, 1.0],
-                        help="bandit: nats added to a step's entropy times its replan probability p^2")
+    parser.add_argument(
+        "--effects",
+        type=float,
+        nargs="+",
+        default=[0.0, 1.0],
+        help="bandit: nats added to a step's entropy times its replan probability p^2",
+    )
     parser.add_argument("--obs-scales", type=float, nargs="+", default=[1.0], help="bandit: observation multipliers")
-    parser.add_argument("--return-norm", nargs="+", choices=("off", "on"), default=["off"],
-                        help="bandit: the critic on raw returns (the paper's), on standardised ones, or both")
+    parser.add_argument(
+        "--return-norm",
+        nargs="+",
+        choices=("off", "on"),
+        default=["off"],
+        help="bandit: the critic on raw returns (the paper's), on standardised ones, or both",
+    )
     parser.add_argument("--out", type=pathlib.Path, default=None, help="also write the table here (markdown)")
     args = parser.parse_args(argv)
     if not args.checkpoint.is_file():
@@ -173,7 +223,7 @@ def main(argv=None) -> None:
     state = torch.load(args.checkpoint, map_location="cpu", weights_only=False).get("planner", {})
     if "buffer" not in state:
         sys.exit(f"error: {args.checkpoint} holds no meta-head buffer (a no_plan or plan_mpc run?)")
-    config = tools.load_config(["maze", "maze_cpu", "meta_paper"], [])   # the listing it studies
+    config = tools.load_config(["maze", "maze_cpu", "meta_paper"], [])  # the listing it studies
     cfg = resolve_config(config)
     lines = bandit(args, state, cfg, config) if args.mode == "bandit" else windows(args, state, cfg)
     if args.out:
@@ -182,6 +232,6 @@ def main(argv=None) -> None:
 
 
 if __name__ == "__main__":
-    torch.set_num_threads(1)       # set here, not in main(): a test calling main() keeps its process's settings
+    torch.set_num_threads(1)  # set here, not in main(): a test calling main() keeps its process's settings
     torch.set_flush_denormal(True)
     main()

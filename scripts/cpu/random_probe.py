@@ -9,6 +9,7 @@ episode length, each reward term's episode sum, the mean per-step exploration re
 mark new map cells, and env steps per second. The coverage here is the "random" row the learning
 bar of results/cpu/sizing.md compares against.
 """
+
 import argparse
 import json
 import os
@@ -37,16 +38,31 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--blur", type=int, default=3)
     p.add_argument("--porosity", type=float, default=0.4)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--policy", choices=("uniform", "forward"), default="uniform",
-                   help="uniform: Dreamer's prefill; forward: full steps ahead, a random turn of 1-3 "
-                        "steps when a wall stops it (a reflex with no memory of the map)")
+    p.add_argument(
+        "--policy",
+        choices=("uniform", "forward"),
+        default="uniform",
+        help="uniform: Dreamer's prefill; forward: full steps ahead, a random turn of 1-3 "
+        "steps when a wall stops it (a reflex with no memory of the map)",
+    )
     return p
 
 
 def make_env(a: argparse.Namespace) -> "maze.MazeExplorer":
-    return maze.MazeExplorer(seed=a.seed, size=a.size, time_limit=a.limit, num_rows=a.rows, num_cols=a.cols,
-                            porosity=a.porosity, forward_step=a.forward, strafe_step=a.forward,
-                            turn_step=a.turn, proximity_range=a.range, baseline_reward=a.baseline, blur=a.blur)
+    return maze.MazeExplorer(
+        seed=a.seed,
+        size=a.size,
+        time_limit=a.limit,
+        num_rows=a.rows,
+        num_cols=a.cols,
+        porosity=a.porosity,
+        forward_step=a.forward,
+        strafe_step=a.forward,
+        turn_step=a.turn,
+        proximity_range=a.range,
+        baseline_reward=a.baseline,
+        blur=a.blur,
+    )
 
 
 class ForwardReflex:

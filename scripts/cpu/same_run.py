@@ -34,7 +34,7 @@ def values(path: pathlib.Path) -> dict[tuple[float, str], float]:
 def compare(a: dict, b: dict) -> tuple[int, list[tuple[float, str]], float]:
     """-> (values compared, the (step, metric) pairs that differ, the last step compared)."""
     last = min(max((s for s, _ in a), default=0.0), max((s for s, _ in b), default=0.0))
-    common = [k for k in a if k in b]   # a step both logged is at most ``last``
+    common = [k for k in a if k in b]  # a step both logged is at most ``last``
     return len(common), sorted(k for k in common if a[k] != b[k]), last
 
 
@@ -44,8 +44,10 @@ def main(argv=None) -> int:
         print(__doc__, file=sys.stderr)
         return 2
     count, differ, last = compare(values(pathlib.Path(args[0])), values(pathlib.Path(args[1])))
-    print(f"{count} values compared up to step {last:.0f}; {len(differ)} differ"
-          + (f": {', '.join(sorted({m for _, m in differ}))} (first at step {differ[0][0]:.0f})" if differ else ""))
+    print(
+        f"{count} values compared up to step {last:.0f}; {len(differ)} differ"
+        + (f": {', '.join(sorted({m for _, m in differ}))} (first at step {differ[0][0]:.0f})" if differ else "")
+    )
     return 0 if count and not differ else 1
 
 

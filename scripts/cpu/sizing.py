@@ -30,7 +30,7 @@ import statistics
 
 import yaml
 
-ROOT = pathlib.Path(__file__).resolve().parents[2]   # the repository
+ROOT = pathlib.Path(__file__).resolve().parents[2]  # the repository
 ACTION_DIMS = 3  # the maze's Box(-1, 1, (3,)): forward/back, strafe, turn
 
 
@@ -58,18 +58,23 @@ def row(run: pathlib.Path) -> dict:
     episodes = [r for r in records if "episode_length" in r]
     prefill = [r for r in episodes if r["step"] <= config["prefill"]]
     trained = [r for r in episodes if r["step"] > config["prefill"]]
-    tail = trained[-max(1, len(trained) // 10):] if trained else []
+    tail = trained[-max(1, len(trained) // 10) :] if trained else []
     mean = lambda rows, key: statistics.fmean(r[key] for r in rows) if rows else float("nan")
     last = [r for r in records if "updates" in r]
-    out = {"run": run.name, "steps": records[-1]["step"] if records else 0,
-           "updates": int(last[-1]["updates"]) if last else 0,
-           "episodes": len(episodes),
-           "core_min": core_minutes(run / "time.txt"),
-           "wall_min": max((r.get("elapsed_seconds", 0) for r in records), default=0) / 60,
-           "random_coverage": mean(prefill, "map_coverage"),
-           "final_coverage": mean(tail, "map_coverage"), "final_boxes": mean(tail, "boxes_found"),
-           "final_length": mean(tail, "episode_length"), "tail_episodes": len(tail),
-           "finished": sum(r["episode_length"] < config["time_limit"] for r in tail)}
+    out = {
+        "run": run.name,
+        "steps": records[-1]["step"] if records else 0,
+        "updates": int(last[-1]["updates"]) if last else 0,
+        "episodes": len(episodes),
+        "core_min": core_minutes(run / "time.txt"),
+        "wall_min": max((r.get("elapsed_seconds", 0) for r in records), default=0) / 60,
+        "random_coverage": mean(prefill, "map_coverage"),
+        "final_coverage": mean(tail, "map_coverage"),
+        "final_boxes": mean(tail, "boxes_found"),
+        "final_length": mean(tail, "episode_length"),
+        "tail_episodes": len(tail),
+        "finished": sum(r["episode_length"] < config["time_limit"] for r in tail),
+    }
     entropies = [r["actor_entropy"] for r in records if "actor_entropy" in r]
     out["actor_std"] = actor_std(entropies[-1]) if entropies else None
     out["coverage_ratio"] = out["final_coverage"] / out["random_coverage"]
@@ -77,11 +82,17 @@ def row(run: pathlib.Path) -> dict:
     if diagnosis.exists():
         result = next(iter(json.loads(diagnosis.read_text()).values()))
         loop = result["open_loop"]["map"]
-        out.update(map_open_loop=statistics.fmean(loop["model"]), map_repeat_last=statistics.fmean(loop["repeat_last"]),
-                   map_reconstruction=loop["reconstruction"])
+        out.update(
+            map_open_loop=statistics.fmean(loop["model"]),
+            map_repeat_last=statistics.fmean(loop["repeat_last"]),
+            map_reconstruction=loop["reconstruction"],
+        )
         signal = result["entropy_signal"] or {}
-        out.update(entropy_new=signal.get("prior_entropy_new"), entropy_seen=signal.get("prior_entropy_seen"),
-                   entropy_sem=max(signal.get("prior_entropy_new_sem", 0), signal.get("prior_entropy_seen_sem", 0)))
+        out.update(
+            entropy_new=signal.get("prior_entropy_new"),
+            entropy_seen=signal.get("prior_entropy_seen"),
+            entropy_sem=max(signal.get("prior_entropy_new_sem", 0), signal.get("prior_entropy_seen_sem", 0)),
+        )
         reward = result.get("reward_signal") or {}
         out.update(reward_gap=reward.get("reward_gap"), predicted_gap=reward.get("predicted_gap"))
         actor = result.get("actor") or {}
@@ -110,8 +121,9 @@ def curves(root: pathlib.Path, width: int) -> None:
         for r in records:
             if r["step"] <= prefill:
                 continue
-            cell = table.setdefault((r["step"] - 1) // width, {}).setdefault(run.name, {"coverage": [], "std": None,
-                                                                                       "sat": None})
+            cell = table.setdefault((r["step"] - 1) // width, {}).setdefault(
+                run.name, {"coverage": [], "std": None, "sat": None}
+            )
             if "map_coverage" in r and "episode_length" in r:
                 cell["coverage"].append(r["map_coverage"])
             if "actor_entropy" in r:
@@ -124,29 +136,42 @@ def curves(root: pathlib.Path, width: int) -> None:
         cells = []
         for run in runs:
             c = table[b].get(run.name)
-            cells.append("—" if not c or not c["coverage"] else
-                         f"{statistics.fmean(c['coverage']):.3f} ({fmt(c['std'], 2)}"
-                         + (f", sat {c['sat']:.2f})" if c["sat"] is not None else ")"))
+            cells.append(
+                "—"
+                if not c or not c["coverage"]
+                else f"{statistics.fmean(c['coverage']):.3f} ({fmt(c['std'], 2)}"
+                + (f", sat {c['sat']:.2f})" if c["sat"] is not None else ")")
+            )
         print(f"| {b * width // 1000}-{(b + 1) * width // 1000}k | " + " | ".join(cells) + " |")
 
 
 def main(root: pathlib.Path) -> None:
     rows = [row(run) for run in sorted(root.iterdir()) if (run / "metrics.jsonl").exists()]
-    print("| run | steps | updates | core-min | random coverage | final coverage (x random) | boxes | length "
-          "| finished | actor std | map open-loop / repeat-last / recon | prior entropy new / covered (SEM) "
-          "| reward gap true / predicted | actor mode fwd, strafe, turn (share saturated) |")
+    print(
+        "| run | steps | updates | core-min | random coverage | final coverage (x random) | boxes | length "
+        "| finished | actor std | map open-loop / repeat-last / recon | prior entropy new / covered (SEM) "
+        "| reward gap true / predicted | actor mode fwd, strafe, turn (share saturated) |"
+    )
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in rows:
-        diag = (f"{fmt(r.get('map_open_loop'))} / {fmt(r.get('map_repeat_last'))} / {fmt(r.get('map_reconstruction'))}"
-                if "map_open_loop" in r else "—")
-        ent = (f"{fmt(r['entropy_new'], 4)} / {fmt(r['entropy_seen'], 4)} ({fmt(r['entropy_sem'], 2)})"
-               if r.get("entropy_new") is not None else "—")
+        diag = (
+            f"{fmt(r.get('map_open_loop'))} / {fmt(r.get('map_repeat_last'))} / {fmt(r.get('map_reconstruction'))}"
+            if "map_open_loop" in r
+            else "—"
+        )
+        ent = (
+            f"{fmt(r['entropy_new'], 4)} / {fmt(r['entropy_seen'], 4)} ({fmt(r['entropy_sem'], 2)})"
+            if r.get("entropy_new") is not None
+            else "—"
+        )
         gap = f"{fmt(r['reward_gap'])} / {fmt(r['predicted_gap'])}" if r.get("reward_gap") is not None else "—"
-        mode = (", ".join(f"{m:+.2f} ({share:.2f})" for m, share in r["actor_mode"]) if r.get("actor_mode") else "—")
-        print(f"| {r['run']} | {r['steps']} | {r['updates']} | {fmt(r['core_min'])} | {fmt(r['random_coverage'])} "
-              f"| {fmt(r['final_coverage'])} ({fmt(r['coverage_ratio'], 2)}x) | {fmt(r['final_boxes'], 2)} "
-              f"| {fmt(r['final_length'])} | {r['finished']} of {r['tail_episodes']} | {fmt(r['actor_std'], 2)} "
-              f"| {diag} | {ent} | {gap} | {mode} |")
+        mode = ", ".join(f"{m:+.2f} ({share:.2f})" for m, share in r["actor_mode"]) if r.get("actor_mode") else "—"
+        print(
+            f"| {r['run']} | {r['steps']} | {r['updates']} | {fmt(r['core_min'])} | {fmt(r['random_coverage'])} "
+            f"| {fmt(r['final_coverage'])} ({fmt(r['coverage_ratio'], 2)}x) | {fmt(r['final_boxes'], 2)} "
+            f"| {fmt(r['final_length'])} | {r['finished']} of {r['tail_episodes']} | {fmt(r['actor_std'], 2)} "
+            f"| {diag} | {ent} | {gap} | {mode} |"
+        )
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ limit, the steps until every cell was entered (when boxes did not end the episod
 steps one full tour took: whether the learning bar (2x random coverage, or mazes
 finished within the limit) is reachable at all on this configuration.
 """
+
 import json
 import math
 import os
@@ -37,6 +38,7 @@ def tour(layout) -> list[tuple[int, int]]:
                 path.append(nxt)
                 walk(nxt)
                 path.append(cell)
+
     walk(layout.start)
     return path
 
@@ -60,9 +62,9 @@ def main():
                     if not targets:
                         finished_at = steps
                     continue
-                want = math.atan2(-(tz - pos[2]), tx - pos[0])       # MiniWorld: dir 0 = +x, z grows "down"
+                want = math.atan2(-(tz - pos[2]), tx - pos[0])  # MiniWorld: dir 0 = +x, z grows "down"
                 error = (want - heading + math.pi) % (2 * math.pi) - math.pi
-                turn = -max(-1.0, min(1.0, math.degrees(error) / a.turn))   # action > 0 turns right
+                turn = -max(-1.0, min(1.0, math.degrees(error) / a.turn))  # action > 0 turns right
                 action = [1.0 if abs(math.degrees(error)) < a.turn else 0.0, 0.0, turn]
             else:
                 action = [0.0, 0.0, 1.0]
@@ -71,8 +73,13 @@ def main():
             if all_cells is None and env._cells_visited.all():
                 all_cells = steps
             done = term or trunc
-        rows.append({"length": steps, **info["episode_log"],
-                     "steps_to_all_cells": all_cells if all_cells is not None else float("nan")})
+        rows.append(
+            {
+                "length": steps,
+                **info["episode_log"],
+                "steps_to_all_cells": all_cells if all_cells is not None else float("nan"),
+            }
+        )
         tour_steps.append(finished_at if finished_at is not None else float("nan"))
     out = {k: (float(np.nanmean([r[k] for r in rows])), float(np.nanstd([r[k] for r in rows]))) for k in rows[0]}
     done_tours = [t for t in tour_steps if t == t]

@@ -17,6 +17,7 @@ Usage:
       [--batch_size 16] [--batch_length 64]
 (every size flag defaults to the reference's defaults+dmc_vision value)
 """
+
 import argparse
 import pathlib
 import statistics
@@ -77,8 +78,16 @@ def build_config(h):
     config.device = "cpu"
     config.compile = False
     config.precision = 32
-    for key in ("dyn_rec_depth", "dyn_deter", "dyn_hidden", "dyn_stoch",
-                "dyn_discrete", "units", "batch_size", "batch_length"):
+    for key in (
+        "dyn_rec_depth",
+        "dyn_deter",
+        "dyn_hidden",
+        "dyn_stoch",
+        "dyn_discrete",
+        "units",
+        "batch_size",
+        "batch_length",
+    ):
         val = getattr(h, key)
         if val is not None:
             setattr(config, key, val)
@@ -134,28 +143,36 @@ def main():
     tools.set_seed_everywhere(config.seed)
 
     print("=== dreamerv3-torch (NM512) CPU training-update benchmark ===")
-    print(f"torch {torch.__version__}, threads={torch.get_num_threads()}, "
-          f"device={config.device}, compile={config.compile}, precision={config.precision}")
-    print("sizes: "
-          f"cnn_depth={config.encoder['cnn_depth']} (enc) / {config.decoder['cnn_depth']} (dec), "
-          f"dyn_rec_depth={config.dyn_rec_depth}, dyn_deter={config.dyn_deter}, "
-          f"dyn_hidden={config.dyn_hidden}, dyn_stoch={config.dyn_stoch}, "
-          f"dyn_discrete={config.dyn_discrete}, units={config.units}, "
-          f"batch_size={config.batch_size}, batch_length={config.batch_length}, "
-          f"imag_horizon={config.imag_horizon}, image={tuple(config.size)}x3, "
-          f"num_actions={config.num_actions}")
-    print(f"heads: actor={config.actor['layers']}x{config.units} ({config.actor['dist']}), "
-          f"critic={config.critic['layers']}x{config.units} ({config.critic['dist']}), "
-          f"reward={config.reward_head['layers']}, cont={config.cont_head['layers']}, "
-          f"encoder mlp_keys={config.encoder['mlp_keys']!r} cnn_keys={config.encoder['cnn_keys']!r}")
+    print(
+        f"torch {torch.__version__}, threads={torch.get_num_threads()}, "
+        f"device={config.device}, compile={config.compile}, precision={config.precision}"
+    )
+    print(
+        "sizes: "
+        f"cnn_depth={config.encoder['cnn_depth']} (enc) / {config.decoder['cnn_depth']} (dec), "
+        f"dyn_rec_depth={config.dyn_rec_depth}, dyn_deter={config.dyn_deter}, "
+        f"dyn_hidden={config.dyn_hidden}, dyn_stoch={config.dyn_stoch}, "
+        f"dyn_discrete={config.dyn_discrete}, units={config.units}, "
+        f"batch_size={config.batch_size}, batch_length={config.batch_length}, "
+        f"imag_horizon={config.imag_horizon}, image={tuple(config.size)}x3, "
+        f"num_actions={config.num_actions}"
+    )
+    print(
+        f"heads: actor={config.actor['layers']}x{config.units} ({config.actor['dist']}), "
+        f"critic={config.critic['layers']}x{config.units} ({config.critic['dist']}), "
+        f"reward={config.reward_head['layers']}, cont={config.cont_head['layers']}, "
+        f"encoder mlp_keys={config.encoder['mlp_keys']!r} cnn_keys={config.encoder['cnn_keys']!r}"
+    )
 
     H, W = config.size
-    obs_space = gymnasium.spaces.Dict({
-        "image": gymnasium.spaces.Box(0, 255, (H, W, 3), dtype=np.uint8),
-        "is_first": gymnasium.spaces.Box(0, 1, (1,), dtype=bool),
-        "is_last": gymnasium.spaces.Box(0, 1, (1,), dtype=bool),
-        "is_terminal": gymnasium.spaces.Box(0, 1, (1,), dtype=bool),
-    })
+    obs_space = gymnasium.spaces.Dict(
+        {
+            "image": gymnasium.spaces.Box(0, 255, (H, W, 3), dtype=np.uint8),
+            "is_first": gymnasium.spaces.Box(0, 1, (1,), dtype=bool),
+            "is_last": gymnasium.spaces.Box(0, 1, (1,), dtype=bool),
+            "is_terminal": gymnasium.spaces.Box(0, 1, (1,), dtype=bool),
+        }
+    )
     act_space = gymnasium.spaces.Box(-1.0, 1.0, (config.num_actions,), dtype=np.float32)
 
     # Same construction as dreamer.main(): Dreamer(...).to(device); requires_grad_(False).
@@ -185,14 +202,19 @@ def main():
         print(f"iter {i}: {dt:.3f} s")
 
     m = agent._metrics
-    last = {k: float(np.mean(np.asarray(v[-1]))) for k, v in m.items()
-            if k in ("model_loss", "image_loss", "actor_loss", "value_loss")}
+    last = {
+        k: float(np.mean(np.asarray(v[-1])))
+        for k, v in m.items()
+        if k in ("model_loss", "image_loss", "actor_loss", "value_loss")
+    }
     print("last losses:", {k: round(v, 4) for k, v in last.items()})
     if times:
-        print(f"RESULT dreamerv3-torch update: median {statistics.median(times):.3f} s, "
-              f"min {min(times):.3f} s over {len(times)} iters "
-              f"(warmup {h.warmup}, threads {h.threads}, "
-              f"B={config.batch_size}, T={config.batch_length})")
+        print(
+            f"RESULT dreamerv3-torch update: median {statistics.median(times):.3f} s, "
+            f"min {min(times):.3f} s over {len(times)} iters "
+            f"(warmup {h.warmup}, threads {h.threads}, "
+            f"B={config.batch_size}, T={config.batch_length})"
+        )
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ package would shadow the reference's):
   cd /tmp && MUJOCO_GL=egl OMP_NUM_THREADS=1 python /path/to/repo/scripts/reference/bench_ref_render.py \\
       [--tasks walker_stand reacher_easy] [--steps 300]
 """
+
 import argparse
 import os
 import pathlib
@@ -48,7 +49,9 @@ def main() -> int:
     rendered = {task: ms_per_step(dmc, task, args.steps) for task in args.tasks}
     run_ref.skip_unread_renders(dmc)
     for task in args.tasks:
-        print(f"{task}: {rendered[task]:.2f} ms a step rendered, {ms_per_step(dmc, task, args.steps):.2f} ms unrendered")
+        print(
+            f"{task}: {rendered[task]:.2f} ms a step rendered, {ms_per_step(dmc, task, args.steps):.2f} ms unrendered"
+        )
     return 0
 
 

@@ -37,6 +37,7 @@ Usage (the reference's own command line, plus --threads):
   python scripts/reference/run_ref.py --configs dmc_proprio --task gym_Pendulum-v1 \\
       --logdir /tmp/ref --action_repeat 2 --time_limit 200 --steps 2e4 [--key value ...]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -52,7 +53,7 @@ import warnings
 import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
-DEFAULT_REFERENCE = ROOT / "third_party" / "dreamerv3-torch"   # where scripts/get_reference.sh puts it
+DEFAULT_REFERENCE = ROOT / "third_party" / "dreamerv3-torch"  # where scripts/get_reference.sh puts it
 # What every "not found" message says.
 MISSING = "set DREAMERV3_TORCH to a copy of NM512/dreamerv3-torch or run scripts/get_reference.sh"
 
@@ -71,7 +72,7 @@ def install_shims() -> None:
 
     gym = types.ModuleType("gym")
 
-    class Wrapper:   # legacy gym.Wrapper: unknown attributes come from the wrapped env
+    class Wrapper:  # legacy gym.Wrapper: unknown attributes come from the wrapped env
         def __init__(self, env):
             self.env = env
 
@@ -108,18 +109,25 @@ class GymnasiumAdapter:
         self._seed = int(seed)
         self._episodes = 0
         dim = int(np.prod(self._env.observation_space.shape))
-        self.observation_space = gymnasium.spaces.Dict({
-            "vector": gymnasium.spaces.Box(-np.inf, np.inf, (dim,), np.float32),
-            "image": gymnasium.spaces.Box(0, 255, (1, 1, 3), np.uint8),
-            "is_first": gymnasium.spaces.Box(0, 1, (), bool),
-            "is_last": gymnasium.spaces.Box(0, 1, (), bool),
-            "is_terminal": gymnasium.spaces.Box(0, 1, (), bool),
-        })
+        self.observation_space = gymnasium.spaces.Dict(
+            {
+                "vector": gymnasium.spaces.Box(-np.inf, np.inf, (dim,), np.float32),
+                "image": gymnasium.spaces.Box(0, 255, (1, 1, 3), np.uint8),
+                "is_first": gymnasium.spaces.Box(0, 1, (), bool),
+                "is_last": gymnasium.spaces.Box(0, 1, (), bool),
+                "is_terminal": gymnasium.spaces.Box(0, 1, (), bool),
+            }
+        )
         self.action_space = gymnasium.spaces.Box(-1.0, 1.0, space.shape, np.float32)
 
     def _obs(self, vector, first=False, last=False, terminal=False):
-        return {"vector": np.asarray(vector, np.float32).reshape(-1), "image": np.zeros((1, 1, 3), np.uint8),
-                "is_first": first, "is_last": last, "is_terminal": terminal}
+        return {
+            "vector": np.asarray(vector, np.float32).reshape(-1),
+            "image": np.zeros((1, 1, 3), np.uint8),
+            "is_first": first,
+            "is_last": last,
+            "is_terminal": terminal,
+        }
 
     def reset(self):
         # The same per-episode seeds as this library's loop (seed + episode index).
@@ -166,7 +174,7 @@ def patch_make_env(dreamer, wrappers) -> None:
     def make_env(config, mode, id):
         if not config.task.startswith("gym_"):
             return original(config, mode, id)
-        env = GymnasiumAdapter(config.task[len("gym_"):], config.action_repeat, config.seed + id)
+        env = GymnasiumAdapter(config.task[len("gym_") :], config.action_repeat, config.seed + id)
         env = wrappers.TimeLimit(env, config.time_limit)
         env = wrappers.SelectAction(env, key="action")
         return wrappers.UUID(env)
@@ -259,7 +267,7 @@ def resumed_seconds(logdir: pathlib.Path) -> float:
     for line in metrics.read_text().splitlines():
         try:
             seconds = float(json.loads(line).get("elapsed_seconds", seconds))
-        except (ValueError, AttributeError):   # a line cut by the kill that ended the earlier start
+        except (ValueError, AttributeError):  # a line cut by the kill that ended the earlier start
             continue
     return seconds
 
@@ -269,13 +277,13 @@ def main(argv=None) -> int:
     if ref is None:
         print(f"error: dreamerv3-torch not found: {MISSING}", file=sys.stderr)
         return 2
-    warnings.filterwarnings("ignore", category=FutureWarning)   # its torch.cuda.amp calls (off on CPU)
+    warnings.filterwarnings("ignore", category=FutureWarning)  # its torch.cuda.amp calls (off on CPU)
     warnings.filterwarnings("ignore", category=UserWarning)
     install_shims()
     sys.path.insert(0, str(ref))
     import torch
 
-    import dreamer   # the reference's
+    import dreamer  # the reference's
     import envs.wrappers as wrappers
     import tools
 
@@ -284,7 +292,7 @@ def main(argv=None) -> int:
     # networks.MLP and tools.DiscDist take device="cuda" where a call omits it: the same default, cpu.
     for function in (networks.MLP.__init__, tools.DiscDist.__init__):
         function.__defaults__ = tuple("cpu" if d == "cuda" else d for d in function.__defaults__)
-    os.environ["MUJOCO_GL"] = "egl"   # dreamer.py set osmesa at import; mujoco reads it when an env is built
+    os.environ["MUJOCO_GL"] = "egl"  # dreamer.py set osmesa at import; mujoco reads it when an env is built
     config, threads = parse(sys.argv[1:] if argv is None else argv, ref, tools)
     torch.set_num_threads(threads)
     torch.set_flush_denormal(True)
@@ -300,7 +308,7 @@ def main(argv=None) -> int:
     def timed_write(self, *args, **kwargs):
         self.scalar("elapsed_seconds", earlier + time.monotonic() - started)
         result = write(self, *args, **kwargs)
-        release_freed_memory()   # once per log line: its heap would otherwise keep every freed buffer
+        release_freed_memory()  # once per log line: its heap would otherwise keep every freed buffer
         return result
 
     tools.Logger.write = timed_write

@@ -15,13 +15,23 @@ variance and ``--common_steps``); this script prints the columns this study repo
 import pathlib
 import sys
 
-ROOT = pathlib.Path(__file__).resolve().parents[2]   # the repository
-sys.path.insert(0, str(ROOT / "scripts"))   # ahead of this folder: scripts/headline.py
+ROOT = pathlib.Path(__file__).resolve().parents[2]  # the repository
+sys.path.insert(0, str(ROOT / "scripts"))  # ahead of this folder: scripts/headline.py
 
 import headline  # noqa: E402
 
-COLUMNS = ["episode_length", "map_coverage", "visited_fraction", "boxes_found", "episode_return",
-           "replan_rate_start", "replan_rate_end", "plan_length_start", "plan_length_end", "planner_share"]
+COLUMNS = [
+    "episode_length",
+    "map_coverage",
+    "visited_fraction",
+    "boxes_found",
+    "episode_return",
+    "replan_rate_start",
+    "replan_rate_end",
+    "plan_length_start",
+    "plan_length_end",
+    "planner_share",
+]
 
 if __name__ == "__main__":
     root = sys.argv[1] if len(sys.argv) > 1 else ROOT / "results" / "small" / "runs"

@@ -55,12 +55,13 @@ import replay as replay_lib  # noqa: E402
 import tools  # noqa: E402
 from envs import bsuite_suite  # noqa: E402
 
-PAST_END = -1          # the cell of Deep Sea's all-zero observation after the last row
-BAD_SHARE = 0.9        # bsuite's find_solution threshold on total_bad_episodes / episode
-FORGIVENESS = 100      # bsuite's score: solved before episode 2^N + 100 beats dithering
+PAST_END = -1  # the cell of Deep Sea's all-zero observation after the last row
+BAD_SHARE = 0.9  # bsuite's find_solution threshold on total_bad_episodes / episode
+FORGIVENESS = 100  # bsuite's score: solved before episode 2^N + 100 beats dithering
 
 
 # ---------------------------------------------------------------------------- pure functions
+
 
 def cells(vectors: np.ndarray, threshold: float = 0.5) -> np.ndarray:
     """``[..., N*N]`` one-hot (or decoded) cells -> ``[...]`` int: argmax, or PAST_END where the
@@ -115,13 +116,17 @@ def bsuite_solution(rows: list[dict]) -> dict[str, float | int | bool | None]:
     found = np.array([float(r["denoised_return"]) for r in rows])
     solved = np.flatnonzero(bad / episodes < BAD_SHARE)
     treasure = np.flatnonzero(found > 0)
-    return {"episodes": int(episodes[-1]), "treasures": int(found[-1]),
-            "first_treasure": int(episodes[treasure[0]]) if len(treasure) else None,
-            "solved_episode": int(episodes[solved[0]]) if len(solved) else None,
-            "bad_share_final": float(bad[-1] / episodes[-1])}
+    return {
+        "episodes": int(episodes[-1]),
+        "treasures": int(found[-1]),
+        "first_treasure": int(episodes[treasure[0]]) if len(treasure) else None,
+        "solved_episode": int(episodes[solved[0]]) if len(solved) else None,
+        "bad_share_final": float(bad[-1] / episodes[-1]),
+    }
 
 
 # ---------------------------------------------------------------------------- the model's view
+
 
 def _stack(episodes: list[dict]) -> dict[str, np.ndarray]:
     """Episodes of one length -> ``{key: [B, T, ...]}`` (Deep Sea's all last N + 1 steps)."""
@@ -136,17 +141,29 @@ def prediction_accuracy(agent, episodes: list[dict]) -> dict[str, object]:
     data = wm.preprocess(agent.to_tensors(_stack(episodes)))
     truth = cells(data["vector"].cpu().numpy())
     post, prior = wm.rssm.observe(wm.encoder(data), data["action"], data["is_first"])
-    prior = {**prior, "stoch": wm.rssm.get_dist(prior).mode()}     # observe's priors carry no sample
+    prior = {**prior, "stoch": wm.rssm.get_dist(prior).mode()}  # observe's priors carry no sample
     decoded = wm.heads["decoder"](wm.rssm.get_feat(prior))["vector"].mode()
     one_step = cells(decoded.cpu().numpy())[:, 1:] == truth[:, 1:]
     open_loop = cells(wm.open_loop(data, context=1)["vector"].cpu().numpy())[:, 1:] == truth[:, 1:]
-    return {"one_step": float(one_step.mean()), "open_loop": float(open_loop.mean()),
-            "open_loop_by_step": open_loop.mean(0).round(4).tolist(), "post": post}
+    return {
+        "one_step": float(one_step.mean()),
+        "open_loop": float(open_loop.mean()),
+        "open_loop_by_step": open_loop.mean(0).round(4).tolist(),
+        "post": post,
+    }
 
 
 @torch.no_grad()
-def entropy_toward_unknown(agent, episodes: list[dict], post: dict, size: int, mapping: np.ndarray,
-                           taken: np.ndarray, past_end_steps: int = 6, seed: int = 0) -> dict[str, object]:
+def entropy_toward_unknown(
+    agent,
+    episodes: list[dict],
+    post: dict,
+    size: int,
+    mapping: np.ndarray,
+    taken: np.ndarray,
+    past_end_steps: int = 6,
+    seed: int = 0,
+) -> dict[str, object]:
     """Both actions imagined one step from the posterior at every visited cell of ``episodes``
     (``post``: their posteriors ``[B, T]``): H(p(z | h)) and the predicted cell after transitions the
     replay holds against ones it does not; and H past the episode's end. Also the mean prior entropy
@@ -155,7 +172,7 @@ def entropy_toward_unknown(agent, episodes: list[dict], post: dict, size: int, m
     rssm = wm.rssm
     data = _stack(episodes)
     where = cells(data["vector"])
-    first = {}                                      # cell -> (episode, step) of one visit
+    first = {}  # cell -> (episode, step) of one visit
     for b, t in zip(*np.nonzero(where >= 0)):
         first.setdefault(int(where[b, t]), (int(b), int(t)))
     order = sorted(first)
@@ -178,7 +195,7 @@ def entropy_toward_unknown(agent, episodes: list[dict], post: dict, size: int, m
             (seen_ok if taken[row, column, action] else unseen_ok).append(bool(correct))
     for i, cell in enumerate(order):
         row, column = divmod(cell, size)
-        if taken[row, column].sum() == 1:           # one action seen, the other not
+        if taken[row, column].sum() == 1:  # one action seen, the other not
             seen_action = int(taken[row, column].argmax())
             higher.append(entropies[1 - seen_action][i] > entropies[seen_action][i])
     # past the end: from each episode's final posterior, random actions
@@ -197,12 +214,19 @@ def entropy_toward_unknown(agent, episodes: list[dict], post: dict, size: int, m
     def mean(values):
         return float(np.mean(values)) if values else None
 
-    return {"entropy_seen": mean(seen_h), "entropy_unseen": mean(unseen_h),
-            "transitions_seen": len(seen_h), "transitions_unseen": len(unseen_h),
-            "unseen_higher_share": mean([float(h) for h in higher]), "cells_with_both": len(higher),
-            "predicted_seen": mean([float(x) for x in seen_ok]), "predicted_unseen": mean([float(x) for x in unseen_ok]),
-            "entropy_along_episodes": float(along[:, 1:-1].mean()), "entropy_past_end": [round(x, 4) for x in after],
-            "entropy_per_cell": per_cell.reshape(size, size)}
+    return {
+        "entropy_seen": mean(seen_h),
+        "entropy_unseen": mean(unseen_h),
+        "transitions_seen": len(seen_h),
+        "transitions_unseen": len(unseen_h),
+        "unseen_higher_share": mean([float(h) for h in higher]),
+        "cells_with_both": len(higher),
+        "predicted_seen": mean([float(x) for x in seen_ok]),
+        "predicted_unseen": mean([float(x) for x in unseen_ok]),
+        "entropy_along_episodes": float(along[:, 1:-1].mean()),
+        "entropy_past_end": [round(x, 4) for x in after],
+        "entropy_per_cell": per_cell.reshape(size, size),
+    }
 
 
 def path_cells(size: int, mapping: np.ndarray, row: int, column: int, actions: np.ndarray) -> list[int]:
@@ -219,8 +243,17 @@ def path_cells(size: int, mapping: np.ndarray, row: int, column: int, actions: n
 
 
 @torch.no_grad()
-def planner_steering(agent, config, episodes: list[dict], post: dict, size: int, mapping: np.ndarray,
-                     visits: np.ndarray, calls: int, seed: int = 0) -> dict[str, float]:
+def planner_steering(
+    agent,
+    config,
+    episodes: list[dict],
+    post: dict,
+    size: int,
+    mapping: np.ndarray,
+    visits: np.ndarray,
+    calls: int,
+    seed: int = 0,
+) -> dict[str, float]:
     """Does the planner's choice head for what the agent has seen least? From ``calls`` posterior states of
     ``episodes`` (uniform over their in-grid steps), the run's own planning call (N, H, score weights, the
     task actor); each candidate's first-action-onward path under the true dynamics, scored by the mean
@@ -231,8 +264,13 @@ def planner_steering(agent, config, episodes: list[dict], post: dict, size: int,
     from planner import candidates
 
     wm = agent.world_model
-    rollout = candidates.CandidateRollout(config.plan_choices, config.plan_max_horizon, config.plan_reward_weight,
-                                          config.plan_entropy_weight, cuda_graph=False)
+    rollout = candidates.CandidateRollout(
+        config.plan_choices,
+        config.plan_max_horizon,
+        config.plan_reward_weight,
+        config.plan_entropy_weight,
+        cuda_graph=False,
+    )
     data = _stack(episodes)
     where = cells(data["vector"])
     options = np.argwhere(where >= 0)
@@ -243,9 +281,9 @@ def planner_steering(agent, config, episodes: list[dict], post: dict, size: int,
         row, column = divmod(int(where[b, t]), size)
         if row + 1 >= size:
             continue
-        start = {k: v[b:b + 1, t] for k, v in post.items()}
+        start = {k: v[b : b + 1, t] for k, v in post.items()}
         result = rollout(wm.rssm, wm.heads["reward"], agent.behavior.actor, start)
-        actions = result.actions.argmax(-1).cpu().numpy().T            # [N, H] action indices
+        actions = result.actions.argmax(-1).cpu().numpy().T  # [N, H] action indices
         novelty = np.array([log_visits[path_cells(size, mapping, row, column, a)].mean() for a in actions])
         scores = result.scores.cpu().numpy()
         chosen = novelty[int(result.best)]
@@ -253,12 +291,16 @@ def planner_steering(agent, config, episodes: list[dict], post: dict, size: int,
         below.append(float(chosen < novelty.mean()))
         if novelty.std() > 0 and scores.std() > 0:
             corr.append(float(np.corrcoef(scores, novelty)[0, 1]))
-    return {"calls": len(steer), "steer": float(np.mean(steer)) if steer else None,
-            "chosen_below_mean_share": float(np.mean(below)) if below else None,
-            "score_visits_corr": float(np.mean(corr)) if corr else None}
+    return {
+        "calls": len(steer),
+        "steer": float(np.mean(steer)) if steer else None,
+        "chosen_below_mean_share": float(np.mean(below)) if below else None,
+        "score_visits_corr": float(np.mean(corr)) if corr else None,
+    }
 
 
 # ---------------------------------------------------------------------------- one run
+
 
 def read_bsuite_csv(logdir: pathlib.Path) -> list[dict]:
     files = sorted((logdir / "bsuite").glob("*.csv"))
@@ -277,13 +319,19 @@ def study(logdir: pathlib.Path, episodes_for_model: int, planner_calls: int = 64
         raise tools.ConfigError(f"{logdir} has no stored episodes (train_eps/)")
     counts = visit_counts(episodes, size)
     taken = transitions_taken(episodes, size)
-    result = {"logdir": str(logdir), "task": config.task, "size": size, "seed": int(config.seed),
-              "use_plan": bool(config.use_plan), "expl_behavior": config.expl_behavior}
+    result = {
+        "logdir": str(logdir),
+        "task": config.task,
+        "size": size,
+        "seed": int(config.seed),
+        "use_plan": bool(config.use_plan),
+        "expl_behavior": config.expl_behavior,
+    }
     rows = read_bsuite_csv(logdir)
     result.update(bsuite_solution(rows))
     result["treasure_curve"] = [[int(r["episode"]), float(r["denoised_return"])] for r in rows]
     solved = result.get("solved_episode")
-    result["beats_dithering"] = bool(solved is not None and solved < 2 ** size + FORGIVENESS)
+    result["beats_dithering"] = bool(solved is not None and solved < 2**size + FORGIVENESS)
     result["cells_visited"] = float((counts[reachable(size)] > 0).mean())
     result["transitions_taken"] = float(taken[reachable(size)].mean())
     whole = [e for e in episodes if len(e["vector"]) == size + 1]
@@ -295,32 +343,47 @@ def study(logdir: pathlib.Path, episodes_for_model: int, planner_calls: int = 64
     signal = entropy_toward_unknown(agent, whole, everything, size, mapping, taken, seed=int(config.seed))
     result["entropy"] = {k: v for k, v in signal.items() if k != "entropy_per_cell"}
     torch.manual_seed(int(config.seed))
-    result["planner"] = planner_steering(agent, config, whole, everything, size, mapping, counts, planner_calls,
-                                         seed=int(config.seed))
+    result["planner"] = planner_steering(
+        agent, config, whole, everything, size, mapping, counts, planner_calls, seed=int(config.seed)
+    )
     result["visits"] = counts.tolist()
     result["entropy_per_cell"] = np.round(signal["entropy_per_cell"], 4).tolist()
     return result
 
 
 def run_name(result: dict) -> str:
-    method = "plan" if result["use_plan"] else {"random": "random", "plan2explore": "plan2explore"}.get(
-        result["expl_behavior"], "dreamer")
+    method = (
+        "plan"
+        if result["use_plan"]
+        else {"random": "random", "plan2explore": "plan2explore"}.get(result["expl_behavior"], "dreamer")
+    )
     return f"N{result['size']}/{method}/{result['seed']}"
 
 
 def flat_row(result: dict) -> dict[str, object]:
     entropy, accuracy = result["entropy"], result["next_cell"]
-    return {"run": run_name(result), "episodes": result["episodes"], "treasures": result["treasures"],
-            "first_treasure": result["first_treasure"], "solved_episode": result["solved_episode"],
-            "beats_dithering": result["beats_dithering"], "cells_visited": round(result["cells_visited"], 4),
-            "transitions_taken": round(result["transitions_taken"], 4),
-            "next_cell_one_step": round(accuracy["one_step"], 4), "next_cell_open_loop": round(accuracy["open_loop"], 4),
-            "entropy_seen": entropy["entropy_seen"], "entropy_unseen": entropy["entropy_unseen"],
-            "unseen_higher_share": entropy["unseen_higher_share"], "cells_with_both": entropy["cells_with_both"],
-            "predicted_unseen": entropy["predicted_unseen"], "entropy_along": round(entropy["entropy_along_episodes"], 4),
-            "entropy_past_end_mean": round(float(np.mean(entropy["entropy_past_end"])), 4),
-            "planner_steer": result["planner"]["steer"], "planner_chosen_below_mean": result["planner"]["chosen_below_mean_share"],
-            "planner_score_visits_corr": result["planner"]["score_visits_corr"]}
+    return {
+        "run": run_name(result),
+        "episodes": result["episodes"],
+        "treasures": result["treasures"],
+        "first_treasure": result["first_treasure"],
+        "solved_episode": result["solved_episode"],
+        "beats_dithering": result["beats_dithering"],
+        "cells_visited": round(result["cells_visited"], 4),
+        "transitions_taken": round(result["transitions_taken"], 4),
+        "next_cell_one_step": round(accuracy["one_step"], 4),
+        "next_cell_open_loop": round(accuracy["open_loop"], 4),
+        "entropy_seen": entropy["entropy_seen"],
+        "entropy_unseen": entropy["entropy_unseen"],
+        "unseen_higher_share": entropy["unseen_higher_share"],
+        "cells_with_both": entropy["cells_with_both"],
+        "predicted_unseen": entropy["predicted_unseen"],
+        "entropy_along": round(entropy["entropy_along_episodes"], 4),
+        "entropy_past_end_mean": round(float(np.mean(entropy["entropy_past_end"])), 4),
+        "planner_steer": result["planner"]["steer"],
+        "planner_chosen_below_mean": result["planner"]["chosen_below_mean_share"],
+        "planner_score_visits_corr": result["planner"]["score_visits_corr"],
+    }
 
 
 def _grid(results: list[dict]) -> tuple[list[str], list[int], dict]:
@@ -338,13 +401,15 @@ def plot(results: list[dict], out: pathlib.Path) -> None:
     """``heatmaps_visits.png`` and ``heatmaps_entropy.png`` (a row per size and method, a column per seed)
     and ``treasures.png`` (treasures found against episodes, beside a uniform random walk's expectation)."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     rows, seeds, cell = _grid(results)
     for name, title, cmap in (("visits", "log10(visits + 1)", "viridis"), ("entropy", "H(p(z|h)) [nats]", "magma")):
-        fig, axes = plt.subplots(len(rows), len(seeds), figsize=(2.6 * len(seeds) + 0.6, 2.4 * len(rows)),
-                                 squeeze=False)
+        fig, axes = plt.subplots(
+            len(rows), len(seeds), figsize=(2.6 * len(seeds) + 0.6, 2.4 * len(rows)), squeeze=False
+        )
         for i, row in enumerate(rows):
             for j, seed in enumerate(seeds):
                 axis = axes[i][j]
@@ -362,7 +427,7 @@ def plot(results: list[dict], out: pathlib.Path) -> None:
                 image = axis.imshow(values, cmap=cmap)
                 fig.colorbar(image, ax=axis, fraction=0.046)
                 axis.set_title(f"{row}/{seed}: {result['treasures']} treasures", fontsize=8)
-        fig.suptitle(f"{title} per cell", fontsize=9)    # start top-left, the treasure bottom-right
+        fig.suptitle(f"{title} per cell", fontsize=9)  # start top-left, the treasure bottom-right
         fig.tight_layout()
         fig.savefig(out / f"heatmaps_{name}.png", dpi=90)
         plt.close(fig)
@@ -380,7 +445,7 @@ def plot(results: list[dict], out: pathlib.Path) -> None:
             episodes, found = zip(*curve)
             axis.step(episodes, found, where="post", color=colour, alpha=0.8, label=method if first else None)
         last = max((r["episodes"] for r in results if r["size"] == size), default=0)
-        axis.plot([0, last], [0, last * 2.0 ** -size], "k--", lw=1, label="uniform random (expected)")
+        axis.plot([0, last], [0, last * 2.0**-size], "k--", lw=1, label="uniform random (expected)")
         axis.set_title(f"Deep Sea N = {size}", fontsize=9)
         axis.set_xlabel("episode")
         axis.set_ylabel("treasures found")

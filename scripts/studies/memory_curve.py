@@ -23,7 +23,7 @@ def read(path: pathlib.Path) -> list[tuple[float, float, float]]:
     for line in path.read_text().splitlines():
         try:
             record = json.loads(line)
-        except json.JSONDecodeError:   # a line cut by a kill
+        except json.JSONDecodeError:  # a line cut by a kill
             continue
         if "memory_rss_gib" in record:
             rows.append((float(record["step"]), float(record["memory_rss_gib"]), float(record.get("replay_gib", 0.0))))
@@ -31,7 +31,7 @@ def read(path: pathlib.Path) -> list[tuple[float, float, float]]:
 
 
 def summary(rows: list[tuple[float, float, float]], prefill_frames: float | None) -> dict[str, float]:
-    if prefill_frames is None:   # the first log past the prefill plateau (the first update's working set)
+    if prefill_frames is None:  # the first log past the prefill plateau (the first update's working set)
         plateau = rows[0][1]
         start = next((i for i, r in enumerate(rows) if r[1] >= 1.1 * plateau), 0)
     else:
@@ -40,8 +40,16 @@ def summary(rows: list[tuple[float, float, float]], prefill_frames: float | None
     peak = max(r[1] for r in rows[start:])
     growth = (last[1] - first[1]) / first[1]
     unexplained = (last[1] - first[1] - (last[2] - first[2])) / first[1]
-    return {"from_frames": first[0], "to_frames": last[0], "first_gib": first[1], "last_gib": last[1],
-            "peak_gib": peak, "growth": growth, "growth_beyond_replay": unexplained, "logs": len(rows) - start}
+    return {
+        "from_frames": first[0],
+        "to_frames": last[0],
+        "first_gib": first[1],
+        "last_gib": last[1],
+        "peak_gib": peak,
+        "growth": growth,
+        "growth_beyond_replay": unexplained,
+        "logs": len(rows) - start,
+    }
 
 
 def main(argv=None) -> None:
@@ -58,17 +66,23 @@ def main(argv=None) -> None:
             raise SystemExit(f"{path}: no log carries memory_rss_gib (a run from before the field?)")
         curves[label] = rows
         s = summary(rows, args.prefill_frames)
-        print(f"{label}: {s['first_gib']:.3f} GiB at {s['from_frames']:,.0f} frames -> {s['last_gib']:.3f} at "
-              f"{s['to_frames']:,.0f} (peak {s['peak_gib']:.3f}; {s['logs']} logs): {100 * s['growth']:+.1f}%, "
-              f"{100 * s['growth_beyond_replay']:+.1f}% beyond the replay's growth")
+        print(
+            f"{label}: {s['first_gib']:.3f} GiB at {s['from_frames']:,.0f} frames -> {s['last_gib']:.3f} at "
+            f"{s['to_frames']:,.0f} (peak {s['peak_gib']:.3f}; {s['logs']} logs): {100 * s['growth']:+.1f}%, "
+            f"{100 * s['growth_beyond_replay']:+.1f}% beyond the replay's growth"
+        )
     if args.out:
         import matplotlib
+
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
+
         fig, ax = plt.subplots(figsize=(6, 3.5))
         for label, rows in curves.items():
-            line, = ax.plot([r[0] for r in rows], [r[1] for r in rows], label=f"{label}: resident")
-            ax.plot([r[0] for r in rows], [r[2] for r in rows], ls=":", color=line.get_color(), label=f"{label}: replay")
+            (line,) = ax.plot([r[0] for r in rows], [r[1] for r in rows], label=f"{label}: resident")
+            ax.plot(
+                [r[0] for r in rows], [r[2] for r in rows], ls=":", color=line.get_color(), label=f"{label}: replay"
+            )
         ax.set_xlabel("frames")
         ax.set_ylabel("GiB")
         ax.set_ylim(bottom=0)

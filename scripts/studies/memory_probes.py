@@ -41,8 +41,13 @@ def meta_buffer(rows: int, capacity: int = 32768, obs_dim: int = 3334) -> dict[s
     for _ in range(rows):
         buffer.add(obs, 0, 0.0, False, False, 0.0, 0.0, False)
     written = resident_mb()
-    return {"built_mb": built - before, "rows": rows, "written_mb": written - built,
-            "kb_per_row": (written - built) * 1024 / max(1, rows), "row_kb": obs_dim * 4 / 1024}
+    return {
+        "built_mb": built - before,
+        "rows": rows,
+        "written_mb": written - built,
+        "kb_per_row": (written - built) * 1024 / max(1, rows),
+        "row_kb": obs_dim * 4 / 1024,
+    }
 
 
 def maze_env(episodes: int) -> list[tuple[int, float]]:
@@ -73,8 +78,10 @@ def main(argv=None) -> int:
     parser.add_argument("--episodes", type=int, default=60)
     args = parser.parse_args(argv)
     out = meta_buffer(args.rows)
-    print(f"meta_buffer: +{out['built_mb']:.0f} MB when built, +{out['written_mb']:.1f} MB after {out['rows']} rows "
-          f"({out['kb_per_row']:.2f} KB a row; a row is {out['row_kb']:.1f} KB)")
+    print(
+        f"meta_buffer: +{out['built_mb']:.0f} MB when built, +{out['written_mb']:.1f} MB after {out['rows']} rows "
+        f"({out['kb_per_row']:.2f} KB a row; a row is {out['row_kb']:.1f} KB)"
+    )
     curve = maze_env(args.episodes)
     print("maze_env: resident MB after episodes " + ", ".join(f"{e}: {m}" for e, m in curve))
     return 0

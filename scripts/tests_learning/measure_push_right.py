@@ -53,7 +53,9 @@ def summary(runs: list[dict]) -> str:
             lines.append(f"bar {bar:>4}: {'frozen' if frozen else 'real  '} actor passes {passed}/{len(chosen)}{mark}")
     for frozen in (False, True):
         chosen = sorted((r for r in runs if r["frozen_actor"] == frozen), key=lambda r: r["seed"])
-        lines.append(f"{'frozen' if frozen else 'real  '}: " + ", ".join(f"{r['seed']}:{r['final_return']:.1f}" for r in chosen))
+        lines.append(
+            f"{'frozen' if frozen else 'real  '}: " + ", ".join(f"{r['seed']}:{r['final_return']:.1f}" for r in chosen)
+        )
     return "\n".join(lines)
 
 
@@ -66,9 +68,16 @@ def main():
     parser.add_argument("--real-only", action="store_true", help="skip the frozen-actor runs (screening a variant)")
     args = parser.parse_args()
     out = pathlib.Path(args.out)
-    record = json.loads(out.read_text()) if out.exists() else {
-        "config": ["tiny", *test_training.PUSH_RIGHT, *test_training.LEARN_ARGS], "extra": args.extra.split(),
-        "cpu": cpu_model(), "runs": []}
+    record = (
+        json.loads(out.read_text())
+        if out.exists()
+        else {
+            "config": ["tiny", *test_training.PUSH_RIGHT, *test_training.LEARN_ARGS],
+            "extra": args.extra.split(),
+            "cpu": cpu_model(),
+            "runs": [],
+        }
+    )
     if record.get("extra", []) != args.extra.split() and not args.summary:
         raise SystemExit(f"{out} holds runs with --extra {' '.join(record.get('extra', []))!r}; use another --out")
     if args.summary:
@@ -81,11 +90,13 @@ def main():
                 continue
             started = time.perf_counter()
             with tempfile.TemporaryDirectory() as logdir:
-                final = test_training.push_right_final_return(pathlib.Path(logdir) / "run", seed, frozen_actor=frozen,
-                                                              extra=args.extra.split())
+                final = test_training.push_right_final_return(
+                    pathlib.Path(logdir) / "run", seed, frozen_actor=frozen, extra=args.extra.split()
+                )
             seconds = time.perf_counter() - started
-            record["runs"].append({"seed": seed, "frozen_actor": frozen, "final_return": final,
-                                   "wall_seconds": round(seconds, 1)})
+            record["runs"].append(
+                {"seed": seed, "frozen_actor": frozen, "final_return": final, "wall_seconds": round(seconds, 1)}
+            )
             out.write_text(json.dumps(record, indent=1) + "\n")
             print(f"seed {seed} {'frozen' if frozen else 'real'}: {final:.2f} ({seconds:.0f} s)", flush=True)
     print(summary(record["runs"]))

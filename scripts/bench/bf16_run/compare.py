@@ -3,13 +3,24 @@ the training losses at the same logged steps and the episode metrics over the la
 
     python scripts/bench/bf16_run/compare.py      # reads results/bench/bf16_run/p32 and p16
 """
+
 import json
 import pathlib
 import statistics
 
 HERE = pathlib.Path(__file__).resolve().parents[3] / "results" / "bench" / "bf16_run"
-LOSSES = ("model_loss", "image_loss", "map_loss", "reward_loss", "kl", "actor_loss", "critic_loss",
-          "actor_entropy", "plan_replan_rate", "updates_per_second")
+LOSSES = (
+    "model_loss",
+    "image_loss",
+    "map_loss",
+    "reward_loss",
+    "kl",
+    "actor_loss",
+    "critic_loss",
+    "actor_entropy",
+    "plan_replan_rate",
+    "updates_per_second",
+)
 EPISODE = ("map_coverage", "visited_fraction", "boxes_found", "episode_return")
 
 

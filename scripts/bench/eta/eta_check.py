@@ -7,6 +7,7 @@ start, env steps, updates and the ETA shown; the one-line whole-run estimate is 
 stopped (SIGINT: a checkpoint, then exit) once ``--updates`` updates are shown. Compare the figure
 shown after the first 20 updates with the time the next 200 took (``summary`` at the end).
 """
+
 import argparse
 import json
 import re
@@ -52,8 +53,14 @@ def main():
                 match = BAR.search(text)
                 if match:
                     step, total, updates, eta = int(match[1]), int(match[2]), int(match[3]), match[4]
-                    row = {"t": now, "step": step, "total": total, "updates": updates, "eta": eta,
-                           "eta_s": seconds(eta)}
+                    row = {
+                        "t": now,
+                        "step": step,
+                        "total": total,
+                        "updates": updates,
+                        "eta": eta,
+                        "eta_s": seconds(eta),
+                    }
                     if not rows or rows[-1]["updates"] != updates or rows[-1]["eta"] != eta:
                         rows.append(row)
                         out.write(json.dumps(row) + "\n")

@@ -38,14 +38,18 @@ def load(paths) -> dict[str, dict[str, dict]]:
     for run, policies in runs.items():
         seeds = {(r["seed"], r["episodes"]) for r in policies.values()}
         if len(seeds) > 1:
-            raise SystemExit(f"table.py: {run}'s files played different env seeds {sorted(seeds)}: rerun them "
-                             f"with one --seed and --episodes, so that the policies meet the same mazes")
+            raise SystemExit(
+                f"table.py: {run}'s files played different env seeds {sorted(seeds)}: rerun them "
+                f"with one --seed and --episodes, so that the policies meet the same mazes"
+            )
     return runs
 
 
 def table(runs: dict[str, dict[str, dict]]) -> str:
-    lines = ["| run | policy | episodes | " + " | ".join(KEYS) + f" | coverage - {BASELINE} (paired) |",
-             "|---|---|---|" + "---|" * (len(KEYS) + 1)]
+    lines = [
+        "| run | policy | episodes | " + " | ".join(KEYS) + f" | coverage - {BASELINE} (paired) |",
+        "|---|---|---|" + "---|" * (len(KEYS) + 1),
+    ]
     for run in sorted(runs):
         policies = runs[run]
         base = policies.get(BASELINE)
@@ -55,8 +59,9 @@ def table(runs: dict[str, dict[str, dict]]) -> str:
             if base is None or policy == BASELINE:
                 paired = "n/a" if base is None else "0"
             else:
-                paired = mean_sem([e["map_coverage"] - b["map_coverage"]
-                                   for e, b in zip(episodes, base["per_episode"])])
+                paired = mean_sem(
+                    [e["map_coverage"] - b["map_coverage"] for e, b in zip(episodes, base["per_episode"])]
+                )
             lines.append(f"| {run} | {policy} | {len(episodes)} | " + " | ".join(cells) + f" | {paired} |")
     return "\n".join(lines)
 
