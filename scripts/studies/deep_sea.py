@@ -310,6 +310,21 @@ def read_bsuite_csv(logdir: pathlib.Path) -> list[dict]:
         return list(csv.DictReader(handle))
 
 
+def treasure_curve(metrics_path: pathlib.Path) -> list[list[float]]:
+    """``[[episode, treasures found so far], ...]`` for every episode the run logged (an episode whose
+    return exceeds 0.5 found the treasure: its return is 1 minus at most 0.01)."""
+    if not metrics_path.exists():
+        return []
+    curve, found, episode = [], 0, 0
+    for line in metrics_path.read_text().splitlines():
+        row = json.loads(line) if line.strip() else {}
+        if "episode_return" in row:
+            episode += 1
+            found += row["episode_return"] > 0.5
+            curve.append([episode, found])
+    return curve
+
+
 def study(logdir: pathlib.Path, episodes_for_model: int, planner_calls: int = 64) -> dict:
     config, agent, episodes = dreamer.load_run(logdir)
     env = bsuite_suite.BSuite(config.task.removeprefix("bsuite_"))
@@ -329,7 +344,9 @@ def study(logdir: pathlib.Path, episodes_for_model: int, planner_calls: int = 64
     }
     rows = read_bsuite_csv(logdir)
     result.update(bsuite_solution(rows))
-    result["treasure_curve"] = [[int(r["episode"]), float(r["denoised_return"])] for r in rows]
+    result["treasure_curve"] = treasure_curve(logdir / "metrics.jsonl") or [
+        [int(r["episode"]), float(r["denoised_return"])] for r in rows
+    ]  # bsuite logs log-spaced episodes only
     solved = result.get("solved_episode")
     result["beats_dithering"] = bool(solved is not None and solved < 2**size + FORGIVENESS)
     result["cells_visited"] = float((counts[reachable(size)] > 0).mean())
