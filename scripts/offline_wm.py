@@ -5,7 +5,7 @@ here in minutes, apart from behaviour: no environment steps, no actor or critic,
 for every setting. The episodes come from a run's ``train_eps`` (for example a sizing run of
 ``results/cpu/sizing.md``); the config is built as ``dreamer.py`` builds it::
 
-    python scripts/offline_wm.py --replay /work/runs/sizing/s6_score_at_draw/train_eps \\
+    python scripts/offline_wm.py --replay runs/sizing/s6_score_at_draw/train_eps \\
         --updates 2000 --out /tmp/wm_base.jsonl --configs maze maze_cpu no_plan [--dyn_discrete 32]
 
 The newest ``--holdout`` episodes are never trained on; the others fill the replay whole

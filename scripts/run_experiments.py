@@ -416,7 +416,7 @@ def run_local(runs: Sequence[Run], workers: int, threads: int, gpus: int) -> lis
         finally:
             slots.put(slot)
 
-    # The children run in sessions of their own (a terminal's Ctrl-C reaches only this process):
+    # The children run in process groups of their own (setsid; a terminal's Ctrl-C reaches only this process):
     # on a signal, ask each running child to stop (SIGTERM: dreamer.py checkpoints and exits); a
     # second Ctrl-C kills them.
     children: list[subprocess.Popen] = []

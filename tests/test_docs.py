@@ -10,8 +10,8 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
-# Paths that point outside a clone of the repository.
-OUTSIDE = ("../shared", "/work/")
+# A relative path in the text (in code spans too): one or more "../" then a name.
+CLIMB = re.compile(r"(?<![\w.])((?:\.\./)+[\w.-]+)")
 
 FENCE = re.compile(r"^(```|~~~).*?^\1[^\n]*$", re.S | re.M)  # fenced code blocks
 CODE_SPAN = re.compile(r"(`+)(?:(?!\1).)+?\1", re.S)  # inline code spans
@@ -27,6 +27,15 @@ def links(text: str) -> list[str]:
 
 def is_relative(target: str) -> bool:
     return not (target.startswith("#") or re.match(r"^[a-zA-Z][a-zA-Z0-9+.-]*:", target))
+
+
+def test_a_path_that_climbs_out_of_the_repository_is_found_and_one_that_stays_is_not():
+    outside = [
+        p
+        for p in CLIMB.findall("see ../x/y and `../../z` or ../results/a.png")
+        if ROOT not in (ROOT / "docs" / p).resolve().parents
+    ]
+    assert outside == ["../../z"]
 
 
 def test_the_link_parser_skips_code_and_reads_images_titles_and_anchors():
@@ -56,9 +65,10 @@ def test_every_relative_link_resolves_inside_the_repository(page):
 @pytest.mark.parametrize("page", PAGES, ids=lambda p: str(p.relative_to(ROOT)))
 def test_no_page_names_a_path_above_the_repository_root(page):
     found = [
-        (n, line.strip())
+        (n, path)
         for n, line in enumerate(page.read_text().splitlines(), 1)
-        if any(word in line for word in OUTSIDE)
+        for path in CLIMB.findall(line)
+        if ROOT not in (page.parent / path).resolve().parents
     ]
     assert not found, f"{page.relative_to(ROOT)} names paths outside the repository: {found}"
 

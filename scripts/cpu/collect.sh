@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Rebuild results/cpu from the logdirs (see results/cpu/README.md); paths below are under results/cpu:
-#   scripts/cpu/collect.sh [RUNS_ROOT]        # default /work/runs
+#   scripts/cpu/collect.sh [RUNS_ROOT]        # default runs
 # 1. sizing runs (RUNS_ROOT/sizing/<name>/): copies metrics.jsonl, config.yaml, done.json, time.txt and
 #    machine.jsonl (the machine of each start) to sizing/<name>/, diagnoses the final weights
 #    (sizing/<name>/diagnosis/) and prints sizing.py's table;
@@ -10,7 +10,7 @@
 # Logdirs, checkpoints and replay stay out of git; a diagnosis needs the logdir, so it is redone only
 # where the logdir is here.
 set -euo pipefail
-ROOT=${1:-/work/runs}
+ROOT=${1:-runs}
 HERE=$(cd "$(dirname "$0")" && pwd)
 REPO=$(cd "$HERE/../.." && pwd)
 RESULTS=$REPO/results/cpu

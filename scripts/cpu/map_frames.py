@@ -1,7 +1,7 @@
 """Draw a run's map as the world model sees it: observed frames, their reconstruction, and the open-loop
 prediction, beside the truth (the picture behind diagnose.py's map errors).
 
-    python scripts/cpu/map_frames.py /work/runs/sizing/s6_score_at_draw --out results/cpu/sizing/s6_score_at_draw/map_frames.png
+    python scripts/cpu/map_frames.py runs/sizing/s6_score_at_draw --out results/cpu/sizing/s6_score_at_draw/map_frames.png
 
 Windows of 64 steps from the newest 5 episodes (diagnose.py's defaults): the first ``--context`` (5)
 steps observed, the rest imagined from the recorded actions. Each pair of rows is one window: the

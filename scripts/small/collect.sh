@@ -1,14 +1,14 @@
 #!/usr/bin/env bash
 # Rebuild results/small from the experiment runner's logdirs (see results/small/README.md); paths below
 # are under results/small:
-#   scripts/small/collect.sh [RUNS_ROOT]        # default /work/runs
+#   scripts/small/collect.sh [RUNS_ROOT]        # default runs
 # 1. copies each run's metrics.jsonl, config.yaml and done.json to runs/<experiment>/<task>/<method>/<seed>/
 #    (small; logdirs, checkpoints and replay stay out of git) and writes run_times.csv from done.json;
 # 2. draws the figures and CSVs from the copies (figures/), so that anyone can redraw them;
 # 3. diagnoses the porosity-0.4 runs from their checkpoints and replay (diagnosis/; needs the logdirs),
 #    renders plan/0's videos and frames (videos/) and writes the headline table (headline.md).
 set -euo pipefail
-ROOT=${1:-/work/runs}
+ROOT=${1:-runs}
 HERE=$(cd "$(dirname "$0")" && pwd)
 REPO=$(cd "$HERE/../.." && pwd)
 RESULTS=$REPO/results/small

@@ -5,7 +5,7 @@
 # results/cpu/offline_wm/.
 #
 #   bash scripts/cpu/offline_wm/study.sh REPLAY UPDATES NAME "LEVER..." [NAME "LEVER..." ...]
-#   bash scripts/cpu/offline_wm/study.sh /work/runs/sizing/s6_score_at_draw/train_eps 1500 \
+#   bash scripts/cpu/offline_wm/study.sh runs/sizing/s6_score_at_draw/train_eps 1500 \
 #       base "" z32 "--dyn_discrete 32" cnn48 "--encoder.cnn_depth 48 --decoder.cnn_depth 48"
 #
 # A LEVER is flags separated by spaces, taken literally (no quoting, no globbing inside it).

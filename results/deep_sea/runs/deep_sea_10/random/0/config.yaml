@@ -115,7 +115,7 @@ initial: learned
 kl_free: 1.0
 lmbda: 0.0
 log_every: 500.0
-logdir: /work/runs/deep_sea/deep_sea/deep_sea_10/random/0
+logdir: runs/deep_sea/deep_sea/deep_sea_10/random/0
 lr: 0.001
 max_nonfinite_updates: 10
 maze:

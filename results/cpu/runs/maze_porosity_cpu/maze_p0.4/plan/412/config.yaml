@@ -115,7 +115,7 @@ initial: learned
 kl_free: 1.0
 lmbda: 0.95
 log_every: 1000.0
-logdir: /work/runs/maze_porosity_cpu/maze_p0.4/plan/412
+logdir: runs/maze_porosity_cpu/maze_p0.4/plan/412
 lr: 0.003
 max_nonfinite_updates: 10
 maze:

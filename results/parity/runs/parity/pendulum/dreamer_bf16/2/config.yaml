@@ -115,7 +115,7 @@ initial: learned
 kl_free: 1.0
 lmbda: 0.95
 log_every: 1000.0
-logdir: /work/runs/parity/pendulum/dreamer_bf16/2
+logdir: runs/parity/pendulum/dreamer_bf16/2
 lr: 0.003
 max_nonfinite_updates: 10
 maze:

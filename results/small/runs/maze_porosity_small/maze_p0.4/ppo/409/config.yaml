@@ -114,7 +114,7 @@ initial: learned
 kl_free: 1.0
 lmbda: 0.95
 log_every: 1000.0
-logdir: /work/runs/maze_porosity_small/maze_p0.4/ppo/409
+logdir: runs/maze_porosity_small/maze_p0.4/ppo/409
 lr: 0.003
 max_nonfinite_updates: 10
 maze:
