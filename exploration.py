@@ -77,8 +77,23 @@ def target_size(target: str, rssm: networks.RSSM, embed_dim: int) -> int:
 def disagreement(preds: torch.Tensor, log: bool) -> torch.Tensor:
     """Ensemble spread: ``preds [M, ..., D]`` -> ``[..., 1]``, the standard deviation across the M
     models (unbiased, as torch.std), averaged over the D target dimensions; its log when ``log``
-    (floored at 1e-8 first, so that heads that agree exactly give log(1e-8), not -inf)."""
-    spread = preds.float().std(0).mean(-1, keepdim=True)
+    (floored at 1e-8 first, so that heads that agree exactly give log(1e-8), not -inf).
+
+    One pass over the members, one ``[..., D]`` slice at a time, on their deviations from the
+    first member (the shifted-data variance: exact zero where the members agree, no cancellation
+    beyond the spread's own scale), instead of ``preds.std(0)``: torch reduces over a leading
+    dimension ~10x slower on CPU (``[10, 16, 256, 256]`` on one thread of an AMD EPYC: 454 ms
+    forward against ~40 ms; ``scripts/bench_update.py --configs deep_sea plan2explore``)."""
+    first, *others = preds.float().unbind(0)
+    total = torch.zeros_like(first)
+    squares = torch.zeros_like(first)
+    for member in others:
+        deviation = member - first
+        total = total + deviation
+        squares = torch.addcmul(squares, deviation, deviation)
+    count = len(others) + 1
+    variance = (squares - total.square() / count) / (count - 1)
+    spread = variance.clamp_min(0.0).sqrt().mean(-1, keepdim=True)
     return torch.log(spread.clamp_min(1e-8)) if log else spread
 
 

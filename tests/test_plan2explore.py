@@ -63,6 +63,22 @@ def test_disagreement_by_hand():
     assert torch.isfinite(exploration.disagreement(agree, log=True)).all()
 
 
+def test_disagreement_matches_torch_std_with_its_gradient():
+    # The member-by-member pass must be torch.std(0) itself, forward and backward (the actor's
+    # gradient reaches the features through it under imag_gradient: dynamics).
+    preds = torch.randn(10, 3, 4, 6, dtype=torch.float64, requires_grad=True)
+    ours = exploration.disagreement(preds, log=False)
+    theirs = preds.std(0).mean(-1, keepdim=True)
+    assert ours.dtype == torch.float32 and ours.shape == (3, 4, 1)
+    assert torch.allclose(ours.double(), theirs, rtol=1e-5)
+    assert torch.autograd.gradcheck(
+        lambda x: exploration.disagreement(x.float(), log=True).double(), (preds,), eps=1e-3, atol=1e-3
+    )
+    (grad_ours,) = torch.autograd.grad(ours.sum(), preds)
+    (grad_theirs,) = torch.autograd.grad(theirs.sum(), preds)
+    assert torch.allclose(grad_ours, grad_theirs, rtol=1e-4, atol=1e-6)
+
+
 def member_forward(ensemble, m, x, norm):
     """Member m of the ensemble as a plain loop of matmuls: the reference for the batched forward."""
     hidden = x
