@@ -383,6 +383,10 @@ maze_cpu:
 #   critic: 3e-4 (DreamerV3: 3e-5) for the same reason.
 # - time: an update takes ~0.3 s and a step with the planner ~56 ms, so train_ratio 128 (one update every
 #   2 steps) makes 5,000 steps (500 episodes at N = 10) ~18 core-minutes, inside the 20 a run may take.
+# - Plan2Explore's ensemble at the defaults (10 x 4 x 400 units) made an update ~5.8 s (the block's own:
+#   ~0.5 s, same load); at 10 x 2 x 64, as the world model's own MLPs, ~1.1 s (scripts/bench_update.py
+#   --configs deep_sea plan2explore, 4 processes on the 2 cores): ~2x a base run, the exploration
+#   actor-critic being a second one trained in imagination, as Plan2Explore's is.
 deep_sea:
   task: bsuite_deep_sea_10
   steps: 5000                # [frames] 500 episodes at N = 10 (experiments.yaml sets 500 N per size)
@@ -404,6 +408,8 @@ deep_sea:
   train_ratio: 128           # replayed steps per policy step: one update every 2 steps
   prefill: 100               # [steps] ten random episodes at N = 10
   eval_every: 1e9            # the training episodes are the measurement (bsuite counts them)
+  disag_layers: 2            # Plan2Explore's ensemble, sized as the world model's MLPs (see above)
+  disag_units: 64
 
 # Baselines and ablations; combine with a suite block, e.g. --configs dmc_vision plan_mpc.
 no_plan: {use_plan: False}                               # base Dreamer
