@@ -112,6 +112,27 @@ def fit_to_env(config, obs_shapes: Mapping[str, tuple], discrete: bool) -> tuple
     return configuration.Config(data), lines
 
 
+def check_agent_config(config, discrete: bool) -> None:
+    """The agent's own config checks, with the fix in the message: the actor's distribution against
+    the task's actions (``discrete``), and the planner's entropy and novelty sources."""
+    if discrete != (config.actor.dist == "onehot"):
+        kind = "discrete" if discrete else "continuous"
+        raise configuration.ConfigError(
+            f"actor.dist '{config.actor.dist}' does not fit the task's {kind} actions; "
+            f"use {'--actor.dist onehot --actor.std none' if discrete else '--actor.dist normal --actor.std learned'}"
+        )
+    if config.plan_entropy_source not in ("prior", "head", "disagreement"):
+        raise configuration.ConfigError(
+            f"plan_entropy_source must be prior, head or disagreement, got '{config.plan_entropy_source}'"
+        )
+    if config.plan_entropy_source == "disagreement" and config.plan_novelty_weight > 0:
+        raise configuration.ConfigError(
+            "plan_novelty_weight > 0 with plan_entropy_source disagreement scores the "
+            "ensemble's disagreement twice; use plan_entropy_source prior (or head) with "
+            "plan_novelty_weight, or plan_novelty_weight 0 and plan_entropy_weight"
+        )
+
+
 class Dreamer(nn.Module):
     """World model, actor-critic, exploration and planner: ``observe`` filters a real step, ``act`` or
     ``plan`` chooses the action, ``update`` learns from a replayed batch."""
@@ -121,23 +142,7 @@ class Dreamer(nn.Module):
         self.obs_shapes = {k: tuple(v.shape) for k, v in obs_space.spaces.items()}
         self.action_dim = int(action_space.shape[0])
         self.discrete = bool(getattr(action_space, "discrete", False))
-        if self.discrete != (config.actor.dist == "onehot"):
-            kind = "discrete" if self.discrete else "continuous"
-            raise configuration.ConfigError(
-                f"actor.dist '{config.actor.dist}' does not fit the task's {kind} actions; "
-                f"use {'--actor.dist onehot --actor.std none' if self.discrete else '--actor.dist normal --actor.std learned'}"
-            )
-        # With use_plan, plan2explore's actor proposes the planner's candidates (the plan_p2e block).
-        if config.plan_entropy_source not in ("prior", "head", "disagreement"):
-            raise configuration.ConfigError(
-                f"plan_entropy_source must be prior, head or disagreement, got '{config.plan_entropy_source}'"
-            )
-        if config.plan_entropy_source == "disagreement" and config.plan_novelty_weight > 0:
-            raise configuration.ConfigError(
-                "plan_novelty_weight > 0 with plan_entropy_source disagreement scores the "
-                "ensemble's disagreement twice; use plan_entropy_source prior (or head) with "
-                "plan_novelty_weight, or plan_novelty_weight 0 and plan_entropy_weight"
-            )
+        check_agent_config(config, self.discrete)
         needs_disagreement = config.use_plan and (
             config.plan_entropy_source == "disagreement" or config.plan_novelty_weight > 0
         )
