@@ -161,8 +161,14 @@ class CategoricalPolicy(nn.Module):
 class ReturnStats(nn.Module):
     """EMA of the mean and variance of the meta critic's GAE returns (the optional normaliser).
 
-    ``update(returns [B])`` folds one PPO batch in (the first batch sets the statistics); the
-    critic then predicts standardised returns, ``value = critic(obs) * std + mean``.
+    ``update(returns [B])`` folds one PPO batch in (the first batch sets the statistics) as a
+    mixture: weight ``decay`` on the distribution so far and ``1 - decay`` on the batch, so the
+    variance holds the spread *between* batches as well as within them. (An EMA of the batches'
+    own variances alone missed it: a PPO batch is 32 consecutive steps, whose returns differ far
+    less than returns across an episode, so the std came out a fraction of the returns' spread and
+    the critic's standardised targets ran to hundreds; explained variance -332 on the bandit of
+    results/cpu/meta_head/.) The critic then predicts standardised returns,
+    ``value = critic(obs) * std + mean``.
     """
 
     def __init__(self, decay: float = 0.99, eps: float = 1e-4):
@@ -180,8 +186,12 @@ class ReturnStats(nn.Module):
     def update(self, returns: torch.Tensor) -> None:
         mean, var = returns.mean(), returns.var(unbiased=False)
         decay = self._decay if self.count > 0 else 0.0
-        self.mean.mul_(decay).add_((1.0 - decay) * mean)
-        self.var.mul_(decay).add_((1.0 - decay) * var)
+        new_mean = decay * self.mean + (1.0 - decay) * mean
+        # the mixture's variance about its new mean (each part's variance plus its mean's offset)
+        self.var.copy_(
+            decay * (self.var + (self.mean - new_mean).square()) + (1.0 - decay) * (var + (mean - new_mean).square())
+        )
+        self.mean.copy_(new_mean)
         self.count.add_(1.0)
 
 

@@ -790,7 +790,14 @@ def test_return_normaliser_statistics_and_value_scale():
     stats.update(torch.tensor([1000.0, 3000.0]))  # the first batch sets them
     assert stats.mean.item() == 2000.0 and stats.var.item() == 1e6
     stats.update(torch.tensor([0.0, 0.0]))
-    assert stats.mean.item() == pytest.approx(1800.0) and stats.var.item() == pytest.approx(9e5)
+    # the mixture 0.9 x {1000, 3000} + 0.1 x {0, 0}: mean 1800, variance
+    # 0.9 x ((800^2 + 1200^2) / 2) + 0.1 x 1800^2 = 936,000 + 324,000 (the spread between the batches counts)
+    assert stats.mean.item() == pytest.approx(1800.0) and stats.var.item() == pytest.approx(1.26e6)
+    same = meta.ReturnStats(decay=0.5)
+    for _ in range(20):  # batches that each hold one value, 0 or 10: the spread is all between batches
+        same.update(torch.tensor([0.0]))
+        same.update(torch.tensor([10.0]))
+    assert same.var.item() > 20.0  # ~25 (variance of a fair 0/10 coin); an EMA of batch variances gives 0
     head = meta.MetaHead(4, 5, 8, 1e-3, return_norm=True)
     head.return_stats.update(torch.tensor([1000.0, 3000.0]))
     obs = torch.randn(3, 4)
