@@ -209,6 +209,8 @@ defaults:
                              # the update started from exceeds this, and a step that overshoots is undone (the critic
                              # finishes its epochs); 0 = off
   meta_max_grad_norm: 0.5    # clip the meta actor's and critic's gradient norm; 0 = off
+  meta_advantage: gae        # the meta policy's advantage: gae (GAE on the critic's values, the listing) or reward
+                             # (the meta reward itself, an L + 1-step return already; standardised per minibatch)
   # The listing's num_meta_action_lwr ("used in CategoricalSpec") has no meaning given in the paper: left out.
 
   # --- the model-free PPO baseline (scripts/ppo.py; Dreamer ignores this block). The paper gives no PPO
@@ -415,7 +417,8 @@ deep_sea:
 no_plan: {use_plan: False}                               # base Dreamer
 plan2explore: {expl_behavior: plan2explore, use_plan: False}  # Plan2Explore baseline (base Dreamer + disagreement exploration)
 plan_mpc: {plan_mpc: True}                               # replan at every step (the paper's "MPC style")
-meta_paper: {lr: 0.003, lmbda: 0.95, meta_obs_norm: False, meta_target_kl: 0.0, meta_max_grad_norm: 0.0}
+meta_paper: {lr: 0.003, lmbda: 0.95, meta_obs_norm: False, meta_target_kl: 0.0, meta_max_grad_norm: 0.0,
+             meta_advantage: gae}
                              # the paper's PPO listing alone (lr 3e-3, GAE 0.95, raw input, no KL stop, no
                              # clipping): reproduces the meta-head's collapse
 meta_entropy: {rew_multiplier: 0.0, ent_multiplier: 1.0} # meta reward from entropy only

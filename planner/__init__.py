@@ -101,6 +101,7 @@ PLANNER_KEYS: dict[str, type] = {
     "meta_obs_norm": bool,
     "meta_target_kl": float,
     "meta_max_grad_norm": float,
+    "meta_advantage": str,  # gae (the listing: GAE on the critic's values) or reward (the meta reward itself)
 }
 
 
@@ -120,6 +121,9 @@ def resolve_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
         try:
             if key == "plan_precision":  # a number, or the word auto
                 value = value if value == "auto" else int(float(value))
+            elif kind is str:
+                if not isinstance(value, str):
+                    raise TypeError
             elif kind is bool:
                 if not isinstance(value, bool):
                     raise TypeError
@@ -160,6 +164,10 @@ def resolve_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
     if out["plan_precision"] not in (16, 32, "auto"):
         raise ValueError(
             f"planner config key 'plan_precision' must be 32 (fp32), 16 (bfloat16) or auto, got {out['plan_precision']}"
+        )
+    if out["meta_advantage"] not in meta.ADVANTAGES:
+        raise ValueError(
+            f"planner config key 'meta_advantage' must be one of {', '.join(meta.ADVANTAGES)}, got {out['meta_advantage']!r}"
         )
     for key in ("meta_target_kl", "meta_max_grad_norm"):
         if not out[key] >= 0.0:
@@ -451,6 +459,7 @@ class Planner:
             should_stop=should_stop,
             target_kl=c["meta_target_kl"] or None,
             max_grad_norm=c["meta_max_grad_norm"] or None,
+            advantage=c["meta_advantage"],
         )
         seconds = time.perf_counter() - start  # ppo_update ends with a host sync
         self._last_train, self._trained_until = env_steps, window[1]

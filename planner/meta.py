@@ -479,6 +479,16 @@ class MetaBuffer:
 # --------------------------------------------------------------------------- training
 
 
+# Where the meta policy's advantage comes from (train_meta_head's ``advantage``):
+# - gae: GAE(gamma, lmbda) on the critic's values, the paper's listing and every PPO's;
+# - reward: the step's meta reward itself, standardised per PPO minibatch as every advantage is, so
+#   the minibatch's mean is the baseline. The meta reward is already an (L + 1)-step return of what
+#   followed the choice; a critic's value of a discounted sum of such returns is ~1/(1 - gamma) times
+#   larger, and its errors from state to state (std 135-477 against a choice worth <= 6 in the
+#   maze-stream bandit, gamma 0.9) drowned the choice (results/cpu/meta_head/).
+ADVANTAGES = ("gae", "reward")
+
+
 def train_meta_head(
     head: MetaHead,
     buffer: MetaBuffer,
@@ -492,6 +502,7 @@ def train_meta_head(
     should_stop=None,
     target_kl: float | None = None,
     max_grad_norm: float | None = None,
+    advantage: str = "gae",
 ) -> dict[str, float]:
     """One PPO update of ``head`` on the ready transitions of ``window``, a global range
     ``[start, stop)`` (:meth:`MetaBuffer.update_window`).
@@ -510,8 +521,12 @@ def train_meta_head(
     With ``head.obs_norm``, every stored transition not yet folded into the running statistics
     (from the last update's ``seen_until``, or the oldest stored, to ``stop``) is folded in first;
     the statistics then stay fixed for the update. ``target_kl`` and ``max_grad_norm`` go to
-    :func:`ppo.ppo_update` (None or 0: off).
+    :func:`ppo.ppo_update` (None or 0: off). ``advantage`` (:data:`ADVANTAGES`): ``gae`` gives the
+    policy the GAE advantages; ``reward`` the meta rewards themselves (the critic still learns the
+    GAE returns, and its explained variance is reported, but the policy does not read it).
     """
+    if advantage not in ADVANTAGES:
+        raise ValueError(f"advantage must be one of {', '.join(ADVANTAGES)}, got {advantage!r}")
     start, stop = window
     if not buffer.oldest <= start <= stop <= buffer.ready_until:
         raise ValueError(
@@ -538,6 +553,8 @@ def train_meta_head(
     next_values = torch.cat([values[1:], bootstrap])
     rewards = torch.as_tensor(buffer.meta_reward[rows], device=device)
     advantages, returns = ppo.gae(rewards, values, next_values, done.to(device), gamma, lmbda)
+    if advantage == "reward":
+        advantages = rewards.to(advantages.dtype)
     targets = returns
     if head.return_stats is not None:  # the critic learns standardised returns
         head.return_stats.update(returns)

@@ -555,6 +555,10 @@ def test_config_comes_from_configs_yaml_and_is_validated():
             planner.resolve_config(dict(cfg, **{key: -0.1}))
     with pytest.raises(ValueError, match="meta_obs_norm"):
         planner.resolve_config(dict(cfg, meta_obs_norm="yes"))
+    with pytest.raises(ValueError, match="'meta_advantage' must be one of gae, reward, got 'critic'"):
+        planner.resolve_config(dict(cfg, meta_advantage="critic"))
+    with pytest.raises(ValueError, match="'meta_advantage' got 1"):
+        planner.resolve_config(dict(cfg, meta_advantage=1))
 
 
 def test_meta_paper_is_the_listing_alone_and_the_default_adds_the_remedies():
@@ -564,6 +568,7 @@ def test_meta_paper_is_the_listing_alone_and_the_default_adds_the_remedies():
     default = planner.resolve_config(tools.load_config())
     assert (paper["meta_obs_norm"], paper["meta_target_kl"], paper["meta_max_grad_norm"]) == (False, 0.0, 0.0)
     assert paper["lr"] == 0.003 and paper["lmbda"] == 0.95 and paper["num_epochs"] == 30
+    assert paper["meta_advantage"] == "gae"  # every PPO's: GAE on the critic's values
     changed = lambda key: key.startswith("meta_") or key in ("lr", "lmbda")
     assert {k: v for k, v in paper.items() if not changed(k)} == {k: v for k, v in default.items() if not changed(k)}
     assert default["meta_target_kl"] > 0 and default["meta_max_grad_norm"] > 0

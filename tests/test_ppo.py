@@ -235,3 +235,55 @@ def test_train_meta_head_folds_each_new_transition_into_the_statistics_once():
     metrics = meta.train_meta_head(head, buffer, (30, 40), 0.99, 0.95, 2, 8, 0.2, 0.1)
     assert float(head.obs_norm.count) == 40  # nothing new: nothing folded in twice
     assert {"entropy_final", "approx_kl_final"} <= set(metrics)
+
+
+def _bandit_buffer(head: meta.MetaHead, steps: int = 200) -> meta.MetaBuffer:
+    """A buffer of ``steps`` transitions acted by ``head`` (6 features), whose entropy grows with
+    the chosen action (index / 4 nats)."""
+    generator = torch.Generator().manual_seed(1)
+    buffer = meta.MetaBuffer(256, 6, seq_length=2, rew_multiplier=1.0, ent_multiplier=1.0)
+    obs = torch.randn(steps, 6, generator=generator)
+    with torch.no_grad():
+        policy = head.policy(obs)
+        actions = torch.multinomial(policy.probs, 1, generator=generator).squeeze(1)
+        log_probs = policy.log_prob(actions)
+    for t in range(steps):
+        action = int(actions[t])
+        buffer.add(obs[t : t + 1], action, float(log_probs[t]), False, False, 10.0 + action / 4.0, 0.0, t == steps - 1)
+    return buffer
+
+
+@pytest.mark.parametrize("advantage", ["gae", "reward"])
+def test_meta_advantage_reward_makes_the_policy_update_independent_of_the_critic(advantage):
+    """With meta_advantage reward the policy's advantage is the meta reward itself: two heads that
+    differ only in their critics take the same policy step; under gae the critic's values enter it."""
+    heads = []
+    for critic_seed in (0, 1):
+        torch.manual_seed(0)
+        head = meta.MetaHead(6, 5, 16, 1e-3)
+        torch.manual_seed(100 + critic_seed)
+        for p in head.critic.parameters():
+            torch.nn.init.normal_(p, std=3.0)  # two very different critics
+        heads.append(head)
+    for head in heads:
+        torch.manual_seed(7)  # the same minibatch order
+        meta.train_meta_head(head, _bandit_buffer(head), (0, 199), 0.99, 0.0, 3, 64, 0.2, 0.0, advantage=advantage)
+    same = all(torch.equal(a, b) for a, b in zip(heads[0].actor.parameters(), heads[1].actor.parameters()))
+    assert same == (advantage == "reward")
+
+
+def test_meta_advantage_reward_pushes_toward_the_action_that_pays():
+    torch.manual_seed(0)
+    head = meta.MetaHead(6, 5, 16, 1e-2)
+    buffer = _bandit_buffer(head)
+    before = head.policy(buffer.obs[:199]).probs.mean(0)
+    for _ in range(10):  # act, then learn from what was acted (PPO's clip bounds a step from one batch)
+        buffer = _bandit_buffer(head)
+        meta.train_meta_head(head, buffer, (0, 199), 0.99, 0.0, 4, 64, 0.2, 0.0, advantage="reward")
+    after = head.policy(buffer.obs[:199]).probs.mean(0)
+    index = torch.arange(5.0)
+    # the entropy grew with the action's index (each meta reward also holds the next two choices)
+    assert float((after * index).sum()) > float((before * index).sum()) + 0.3
+    assert float(after[3:].sum()) > float(before[3:].sum()) + 0.2
+    with pytest.raises(ValueError, match="advantage must be one of gae, reward"):
+        meta.train_meta_head(head, buffer, (0, 199), 0.99, 0.0, 1, 64, 0.2, 0.0, advantage="critic")

@@ -169,6 +169,7 @@ def run(
             cfg["entropy_eps"],
             target_kl=cfg["meta_target_kl"] or None,
             max_grad_norm=cfg["meta_max_grad_norm"] or None,
+            advantage=cfg["meta_advantage"],
         )
         last_train, trained_until = step, window[1]
         with torch.no_grad():
