@@ -205,12 +205,17 @@ defaults:
   meta_obs_norm: False       # standardise the PPO input by running per-feature mean/std (clip 10), frozen during an
                              # update, checkpointed with the head. Off: with Adam a step moves a logit by ~lr x the
                              # input's L1 norm, which standardising 3,334 features raises (the bandits learnt worse)
-  meta_target_kl: 0.02       # trust region of one update: the policy's epochs stop once its exact KL from the policy
+  meta_target_kl: 0.005      # trust region of one update: the policy's epochs stop once its exact KL from the policy
                              # the update started from exceeds this, and a step that overshoots is undone (the critic
-                             # finishes its epochs); 0 = off
+                             # finishes its epochs); 0 = off. With meta_advantage reward, on the maze-stream bandit:
+                             # at 0.02 the head still drifted onto one value (entropy 0.0) within 300 updates, at 0.003
+                             # it had not reached the answer by then; 0.005 between (results/cpu/meta_head/)
   meta_max_grad_norm: 0.5    # clip the meta actor's and critic's gradient norm; 0 = off
-  meta_advantage: gae        # the meta policy's advantage: gae (GAE on the critic's values, the listing) or reward
-                             # (the meta reward itself, an L + 1-step return already; standardised per minibatch)
+  meta_advantage: reward     # the meta policy's advantage: gae (GAE on the critic's values, the listing, block
+                             # meta_paper) or reward (the meta reward itself, an L + 1-step return already, standardised
+                             # per minibatch). On the maze-stream bandit the critic's errors from state to state (std
+                             # 135-477) drowned a choice worth <= 6 (results/cpu/meta_head/); the critic still learns
+                             # and logs its explained variance
   # The listing's num_meta_action_lwr ("used in CategoricalSpec") has no meaning given in the paper: left out.
 
   # --- the model-free PPO baseline (scripts/ppo.py; Dreamer ignores this block). The paper gives no PPO

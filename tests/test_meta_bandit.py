@@ -42,7 +42,7 @@ def test_the_papers_listing_collapses_where_the_choice_changes_nothing_at_10x_in
 def test_the_default_stays_undecided_where_the_choice_changes_nothing(stream, scale):
     cfg = meta_bandit.planner_config("default")
     record = meta_bandit.run(stream, cfg, effect=0.0, updates=40, seed=0, obs_scale=scale)
-    # Windows the head has just trained on dip (0.6 nats at 1x here) and recover; what the paper's
+    # Windows the head has just trained on may dip and recover; what the paper's
     # listing does (above: below 0.5 for good within 10 updates at 10x) does not happen. The study's
     # stricter bar (>= 1.0 over every one of 300 updates) is results/cpu/meta_head/'s table.
     assert min(record["entropy"]) > 0.5 and np.mean(record["entropy"][-10:]) > 1.0, record["entropy"]
