@@ -201,7 +201,8 @@ defaults:
   # Stable-Baselines3's target_kl, observation normalisation, gradient clipping). With the listing alone
   # the meta policy became deterministic within ~100 updates in every maze_cpu run (results/cpu/
   # meta_collapse/). The defaults here, lr and lmbda are the combination chosen on the known-answer
-  # bandits of results/cpu/meta_head/; block meta_paper is the listing alone, for the collapse.
+  # bandits of results/cpu/meta_head/ (3 seeds on a maze run's stream: both known answers in 3 of 3 at the
+  # stream's input scale, the listing none); block meta_paper is the listing alone, for the collapse.
   meta_obs_norm: False       # standardise the PPO input by running per-feature mean/std (clip 10), frozen during an
                              # update, checkpointed with the head. Off: with Adam a step moves a logit by ~lr x the
                              # input's L1 norm, which standardising 3,334 features raises (the bandits learnt worse)
