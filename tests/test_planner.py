@@ -812,12 +812,15 @@ def test_return_normaliser_statistics_and_value_scale():
 
 
 def test_meta_critic_with_the_normaliser_fits_large_returns_sooner():
-    """Meta returns are thousands; a critic starting near 0 fits them slowly without the normaliser."""
+    """Meta returns are thousands; a critic starting near 0 fits them slowly without the normaliser.
+    The policy is pinned to GAE on the critic and the 0.02 trust region, the settings this stream was
+    measured under: what is compared is the critic's fit, not where the policy takes the stream."""
     results = {}
     for norm in (False, True):
         torch.manual_seed(0)
         model = tiny_model()
-        p = planner.Planner(dict(SMALL, meta_return_norm=norm), model[0].feat_dim, E, A)
+        cfg = dict(SMALL, meta_return_norm=norm, meta_advantage="gae", meta_target_kl=0.02)
+        p = planner.Planner(cfg, model[0].feat_dim, E, A)
         drive = Driver(p, model, episode_length=10)
         variances = []
         for step in range(1, 81):
