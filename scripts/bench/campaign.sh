@@ -16,7 +16,7 @@ upd() { # tree tag threads args...
 }
 date > $C/start
 for r in 1 2; do
-  (cd /tmp/ref && OMP_NUM_THREADS=2 .venv/bin/python bench_ref.py --threads 2 --iters 3 --warmup 1 > $C/A_ref_r$r.txt 2>&1)
+  (cd /tmp/ref && OMP_NUM_THREADS=2 "$MAIN"/.venv/bin/python bench_ref.py --threads 2 --iters 3 --warmup 1 > $C/A_ref_r$r.txt 2>&1)
   upd base A_base_r$r 2 --configs dmc_vision $REFSZ --iters 3 --warmup 1
   upd main A_main_r$r 2 --configs dmc_vision $REFSZ --iters 3 --warmup 1
   upd main A_main16_r$r 2 --configs dmc_vision $REFSZ --iters 3 --warmup 1 --cpu_precision 16
@@ -26,7 +26,7 @@ upd main B_main 2 --configs dmc_vision --iters 3 --warmup 1
 upd main B_main16 2 --configs dmc_vision --iters 3 --warmup 1 --cpu_precision 16
 for sz in ref default; do
   extra=""; [ $sz = ref ] && extra="$REFSZ"; refx=""; [ $sz = ref ] && refx="--dyn_rec_depth 1" || refx="--dyn_rec_depth 2 --cnn_depth 64"
-  (cd /tmp/ref && .venv/bin/python bench_ref_plan.py --threads 2 $refx > $C/P_${sz}_ref.txt 2>&1)
+  (cd /tmp/ref && "$MAIN"/.venv/bin/python bench_ref_plan.py --threads 2 $refx > $C/P_${sz}_ref.txt 2>&1)
   (cd "$BASE" && .venv/bin/python scripts/bench_planner.py --quick --no-ppo --threads 2 --configs dmc_vision $extra --out $C/P_${sz}_base.json > $C/P_${sz}_base.txt 2>&1)
   (cd "$MAIN" && .venv/bin/python scripts/bench_planner.py --quick --no-ppo --threads 2 --configs dmc_vision $extra --out $C/P_${sz}_main.json > $C/P_${sz}_main.txt 2>&1)
 done
