@@ -214,8 +214,8 @@ defaults:
   meta_max_grad_norm: 0.5    # clip the meta actor's and critic's gradient norm; 0 = off
   meta_advantage: reward     # the meta policy's advantage: gae (GAE on the critic's values, the listing, block
                              # meta_paper) or reward (the meta reward itself, an L + 1-step return already, standardised
-                             # per minibatch). On the maze-stream bandit the critic's errors from state to state (std
-                             # 135-477) drowned a choice worth <= 6 (results/cpu/meta_head/); the critic still learns
+                             # per minibatch). On the maze-stream bandit the critic's share of GAE (std 423-1118 in a
+                             # window) drowned a choice worth <= 6 (results/cpu/meta_head/); the critic still learns
                              # and logs its explained variance
   # The listing's num_meta_action_lwr ("used in CategoricalSpec") has no meaning given in the paper: left out.
 

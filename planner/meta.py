@@ -484,7 +484,7 @@ class MetaBuffer:
 # - reward: the step's meta reward itself, standardised per PPO minibatch as every advantage is, so
 #   the minibatch's mean is the baseline. The meta reward is already an (L + 1)-step return of what
 #   followed the choice; a critic's value of a discounted sum of such returns is ~1/(1 - gamma) times
-#   larger, and its errors from state to state (std 135-477 against a choice worth <= 6 in the
+#   larger, and its share of GAE (std 423-1118 over a window against a choice worth <= 6 in the
 #   maze-stream bandit, gamma 0.9) drowned the choice (results/cpu/meta_head/).
 ADVANTAGES = ("gae", "reward")
 
