@@ -82,8 +82,9 @@ def disagreement(preds: torch.Tensor, log: bool) -> torch.Tensor:
     One pass over the members, one ``[..., D]`` slice at a time, on their deviations from the
     first member (the shifted-data variance: exact zero where the members agree, no cancellation
     beyond the spread's own scale), instead of ``preds.std(0)``: torch reduces over a leading
-    dimension ~10x slower on CPU (``[10, 16, 256, 256]`` on one thread of an AMD EPYC: 454 ms
-    forward against ~40 ms; ``scripts/bench_update.py --configs deep_sea plan2explore``)."""
+    dimension ~10x slower on CPU (the function alone at ``[10, 16, 256, 256]``, one thread of an AMD
+    EPYC: 454 ms forward against ~40 ms; a whole update, ``scripts/bench_update.py --configs deep_sea
+    plan2explore``: 1.39 -> 1.08 s)."""
     first, *others = preds.float().unbind(0)
     total = torch.zeros_like(first)
     squares = torch.zeros_like(first)
