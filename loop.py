@@ -371,6 +371,7 @@ class TrainingLoop:
             schedule.total_steps, schedule.prefill, schedule.updates_per_step, config.pretrain, budget=self.budget
         )
         self.memory_watch = machine.MemoryWatch(config.memory_warn_factor)
+        self.peaks = machine.PeakByPhase()
         self.eta_printed = False
         self.step_timer.rate(counters["step"]), self.update_timer.rate(counters["updates"])
         self.random_policy = exploration.Random(self.env.action_space)
@@ -560,7 +561,7 @@ class TrainingLoop:
         )  # training wall time, all starts
         _memory_test_hook()
         rss = machine.resident_memory_bytes()
-        scalars.update(memory_rss_gib=rss / 2**30, replay_gib=self.replay.nbytes / 2**30)
+        scalars.update(memory_rss_gib=rss / 2**30, replay_gib=self.replay.nbytes / 2**30, **self.peaks.metrics())
         if counters["step"] >= self.schedule.prefill:
             warning = self.memory_watch.check(rss, self.replay.nbytes, counters["step"])
             if warning:
@@ -654,22 +655,31 @@ class TrainingLoop:
         self.last_log = self.last_eval = self.last_checkpoint = self.last_video = self.counters["step"]
         self.last_episode = None  # the latest finished training episode, kept for the videos (video_every > 0)
         self.started, self.spent_before = time.monotonic(), self.counters["elapsed"]
+        peaks = self.peaks  # which phase raises the peak resident memory (one getrusage per phase)
         run_error = None
         try:
             while self.running():
                 tick = time.perf_counter()
                 post, action = self.act()
+                peaks.mark("act")
                 stepped = self.step_env(post, action, action[0].cpu().numpy().astype(np.float32))
+                peaks.mark("env_step")  # the env, and the replay storing the step
                 if stepped is None:  # the env failed: a new episode has begun
                     continue
                 done, info = stepped
                 if done:
                     self.end_episode(info, post)
+                    peaks.mark("episode_end")
                 update_seconds = self.learn()
+                peaks.mark("learn")
                 self.log()
+                peaks.mark("log")
                 self.videos()
+                peaks.mark("videos")
                 self.evaluate()
+                peaks.mark("evaluate")
                 self.checkpoint()
+                peaks.mark("checkpoint")
                 self.report(tick, update_seconds, post)
         except OSError as error:
             if not storage.is_disk_full(error):

@@ -254,6 +254,39 @@ def resident_memory_bytes() -> int:
     return int(peak) * (1 if sys.platform == "darwin" else 1024)
 
 
+def peak_resident_bytes() -> int:
+    """The process's peak resident set size so far (``getrusage`` ``ru_maxrss``; one syscall)."""
+    import resource
+
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return int(peak) * (1 if sys.platform == "darwin" else 1024)
+
+
+class PeakByPhase:
+    """Which phase of the training loop raises the process's peak resident memory.
+
+    ``mark(phase)`` after each phase credits the rise of the peak since the previous mark to that
+    phase. Under ``machine.keep_freed_memory`` (the CPU default) freed memory stays with the
+    process, so its resident memory is its high-water mark and these rises add up to its growth:
+    the replay's ring filling (its pages are first touched when a step is stored) shows under the
+    phase that stores steps, an update's or an evaluation's transient peak under its own.
+    ``metrics()`` -> ``memory_peak_rise_mib_<phase>``: MiB since this process started (a resumed
+    run counts afresh)."""
+
+    def __init__(self):
+        self.last = peak_resident_bytes()
+        self.rise: dict[str, int] = {}
+
+    def mark(self, phase: str) -> None:
+        peak = peak_resident_bytes()
+        if peak > self.last:
+            self.rise[phase] = self.rise.get(phase, 0) + peak - self.last
+            self.last = peak
+
+    def metrics(self) -> dict[str, float]:
+        return {f"memory_peak_rise_mib_{phase}": rise / 2**20 for phase, rise in self.rise.items()}
+
+
 class MemoryWatch:
     """Warns once, in one line, when the resident memory passes ``factor`` x its size at the first
     reading after prefill (``factor`` <= 0: never). The replay grows by design, so its bytes are

@@ -494,6 +494,21 @@ def test_sigterm_during_an_update_burst_keeps_the_unrun_updates_for_the_resumed_
     assert final["updates"] == pytest.approx(owed + 100 * steps_left, abs=1)  # none lost, none repeated
 
 
+def test_a_new_peak_is_credited_to_the_phase_that_set_it():
+    import machine
+
+    peaks = machine.PeakByPhase()
+    peaks.mark("before")
+    # past the process's peak so far (earlier tests may have set it), by 200 MB, written so resident
+    size = max(0, machine.peak_resident_bytes() - machine.resident_memory_bytes()) + 200 * 2**20
+    block = np.ones(size, np.uint8)
+    peaks.mark("allocate")
+    del block
+    peaks.mark("after")  # freed: no new peak
+    rises = peaks.metrics()
+    assert rises["memory_peak_rise_mib_allocate"] >= 150 and "memory_peak_rise_mib_after" not in rises
+
+
 def test_every_log_carries_memory_and_a_leak_warns_once(tmp_path, monkeypatch, capsys):
     """memory_rss_gib and replay_gib in every periodic log; a normal tiny run does not warn, and a
     synthetic leak (the loop's test hook keeps 128 MB more alive at every log) warns once, naming the
@@ -522,3 +537,7 @@ def test_every_log_carries_memory_and_a_leak_warns_once(tmp_path, monkeypatch, c
     dreamer.train(push_right_config(tmp_path / "leak", *args))
     err = capsys.readouterr().err
     assert err.count("warning: resident memory") == 1 and "after prefill" in err and "memory_warn_factor" in err
+    # the phase that set the new peaks is named: the hook allocates inside the periodic log
+    last = [m for m in read_metrics(tmp_path / "leak") if "fps" in m][-1]
+    rises = {k: v for k, v in last.items() if k.startswith("memory_peak_rise_mib_")}
+    assert rises["memory_peak_rise_mib_log"] >= 8 * 128 and max(rises, key=rises.get) == "memory_peak_rise_mib_log"
