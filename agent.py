@@ -286,6 +286,7 @@ class Dreamer(nn.Module):
             is_first=step_in_episode == 0,
             entropy_fn=self._entropy_fn,
             novelty_fn=self._novelty_fn,
+            continue_head=wm.heads["cont"],
         )
 
     def to_tensors(self, arrays: Mapping[str, np.ndarray]) -> dict[str, torch.Tensor]:

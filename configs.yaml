@@ -166,6 +166,10 @@ defaults:
   plan_novelty_weight: 0.0   # >= 0, beyond the paper: lambda_N of a third score term lambda_N * disagreement (the
                              # ensemble's, as above) beside reward and H; > 0 trains the ensemble. Not with
                              # plan_entropy_source disagreement (it would count the disagreement twice)
+  plan_continue_weight: False # beyond the paper: weight each imagined step's score by the continue head's probability
+                             # that the imagined episode is still running (DreamerV3's weighting of imagined steps,
+                             # no discount); False = the paper's plain sum, which scores steps past the episode's end
+                             # as fully as the rest (H = 16 > N on Deep Sea: results/deep_sea/)
   plan_mpc: False            # replan at every step (MPC style): no meta-head, no PPO
   plan_cuda_graph: True      # on CUDA, capture the planning call as a CUDA graph (falls back to eager)
   plan_precision: auto       # auto, 32 (fp32 planning call) or 16 (bfloat16 autocast: matmuls in bf16, scores fp32).
@@ -444,6 +448,7 @@ score_entropy_disagreement: {plan_novelty_weight: 1.0}   # reward + prior entrop
 # exploration actor (trained on the ensemble's disagreement) proposes the candidates while it acts (expl_until),
 # the task actor after; the planner scores them by reward, prior entropy and the same ensemble's disagreement.
 plan_p2e: {expl_behavior: plan2explore, use_plan: True, plan_novelty_weight: 1.0}
+plan_continue: {plan_continue_weight: True}  # imagined steps weighted by the continue head's survival (beyond the paper)
 
 # A model small enough that a 1,000-step run takes about a minute on 2 CPU cores: for tests and
 # smoke runs, not for results.

@@ -66,6 +66,13 @@ methods:
   score_disagreement:         {script: dreamer.py, blocks: [score_disagreement]}
   score_entropy_disagreement: {script: dreamer.py, blocks: [score_entropy_disagreement]}
   plan_p2e:                   {script: dreamer.py, blocks: [plan_p2e]}
+  # Beyond the paper: the plan score's imagined steps weighted by the continue head's survival probability
+  # (configs.yaml plan_continue); on Deep Sea H = 16 runs past the N-step episode.
+  plan_continue:              {script: dreamer.py, blocks: [plan_continue]}
+  # Replanning every step at the experiment's full budget (plan_mpc above runs the paper's 90%): the planner's
+  # choice without a meta-head, with the paper's plain sum and with the continue weighting.
+  mpc:                        {script: dreamer.py, blocks: [plan_mpc]}
+  mpc_continue:               {script: dreamer.py, blocks: [plan_mpc, plan_continue]}
 
 # A suite: its config blocks, the paper's seeds, overrides for every run, and its CPU-sized form.
 suites:
@@ -190,7 +197,7 @@ experiments:
           deep_sea_6: {task: bsuite_deep_sea_6, steps: 3000}      # 500 episodes of N steps
           deep_sea_10: {task: bsuite_deep_sea_10, steps: 5000}
           deep_sea_14: {task: bsuite_deep_sea_14, steps: 7000}
-        methods: [dreamer, plan, plan2explore, random]
+        methods: [dreamer, plan, plan2explore, random, plan_continue, mpc, mpc_continue]
 
   parity_smoke:
     about: scripts/parity.py --smoke, the parity pipeline on a tiny model in minutes

@@ -75,6 +75,7 @@ PLANNER_KEYS: dict[str, type] = {
     "plan_reward_weight": float,
     "plan_entropy_weight": float,
     "plan_novelty_weight": float,  # beyond the paper: a third score term (its future-work remark on novelty)
+    "plan_continue_weight": bool,  # beyond the paper: weight imagined steps by the continue head's survival
     "plan_mpc": bool,
     "plan_cuda_graph": bool,
     "plan_precision": str,  # 32, 16 or auto (planner/precision.py)
@@ -239,6 +240,7 @@ class Planner:
             cuda_graph=c["plan_cuda_graph"],
             # auto: fp32 until planner.precision.choose() has measured
             precision=32 if c["plan_precision"] == "auto" else c["plan_precision"],
+            continue_weight=c["plan_continue_weight"],
         )
         self.obs_dim = meta.observation_dim(self.embed_dim, self.feat_dim, self.action_dim)
         if self.mpc:
@@ -294,6 +296,7 @@ class Planner:
         is_first: bool,
         entropy_fn: Callable | None = None,
         novelty_fn: Callable | None = None,
+        continue_head: Callable | None = None,
     ) -> torch.Tensor:
         """Keep or replace the plan, then return its next action ``[1, A]`` (a fresh tensor).
 
@@ -302,7 +305,8 @@ class Planner:
         (default: ``actor(feat).mode()``); ``entropy_fn(state, action, next_state) -> [N]``: what an
         imagined step is scored by instead of H(p(z|h)) of ``next_state`` (e.g. the world model's
         entropy head, or an ensemble's disagreement); ``novelty_fn`` (same signature): the novelty
-        term, required when ``plan_novelty_weight`` > 0; ``step_in_episode`` (0 on the first step) and
+        term, required when ``plan_novelty_weight`` > 0; ``continue_head`` (``feat -> dist`` with
+        ``.mean()``): the world model's continue head, required with ``plan_continue_weight``; ``step_in_episode`` (0 on the first step) and
         ``time_limit`` in policy steps; ``is_first``: the episode's first step. A replan happens
         on ``is_first``, when the plan is used up, every step with ``plan_mpc``, and otherwise when
         the meta-head's draw says so. Call :meth:`record` once before the next ``act``.
@@ -349,7 +353,7 @@ class Planner:
             if self.plan_active:
                 self._episode["lengths"].append(self.plan_pos)
             self._latency.start()
-            result = self.rollout(rssm, reward_head, actor, post, entropy_fn, novelty_fn)
+            result = self.rollout(rssm, reward_head, actor, post, entropy_fn, novelty_fn, continue_head)
             self._latency.stop()
             self.plan_actions.copy_(result.plan_actions)
             self.plan_final_feat.copy_(result.final_feat.reshape(1, -1))

@@ -14,7 +14,11 @@ latent), all N in one forward. It keeps, time-major ``[H, N, ...]``:
   e.g. an ensemble's disagreement about where a_h leads from s_h.
 
 Score (paper, Eq. plan_selection): sum over the H imagined steps of ``lambda_r * r_hat +
-lambda_H * H`` (+ ``lambda_N * novelty``, beyond the paper). The paper's sum also has a t' = t
+lambda_H * H`` (+ ``lambda_N * novelty``, beyond the paper). With ``continue_weight`` (beyond the
+paper) step h's terms are weighted by the continue head's probability that the imagined episode
+is still running when step h is taken, ``w_0 = 1, w_h = prod_{k=1..h} c(s_k)`` (DreamerV3's own
+weighting of imagined steps, without its discount): a horizon that runs past the episode's end
+then scores what the model imagines after the end by how likely it is to happen. The paper's sum also has a t' = t
 term, the current real state; it is the same for every candidate and cannot change the argmax, so
 it is left out. The entropies (and novelties) are taken step by step; the reward head runs once on
 all H * N states after the loop.
@@ -70,14 +74,25 @@ def plan_scores(
     entropy_weight: float = 1.0,
     novelties: torch.Tensor | None = None,
     novelty_weight: float = 0.0,
+    step_weights: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """``sum_h (reward_weight * rewards[h] + entropy_weight * entropies[h] + novelty_weight *
-    novelties[h])``: ``[H, N] -> [N]``; without ``novelties`` (or with ``novelty_weight`` 0) the
-    paper's two-term score."""
+    """``sum_h w[h] (reward_weight * rewards[h] + entropy_weight * entropies[h] + novelty_weight *
+    novelties[h])``: ``[H, N] -> [N]``; ``w`` is ``step_weights [H, N]`` (default 1: the paper's
+    plain sum); without ``novelties`` (or with ``novelty_weight`` 0) the paper's two-term score."""
     score = reward_weight * rewards + entropy_weight * entropies
     if novelties is not None and novelty_weight != 0.0:
         score = score + novelty_weight * novelties
+    if step_weights is not None:
+        score = score * step_weights
     return score.sum(0)
+
+
+def continue_weights(continues: torch.Tensor) -> torch.Tensor:
+    """``continues [H, N]``, the continue head's probability at s_1 .. s_H -> ``[H, N]`` weights of
+    the steps a_0 .. a_{H-1}: 1 for the first (taken from the real state), then the running product
+    ``prod_{k=1..h} continues[k - 1]``: the probability that the episode is still running at s_h."""
+    ones = torch.ones_like(continues[:1])
+    return torch.cat([ones, torch.cumprod(continues[:-1], 0)], 0)
 
 
 def select_plan(scores: torch.Tensor) -> torch.Tensor:
@@ -89,7 +104,8 @@ class RolloutResult:
     """Views of the rollout's buffers (valid until the next call).
 
     ``actions [H, N, A]``, ``feats [H, N, F]``, ``rewards [H, N]``, ``entropies [H, N]``,
-    ``novelties [H, N]`` (zeros without a novelty term), ``scores [N]``, ``best []`` (long),
+    ``novelties [H, N]`` (zeros without a novelty term), ``step_weights [H, N]`` (ones without
+    ``continue_weight``), ``scores [N]``, ``best []`` (long),
     ``plan_actions [H, A]`` and ``final_feat [F]`` of the best candidate, ``summary [14]``
     (:data:`SUMMARY_NAMES`: the chosen plan's score, its per-step mean
     entropy and reward; the same three averaged over all candidates and their std across the N
@@ -107,6 +123,7 @@ class RolloutResult:
         "rewards",
         "entropies",
         "novelties",
+        "step_weights",
         "scores",
         "best",
         "plan_actions",
@@ -127,7 +144,9 @@ class CandidateRollout:
 
     ``rollout(rssm, reward_head, actor, start) -> RolloutResult`` with ``start`` a state dict of
     ``[1, ...]`` tensors (a posterior from ``rssm.obs_step``). ``novelty_weight``: the weight of a
-    third score term (0: none; then no ``novelty_fn`` is needed or called). ``cuda_graph``: capture
+    third score term (0: none; then no ``novelty_fn`` is needed or called). ``continue_weight``:
+    weight each step by the continue head's survival probability (:func:`continue_weights`; the
+    call then needs ``continue_head``). ``cuda_graph``: capture
     on CUDA (True), or always run eagerly (False). ``precision``: 32, or 16 for bfloat16 autocast.
     """
 
@@ -140,6 +159,7 @@ class CandidateRollout:
         novelty_weight: float = 0.0,
         cuda_graph: bool = True,
         precision: int = 32,
+        continue_weight: bool = False,
     ):
         if num_candidates < 1 or horizon < 1:
             raise ValueError(f"plan_choices ({num_candidates}) and plan_max_horizon ({horizon}) must be at least 1")
@@ -149,6 +169,7 @@ class CandidateRollout:
         self.num_candidates, self.horizon = int(num_candidates), int(horizon)
         self.reward_weight, self.entropy_weight = float(reward_weight), float(entropy_weight)
         self.novelty_weight = float(novelty_weight)
+        self.continue_weight = bool(continue_weight)
         self.cuda_graph = cuda_graph
         self._key = None  # what the buffers (and the graph) were built for
         self._buffers: dict[str, torch.Tensor] = {}
@@ -167,24 +188,32 @@ class CandidateRollout:
         start: State,
         entropy_fn: Callable | None = None,
         novelty_fn: Callable | None = None,
+        continue_head: Callable | None = None,
     ) -> RolloutResult:
         """Score functions of one imagined step, ``fn(state, action, next_state) -> [N]`` with
         ``state`` s_h and ``next_state`` s_{h+1} = ``rssm.img_step(s_h, a_h)`` (state dicts ``[N]``)
         and ``action`` a_h ``[N, A]``: ``entropy_fn`` the uncertainty term (default: the prior
         entropy H(p(z_{h+1} | h_{h+1})) of ``next_state``), ``novelty_fn`` the novelty term (needed
-        when ``novelty_weight`` is not 0). On CUDA the graph captured on the first call keeps the
-        functions of that call: pass the same ones every time."""
+        when ``novelty_weight`` is not 0). ``continue_head`` (``feat -> dist`` with ``.mean() [N, 1]``,
+        the world model's continue head): needed with ``continue_weight``. On CUDA the graph
+        captured on the first call keeps the functions of that call: pass the same ones every time."""
         if self.novelty_weight != 0.0 and novelty_fn is None:
             raise ValueError(
                 f"novelty_weight is {self.novelty_weight}: the rollout needs a novelty_fn(state, action, "
                 f"next_state) -> [N] (plan_novelty_weight needs the agent's disagreement ensemble)"
             )
+        if self.continue_weight and continue_head is None:
+            raise ValueError(
+                "continue_weight is on (plan_continue_weight): the rollout needs the world model's continue head "
+                "(continue_head=feat -> dist with .mean())"
+            )
+        self._continue_head = continue_head if self.continue_weight else None
         self._entropy_fn = entropy_fn or (lambda state, action, next_state: rssm.get_dist(next_state).entropy())
         self._novelty_fn = novelty_fn
         with self._no_grad():
             # The precision is part of the key: buffers made under inference_mode (fp32) cannot be
             # written under no_grad (bf16), and a graph captured under one autocast serves only it.
-            key = (self.precision, *self._make_key(rssm, reward_head, actor, start))
+            key = (self.precision, id(self._continue_head), *self._make_key(rssm, reward_head, actor, start))
             if key != self._key:
                 self._allocate(rssm, actor, start)
                 self._graph, self._key = None, key
@@ -253,6 +282,7 @@ class CandidateRollout:
             "rewards": empty(H, N),
             "entropies": empty(H, N),
             "novelties": empty(H, N),
+            "step_weights": torch.ones(H, N, device=device),
             "scores": empty(N),
             "best": torch.zeros((), device=device, dtype=torch.long),
             "plan_actions": empty(H, action.shape[-1], dtype=action.dtype),
@@ -286,6 +316,9 @@ class CandidateRollout:
                 b["novelties"][h].copy_(self._novelty_fn(state, action, next_state).reshape(N))
             state = next_state
         b["rewards"].copy_(reward_head(b["feats"].reshape(H * N, -1)).mode().reshape(H, N))
+        if self._continue_head is not None:
+            continues = self._continue_head(b["feats"].reshape(H * N, -1)).mean().reshape(H, N)
+            b["step_weights"].copy_(continue_weights(continues.float()))
         b["scores"].copy_(
             plan_scores(
                 b["rewards"],
@@ -294,6 +327,7 @@ class CandidateRollout:
                 self.entropy_weight,
                 b["novelties"] if novelty else None,
                 self.novelty_weight,
+                b["step_weights"] if self._continue_head is not None else None,
             )
         )
         best = select_plan(b["scores"])
@@ -371,7 +405,8 @@ def rescore_fp32(
     ``result.feats``) are replayed through the fp32 recurrence: ``h_{h+1} = f(h_h, z_h, a_h)``,
     the prior entropy of ``h_{h+1}`` and the reward at ``(z_{h+1}, h_{h+1})``. The difference from
     the rollout's own scores is therefore the precision's error only, not the sampling's. For the
-    default entropy term (the prior's), without a novelty term.
+    default entropy term (the prior's), without a novelty term; the rollout's ``step_weights`` are
+    reused as they are (ones unless ``continue_weight``).
 
     -> ``scores [N]`` (fp32), ``score_error [N]`` (rollout minus fp32), ``agree []`` (1. when both
     pick the same candidate), ``regret []`` (fp32 score of the best candidate minus that of the
@@ -389,7 +424,7 @@ def rescore_fp32(
             state["stoch"] = stoch.reshape(N, rssm.stoch, rssm.discrete) if rssm.discrete else stoch
             feats[h] = rssm.get_feat(state)
         rewards = reward_head(feats.reshape(H * N, -1)).mode().reshape(H, N)
-        scores = plan_scores(rewards, entropies, reward_weight, entropy_weight)
+        scores = plan_scores(rewards, entropies, reward_weight, entropy_weight, step_weights=result.step_weights)
         best = select_plan(scores)
         chosen = result.best
         return {

@@ -3,6 +3,7 @@ is known to be (one-hot cell, N steps, the scripted optimum's return, a random w
 names, bsuite's own CSV log across a resume, and a tiny run of each method."""
 
 import json
+import math
 import pathlib
 
 import numpy as np
@@ -121,7 +122,7 @@ def test_bsuites_csv_log_is_read_by_its_own_loader_and_survives_a_resume(tmp_pat
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("blocks", [["no_plan"], [], ["no_plan", "plan2explore"]])
+@pytest.mark.parametrize("blocks", [["no_plan"], [], ["no_plan", "plan2explore"], ["plan_continue"]])
 def test_a_tiny_run_of_each_method_trains_and_resumes_on_deep_sea(tmp_path, blocks):
     import dreamer
 
@@ -241,3 +242,6 @@ def test_the_study_reads_a_tiny_planner_run(tmp_path):
         and (tmp_path / "out" / "treasures.png").exists()
         and (tmp_path / "out" / "deep_sea.csv").exists()
     )
+    probe = result["planner"]  # both scores on the same candidates: plain sum and continue-weighted
+    assert probe["calls"] > 0 and probe["steer"] is not None and probe["steer_continue"] is not None
+    assert abs(probe["steer"]) <= math.log1p(80) and abs(probe["steer_continue"]) <= math.log1p(80)

@@ -211,6 +211,42 @@ def test_plan_scores_pure_function():
     assert int(candidates.select_plan(torch.tensor([1.0, 3.0, 3.0]))) == 1
 
 
+def test_continue_weights_and_weighted_scores_by_hand():
+    continues = torch.tensor([[0.5, 1.0], [0.2, 1.0], [0.9, 0.0]])  # c(s_1), c(s_2), c(s_3) of 2 candidates
+    weights = candidates.continue_weights(continues)
+    # w_0 = 1 (the step from the real state); w_1 = c(s_1); w_2 = c(s_1) c(s_2); c(s_3) weights nothing
+    assert torch.allclose(weights, torch.tensor([[1.0, 1.0], [0.5, 1.0], [0.1, 1.0]]))
+    rewards = torch.tensor([[1.0, 0.0], [2.0, 1.0], [0.0, 0.0]])
+    entropies = torch.tensor([[0.5, 3.0], [0.5, 3.0], [10.0, 10.0]])
+    # candidate 0: 1.5 + 0.5 * 2.5 + 0.1 * 10 = 3.75; candidate 1: 3 + 4 + 10 = 17
+    scores = candidates.plan_scores(rewards, entropies, 1.0, 1.0, step_weights=weights)
+    assert torch.allclose(scores, torch.tensor([3.75, 17.0]))
+
+
+class _ConstantContinue(torch.nn.Module):
+    """A continue head that says the episode ends after the first imagined step (c = 0 everywhere)."""
+
+    def forward(self, feat):
+        return D.Bernoulli(torch.full((*feat.shape[:-1], 1), -30.0))
+
+
+def test_continue_weighted_rollout_scores_only_the_steps_the_episode_lasts():
+    rssm, reward, actor = tiny_model()
+    with torch.no_grad():
+        start = rssm.initial(1)
+    rollout = candidates.CandidateRollout(32, 5, 1.0, 1.0, continue_weight=True)
+    with pytest.raises(ValueError, match="plan_continue_weight.*continue head"):
+        rollout(rssm, reward, actor, start)
+    result = rollout(rssm, reward, actor, start, continue_head=_ConstantContinue())
+    # c ~ 0: only the step from the real state counts, so the choice is the best first step
+    assert torch.allclose(result.step_weights[0], torch.ones(32)) and float(result.step_weights[1:].max()) < 1e-12
+    first = result.rewards[0] + result.entropies[0]
+    assert torch.allclose(result.scores, first, atol=1e-5) and int(result.best) == int(first.argmax())
+    plain = candidates.CandidateRollout(32, 5, 1.0, 1.0)(rssm, reward, actor, start, continue_head=_ConstantContinue())
+    assert torch.equal(plain.step_weights, torch.ones(5, 32))  # off: the paper's plain sum, the head unused
+    assert torch.allclose(plain.scores, (plain.rewards + plain.entropies).sum(0), atol=1e-5)
+
+
 @pytest.mark.parametrize("discrete", [4, 0])
 def test_candidate_entropies_equal_the_prior_entropy_recomputed_independently(discrete):
     rssm, reward, actor = tiny_model(discrete=discrete)

@@ -28,7 +28,9 @@ task:
 * **Does the planner's choice steer there?** ``--planner-calls`` of the run's own planning call (its N,
   H, score weights and task actor; a run without the planner: what it would choose) from stored
   states; each candidate's path under the true dynamics scored by the mean log(1 + visits) of the cells
-  it enters: the chosen plan against the candidates' mean (:func:`planner_steering`).
+  it enters: the chosen plan against the candidates' mean (:func:`planner_steering`); for the paper's
+  plain sum over the H steps and, on the same candidates, for the sum weighted by the continue head's
+  survival probability (``plan_continue_weight``), which leaves out what is imagined past the end.
 
 Writes ``<out>/deep_sea.json`` (per run), ``<out>/deep_sea.csv`` (one row per run), ``<out>/heatmaps_visits.png``
 and ``<out>/heatmaps_entropy.png`` (visits and mean prior entropy per cell over every stored episode; a row
@@ -260,7 +262,9 @@ def planner_steering(
     log(1 + visits) of the cells it enters (``visits``: every stored episode's). ``steer``: the
     candidates' mean minus the chosen plan's (> 0: the choice goes where the agent has been less);
     ``score_visits_corr``: the correlation across candidates of score and that mean (< 0: higher scores
-    for less visited paths), averaged over calls."""
+    for less visited paths), averaged over calls. Both for the paper's plain sum over the H steps and,
+    on the same candidates, for the sum weighted by the continue head's survival probability
+    (``plan_continue_weight``; ``*_continue``): which the run itself used, its config says."""
     from planner import candidates
 
     wm = agent.world_model
@@ -270,33 +274,43 @@ def planner_steering(
         config.plan_reward_weight,
         config.plan_entropy_weight,
         cuda_graph=False,
+        continue_weight=True,
     )
     data = _stack(episodes)
     where = cells(data["vector"])
     options = np.argwhere(where >= 0)
     rng = np.random.default_rng(seed)
     log_visits = np.log1p(visits.reshape(-1))
-    steer, corr, below = [], [], []
+    kinds = ("", "_continue")
+    steer, corr, below = ({k: [] for k in kinds} for _ in range(3))
     for b, t in options[rng.choice(len(options), size=min(calls, len(options)), replace=False)]:
         row, column = divmod(int(where[b, t]), size)
         if row + 1 >= size:
             continue
         start = {k: v[b : b + 1, t] for k, v in post.items()}
-        result = rollout(wm.rssm, wm.heads["reward"], agent.behavior.actor, start)
+        result = rollout(wm.rssm, wm.heads["reward"], agent.behavior.actor, start, continue_head=wm.heads["cont"])
         actions = result.actions.argmax(-1).cpu().numpy().T  # [N, H] action indices
         novelty = np.array([log_visits[path_cells(size, mapping, row, column, a)].mean() for a in actions])
-        scores = result.scores.cpu().numpy()
-        chosen = novelty[int(result.best)]
-        steer.append(float(novelty.mean() - chosen))
-        below.append(float(chosen < novelty.mean()))
-        if novelty.std() > 0 and scores.std() > 0:
-            corr.append(float(np.corrcoef(scores, novelty)[0, 1]))
-    return {
-        "calls": len(steer),
-        "steer": float(np.mean(steer)) if steer else None,
-        "chosen_below_mean_share": float(np.mean(below)) if below else None,
-        "score_visits_corr": float(np.mean(corr)) if corr else None,
-    }
+        plain = candidates.plan_scores(
+            result.rewards, result.entropies, config.plan_reward_weight, config.plan_entropy_weight
+        )
+        for kind, scores in zip(kinds, (plain.cpu().numpy(), result.scores.cpu().numpy())):
+            chosen = novelty[int(scores.argmax())]
+            steer[kind].append(float(novelty.mean() - chosen))
+            below[kind].append(float(chosen < novelty.mean()))
+            if novelty.std() > 0 and scores.std() > 0:
+                corr[kind].append(float(np.corrcoef(scores, novelty)[0, 1]))
+    mean = lambda values: float(np.mean(values)) if values else None
+    out = {"calls": len(steer[""])}
+    for kind in kinds:
+        out.update(
+            {
+                f"steer{kind}": mean(steer[kind]),
+                f"chosen_below_mean_share{kind}": mean(below[kind]),
+                f"score_visits_corr{kind}": mean(corr[kind]),
+            }
+        )
+    return out
 
 
 # ---------------------------------------------------------------------------- one run
@@ -340,6 +354,8 @@ def study(logdir: pathlib.Path, episodes_for_model: int, planner_calls: int = 64
         "size": size,
         "seed": int(config.seed),
         "use_plan": bool(config.use_plan),
+        "plan_mpc": bool(config.plan_mpc),
+        "plan_continue_weight": bool(config.plan_continue_weight),
         "expl_behavior": config.expl_behavior,
     }
     rows = read_bsuite_csv(logdir)
@@ -369,11 +385,13 @@ def study(logdir: pathlib.Path, episodes_for_model: int, planner_calls: int = 64
 
 
 def run_name(result: dict) -> str:
-    method = (
-        "plan"
-        if result["use_plan"]
-        else {"random": "random", "plan2explore": "plan2explore"}.get(result["expl_behavior"], "dreamer")
-    )
+    """``N<size>/<method>/<seed>``, the method named as experiments.yaml's deep_sea names it."""
+    if result["use_plan"]:
+        method = "mpc" if result.get("plan_mpc") else "plan"
+        if result.get("plan_continue_weight"):
+            method += "_continue"
+    else:
+        method = {"random": "random", "plan2explore": "plan2explore"}.get(result["expl_behavior"], "dreamer")
     return f"N{result['size']}/{method}/{result['seed']}"
 
 
@@ -400,6 +418,8 @@ def flat_row(result: dict) -> dict[str, object]:
         "planner_steer": result["planner"]["steer"],
         "planner_chosen_below_mean": result["planner"]["chosen_below_mean_share"],
         "planner_score_visits_corr": result["planner"]["score_visits_corr"],
+        "planner_steer_continue": result["planner"]["steer_continue"],
+        "planner_score_visits_corr_continue": result["planner"]["score_visits_corr_continue"],
     }
 
 
