@@ -215,6 +215,10 @@ defaults:
                              # finishes its epochs); 0 = off. With meta_advantage reward, on the maze-stream bandit:
                              # at 0.02 the head still drifted onto one value (entropy 0.0) within 300 updates, at 0.003
                              # it had not reached the answer by then; 0.005 between (results/cpu/meta_head/)
+  meta_kl_overshoot: undo    # the step that goes past meta_target_kl: undo (restore it) or backtrack (keep the largest
+                             # fraction of it within the target, a TRPO-style line search)
+  meta_kl_states: 0          # the trust region also bounds the KL averaged over the newest this many stored states
+                             # (0: the update's window alone)
   meta_max_grad_norm: 0.5    # clip the meta actor's and critic's gradient norm; 0 = off
   meta_advantage: reward     # the meta policy's advantage: gae (GAE on the critic's values, the listing, block
                              # meta_paper) or reward (the meta reward itself, an L + 1-step return already, standardised

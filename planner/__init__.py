@@ -101,6 +101,8 @@ PLANNER_KEYS: dict[str, type] = {
     # beyond the paper's listing: what keeps one PPO update from collapsing the meta policy
     "meta_obs_norm": bool,
     "meta_target_kl": float,
+    "meta_kl_overshoot": str,  # undo or backtrack: what a policy step that went past meta_target_kl becomes
+    "meta_kl_states": int,  # the newest stored states the trust region is measured on (0: the update's window)
     "meta_max_grad_norm": float,
     "meta_advantage": str,  # gae (the listing: GAE on the critic's values) or reward (the meta reward itself)
 }
@@ -169,6 +171,15 @@ def resolve_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
     if out["meta_advantage"] not in meta.ADVANTAGES:
         raise ValueError(
             f"planner config key 'meta_advantage' must be one of {', '.join(meta.ADVANTAGES)}, got {out['meta_advantage']!r}"
+        )
+    if out["meta_kl_overshoot"] not in ppo.KL_OVERSHOOTS:
+        raise ValueError(
+            f"planner config key 'meta_kl_overshoot' must be one of {', '.join(ppo.KL_OVERSHOOTS)}, "
+            f"got {out['meta_kl_overshoot']!r}"
+        )
+    if out["meta_kl_states"] < 0:
+        raise ValueError(
+            f"planner config key 'meta_kl_states' must be >= 0 (0 = the update's window), got {out['meta_kl_states']}"
         )
     for key in ("meta_target_kl", "meta_max_grad_norm"):
         if not out[key] >= 0.0:
@@ -464,6 +475,8 @@ class Planner:
             target_kl=c["meta_target_kl"] or None,
             max_grad_norm=c["meta_max_grad_norm"] or None,
             advantage=c["meta_advantage"],
+            kl_overshoot=c["meta_kl_overshoot"],
+            kl_states=c["meta_kl_states"],
         )
         seconds = time.perf_counter() - start  # ppo_update ends with a host sync
         self._last_train, self._trained_until = env_steps, window[1]
@@ -516,6 +529,7 @@ class Planner:
                 "policy_steps",
                 "kl_stopped",
                 "kl_move",
+                "step_fraction",
             ):
                 values = [m[key] for m in self._ppo_metrics if key in m and not math.isnan(m[key])]
                 if values:

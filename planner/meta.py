@@ -489,6 +489,12 @@ class MetaBuffer:
 ADVANTAGES = ("gae", "reward")
 
 
+def _newest_states(head: MetaHead, buffer: MetaBuffer, count: int) -> torch.Tensor:
+    """The newest ``count`` stored observations (fewer if fewer are stored), as the networks see them."""
+    rows = buffer.rows(max(buffer.oldest, buffer.total - count), buffer.total)
+    return head.normalize(buffer.obs[torch.as_tensor(rows, device=buffer.obs.device)])
+
+
 def train_meta_head(
     head: MetaHead,
     buffer: MetaBuffer,
@@ -503,27 +509,31 @@ def train_meta_head(
     target_kl: float | None = None,
     max_grad_norm: float | None = None,
     advantage: str = "gae",
+    kl_overshoot: str = "undo",
+    kl_states: int = 0,
 ) -> dict[str, float]:
     """One PPO update of ``head`` on the ready transitions of ``window``, a global range
-    ``[start, stop)`` (:meth:`MetaBuffer.update_window`).
+        ``[start, stop)`` (:meth:`MetaBuffer.update_window`).
 
-    GAE(gamma, lmbda) runs over them in time order with the stored ``done`` flags; the value of
-    the step after the last one bootstraps it (that step is always recorded: a meta reward needs
-    t + L, or an episode end). Forced steps stay in the GAE (their rewards count in the returns
-    of the steps before them) and in the value loss, but not in the policy loss: the meta-head's
-    choice there caused nothing. Returns the :func:`ppo.ppo_update` metrics plus batch
-    statistics: the critic's explained variance of the returns (before the update), the mean
-    and std of the value targets (meta-reward units), the share of policy steps, and the policy
-    after the update on the window's policy steps: ``entropy_final`` and ``approx_kl_final``
-    (mean of stored minus new log-prob: how far this update moved the policy from the one that
-    acted).
+        GAE(gamma, lmbda) runs over them in time order with the stored ``done`` flags; the value of
+        the step after the last one bootstraps it (that step is always recorded: a meta reward needs
+        t + L, or an episode end). Forced steps stay in the GAE (their rewards count in the returns
+        of the steps before them) and in the value loss, but not in the policy loss: the meta-head's
+        choice there caused nothing. Returns the :func:`ppo.ppo_update` metrics plus batch
+        statistics: the critic's explained variance of the returns (before the update), the mean
+        and std of the value targets (meta-reward units), the share of policy steps, and the policy
+        after the update on the window's policy steps: ``entropy_final`` and ``approx_kl_final``
+        (mean of stored minus new log-prob: how far this update moved the policy from the one that
+        acted).
 
-    With ``head.obs_norm``, every stored transition not yet folded into the running statistics
-    (from the last update's ``seen_until``, or the oldest stored, to ``stop``) is folded in first;
-    the statistics then stay fixed for the update. ``target_kl`` and ``max_grad_norm`` go to
-    :func:`ppo.ppo_update` (None or 0: off). ``advantage`` (:data:`ADVANTAGES`): ``gae`` gives the
-    policy the GAE advantages; ``reward`` the meta rewards themselves (the critic still learns the
-    GAE returns, and its explained variance is reported, but the policy does not read it).
+        With ``head.obs_norm``, every stored transition not yet folded into the running statistics
+        (from the last update's ``seen_until``, or the oldest stored, to ``stop``) is folded in first;
+        the statistics then stay fixed for the update. ``kl_states`` > 0: the trust region's after-step
+    check averages over the newest ``kl_states`` stored states (the window's among them) instead of
+    the window's alone. ``target_kl``, ``kl_overshoot`` and ``max_grad_norm`` go to
+        :func:`ppo.ppo_update` (None or 0: off). ``advantage`` (:data:`ADVANTAGES`): ``gae`` gives the
+        policy the GAE advantages; ``reward`` the meta rewards themselves (the critic still learns the
+        GAE returns, and its explained variance is reported, but the policy does not read it).
     """
     if advantage not in ADVANTAGES:
         raise ValueError(f"advantage must be one of {', '.join(ADVANTAGES)}, got {advantage!r}")
@@ -584,6 +594,8 @@ def train_meta_head(
         target_kl=target_kl,
         max_grad_norm=max_grad_norm,
         policy_parameters=list(head.actor.parameters()),
+        kl_overshoot=kl_overshoot,
+        kl_obs=_newest_states(head, buffer, kl_states) if kl_states > 0 and target_kl else None,
     )
     with torch.no_grad():
         after = head.actor(batch["obs"])

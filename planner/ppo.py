@@ -190,6 +190,8 @@ def ppo_update(
     should_stop: Callable[[], bool] | None = None,
     target_kl: float | None = None,
     policy_parameters: Sequence[torch.Tensor] | None = None,
+    kl_overshoot: str = "undo",
+    kl_obs: torch.Tensor | None = None,
 ) -> dict[str, float]:
     """Minibatch epochs of clipped PPO on one batch -> mean metrics over all minibatches.
 
@@ -228,13 +230,28 @@ def ppo_update(
     runs *after* each step, on the whole batch, and a step that took the policy past ``target_kl``
     is undone (those parameters restored; the step is not counted): one Adam step at lr 3e-3 on a
     3,334-feature input moved the meta policy by up to 3.8 nats of KL, so a check before steps
-    alone does not bound an update. CleanRL and
+    alone does not bound an update. ``kl_overshoot`` (:data:`KL_OVERSHOOTS`) says what happens to
+    that step: ``undo`` restores the parameters; ``backtrack`` searches back along it, as TRPO's
+    line search does, for the largest fraction that stays within ``target_kl`` (first about
+    sqrt(target / KL), KL being about quadratic in a small step, then halving, at most
+    :data:`BACKTRACK_TRIES` tries; none within: undone). Where every update's first step
+    overshoots (a large input and Adam's fixed step size), ``undo`` never moves the policy at
+    all; ``backtrack`` moves it by up to ``target_kl`` each update. ``kl_obs [M, ...]``: more states
+    the after-step check bounds the move on: the check then takes the larger of the KL averaged over
+    the batch's states and that averaged over ``kl_obs``. A trust region on the batch's states
+    alone leaves the policy free to move elsewhere: on the meta-head's 3,334-feature input an update
+    that moved 32 states' policy by <= 0.005 nats moved the 500 states of its stream by up to 0.05
+    on average (scripts/studies/meta_bandit.py); the meta-head passes its newest stored states. CleanRL and
     Stable-Baselines3 stop the whole update on the sampled estimate; the critic continues here so
     that its learning does not depend on how fast the policy moves. Extra metrics:
     ``policy_steps`` (minibatch steps the policy took), ``kl_stopped`` (1/0) and, with a target,
-    ``kl_move`` (the exact KL of the last minibatch the policy was checked on). The ratio metrics
+    ``kl_move`` (the exact KL of the last minibatch the policy was checked on) and, with
+    ``policy_parameters``, ``step_fraction`` (the share of the overshooting step kept: 0 undone, 1
+    when no step overshot). The ratio metrics
     average over the minibatches the policy stepped on (all, without a stop).
     """
+    if kl_overshoot not in KL_OVERSHOOTS:
+        raise ValueError(f"kl_overshoot must be one of {', '.join(KL_OVERSHOOTS)}, got {kl_overshoot!r}")
     optimizers = [optimizer] if isinstance(optimizer, torch.optim.Optimizer) else list(optimizer)
     if parameters is None:
         parameters = [p for opt in optimizers for group in opt.param_groups for p in group["params"]]
@@ -249,9 +266,21 @@ def ppo_update(
     policy_on, stopped = True, False
     use_target = target_kl is not None and target_kl > 0
     kl_move = math.nan
+    step_fraction = 1.0
     if use_target:
         with torch.no_grad():
             reference = actor(batch["obs"])  # the policy before this update, at every state
+            wide_reference = None if kl_obs is None else actor(kl_obs)
+
+        def measure() -> float:
+            """The after-step check's KL: over the batch's states, and the larger of that and the
+            mean over ``kl_obs`` when given (one host sync)."""
+            kl = torch.distributions.kl_divergence(reference, actor(batch["obs"]))
+            kl = masked_mean(kl, batch.get("policy_mask"))
+            if wide_reference is not None:
+                kl = torch.maximum(kl, torch.distributions.kl_divergence(wide_reference, actor(kl_obs)).mean())
+            return float(kl)
+
     for epoch in range(num_epochs):
         if epoch and should_stop is not None and should_stop():
             break
@@ -311,17 +340,21 @@ def ppo_update(
                 opt.step()  # Adam skips parameters without a gradient (the actor's, once stopped)
             if rollback:
                 with torch.no_grad():
-                    after = masked_mean(
-                        torch.distributions.kl_divergence(reference, actor(batch["obs"])), batch.get("policy_mask")
-                    )
-                    if float(after) > target_kl:  # this step overshot: undo it, the policy is done
-                        for p, old_value in zip(policy_parameters, saved):
-                            p.copy_(old_value)
+                    after = measure()
+                    if after > target_kl:  # this step overshot: the policy is done after it
                         policy_on, stopped = False, True
-                        policy_count -= 1
-                        sums -= last_sums
+                        step_fraction = 0.0
+                        if kl_overshoot == "backtrack":
+                            step_fraction, after = _backtrack(measure, policy_parameters, saved, after, target_kl)
+                        if step_fraction == 0.0:
+                            for p, old_value in zip(policy_parameters, saved):
+                                p.copy_(old_value)
+                            policy_count -= 1
+                            sums -= last_sums
+                        else:
+                            kl_move = after
                     else:
-                        kl_move = float(after)
+                        kl_move = after
             value_sum += value.detach()
             count += 1
     means = (sums / policy_count).tolist() if policy_count else [math.nan] * 5
@@ -333,7 +366,37 @@ def ppo_update(
     metrics["kl_stopped"] = float(stopped)
     if use_target:
         metrics["kl_move"] = kl_move
+        if policy_parameters is not None:
+            metrics["step_fraction"] = step_fraction
     return metrics
+
+
+KL_OVERSHOOTS = ("undo", "backtrack")
+BACKTRACK_TRIES = 12
+
+
+def _backtrack(
+    measure: Callable[[], float],
+    parameters: Sequence[torch.Tensor],
+    saved: Sequence[torch.Tensor],
+    kl_full: float,
+    target_kl: float,
+) -> tuple[float, float]:
+    """Move ``parameters`` (now ``saved + step``) back to ``saved + fraction * step`` for the largest
+    tried fraction whose KL (``measure()``, from the policy the update started from) is within
+    ``target_kl`` -> (fraction, its KL).
+    Fractions: min(0.5, sqrt(target / kl_full)) * 0.9 (KL is about quadratic in a small step; 0.5
+    when ``kl_full`` is infinite, a probability driven to 0), then halving. ``(0.0, kl_full)`` when none is within: the caller restores ``saved``."""
+    steps = [p.detach() - s for p, s in zip(parameters, saved)]
+    fraction = 0.9 * min(0.5, math.sqrt(target_kl / kl_full)) if math.isfinite(kl_full) else 0.5
+    for _ in range(BACKTRACK_TRIES):
+        for p, s, d in zip(parameters, saved, steps):
+            p.copy_(s + fraction * d)
+        kl = measure()
+        if kl <= target_kl:
+            return fraction, kl
+        fraction *= 0.5
+    return 0.0, kl_full
 
 
 def _index_distribution(

@@ -595,6 +595,10 @@ def test_config_comes_from_configs_yaml_and_is_validated():
         planner.resolve_config(dict(cfg, meta_advantage="critic"))
     with pytest.raises(ValueError, match="'meta_advantage' got 1"):
         planner.resolve_config(dict(cfg, meta_advantage=1))
+    with pytest.raises(ValueError, match="'meta_kl_overshoot' must be one of undo, backtrack, got 'halve'"):
+        planner.resolve_config(dict(cfg, meta_kl_overshoot="halve"))
+    with pytest.raises(ValueError, match="'meta_kl_states' must be >= 0"):
+        planner.resolve_config(dict(cfg, meta_kl_states=-1))
 
 
 def test_meta_paper_is_the_listing_alone_and_the_default_adds_the_remedies():

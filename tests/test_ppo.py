@@ -191,6 +191,113 @@ def test_target_kl_measures_this_updates_move_not_the_distance_to_the_acting_pol
     assert float(moved) < 0.2  # one Adam step of lr 1e-2 past 0.02, not 30
 
 
+def _overshooting_update(kl_overshoot: str, target: float = 0.005):
+    """One update whose very first policy step (Adam at lr 0.5) lands far past ``target``."""
+    torch.manual_seed(0)
+    actor, critic = _bandit_policy(4, 3), ppo.ValueNet(4, 32)
+    opts = (ppo.adam(actor.parameters(), 0.5), ppo.adam(critic.parameters(), 1e-2))
+    batch = _one_sided_batch(actor)
+    with torch.no_grad():
+        start = actor(batch["obs"])
+    metrics = ppo.ppo_update(
+        actor,
+        critic,
+        opts,
+        batch,
+        num_epochs=30,
+        sub_batch_size=64,
+        clip_epsilon=0.2,
+        entropy_eps=0.0,
+        target_kl=target,
+        policy_parameters=list(actor.parameters()),
+        kl_overshoot=kl_overshoot,
+    )
+    with torch.no_grad():
+        moved = float(torch.distributions.kl_divergence(start, actor(batch["obs"])).mean())
+        toward = float(actor(batch["obs"]).probs[:, 1].mean() - start.probs[:, 1].mean())
+    return metrics, moved, toward
+
+
+def test_an_overshooting_first_step_is_undone_or_backtracked_to_the_trust_region():
+    """Where the first step overshoots, ``undo`` leaves the policy exactly where it was (no progress,
+    ever, if every update's first step does so); ``backtrack`` keeps a fraction of it that lands
+    within the target, in the step's direction (toward the advantaged action 1)."""
+    metrics, moved, toward = _overshooting_update("undo")
+    assert metrics["policy_steps"] == 0.0 and metrics["kl_stopped"] == 1.0 and metrics["step_fraction"] == 0.0
+    assert moved == 0.0
+    metrics, moved, toward = _overshooting_update("backtrack")
+    assert metrics["policy_steps"] == 1.0 and metrics["kl_stopped"] == 1.0
+    assert 0.0 < metrics["step_fraction"] < 0.5
+    assert 0.0 < moved <= 0.005 and metrics["kl_move"] == pytest.approx(moved, rel=1e-4)
+    assert moved > 0.005 / 16  # near the boundary (KL ~ quadratic: one halving quarters it), not a vanishing step
+    assert toward > 0.0
+    with pytest.raises(ValueError, match="kl_overshoot must be one of undo, backtrack"):
+        _overshooting_update("shrink")
+
+
+@pytest.mark.parametrize("kl_overshoot", ["undo", "backtrack"])
+def test_the_trust_region_bounds_the_move_on_the_states_it_is_given(kl_overshoot):
+    """Measured on the batch's states only, an update may move the policy far more elsewhere (here on
+    states 10x as large); with ``kl_obs`` it stays within the target there, and on the batch too."""
+    target = 0.01
+    far = 10.0 * torch.randn(256, 4, generator=torch.Generator().manual_seed(1))
+    moved = {}
+    for where in ("batch", "far"):
+        torch.manual_seed(0)
+        actor, critic = _bandit_policy(4, 3), ppo.ValueNet(4, 32)
+        opts = (ppo.adam(actor.parameters(), 2e-3), ppo.adam(critic.parameters(), 1e-2))
+        batch = _one_sided_batch(actor)
+        with torch.no_grad():
+            before, before_batch = actor(far), actor(batch["obs"])
+        ppo.ppo_update(
+            actor,
+            critic,
+            opts,
+            batch,
+            num_epochs=30,
+            sub_batch_size=64,
+            clip_epsilon=0.2,
+            entropy_eps=0.0,
+            target_kl=target,
+            policy_parameters=list(actor.parameters()),
+            kl_overshoot=kl_overshoot,
+            kl_obs=far if where == "far" else None,
+        )
+        with torch.no_grad():
+            moved[where] = float(torch.distributions.kl_divergence(before, actor(far)).mean())
+            on_batch = float(torch.distributions.kl_divergence(before_batch, actor(batch["obs"])).mean())
+        assert on_batch <= target
+    assert moved["batch"] > 3 * target, moved  # the batch's trust region let the far states move
+    assert 0.0 <= moved["far"] <= target, moved
+
+
+def test_backtrack_lands_on_the_line_between_the_old_and_the_new_parameters():
+    """The kept parameters are old + fraction x step exactly, fraction from sqrt(target / KL) then halving."""
+    torch.manual_seed(0)
+    actor = _bandit_policy(4, 3)
+    obs = torch.randn(16, 4)
+    with torch.no_grad():
+        reference = actor(obs)
+
+    def measure():
+        return float(torch.distributions.kl_divergence(reference, actor(obs)).mean())
+
+    params = list(actor.parameters())
+    saved = [p.detach().clone() for p in params]
+    step = [0.3 * torch.randn_like(p) for p in params]
+    with torch.no_grad():
+        for p, d in zip(params, step):
+            p.add_(d)
+        kl_full = measure()
+        fraction, kl = ppo._backtrack(measure, params, saved, kl_full, target_kl=0.01)
+    first = 0.9 * min(0.5, math.sqrt(0.01 / kl_full)) if math.isfinite(kl_full) else 0.5
+    tries = [first * 0.5**k for k in range(ppo.BACKTRACK_TRIES)]
+    assert 0.01 < kl_full < math.inf and any(fraction == pytest.approx(t) for t in tries), (kl_full, fraction)
+    assert 0.0 < kl <= 0.01
+    for p, s, d in zip(params, saved, step):
+        assert torch.allclose(p, s + fraction * d, atol=1e-6)
+
+
 def test_running_norm_matches_the_statistics_of_everything_folded_in():
     torch.manual_seed(0)
     data = torch.randn(100, 3) * torch.tensor([1.0, 10.0, 0.1]) + torch.tensor([5.0, -3.0, 0.0])

@@ -170,6 +170,8 @@ def run(
             target_kl=cfg["meta_target_kl"] or None,
             max_grad_norm=cfg["meta_max_grad_norm"] or None,
             advantage=cfg["meta_advantage"],
+            kl_overshoot=cfg["meta_kl_overshoot"],
+            kl_states=cfg["meta_kl_states"],
         )
         last_train, trained_until = step, window[1]
         with torch.no_grad():
