@@ -210,15 +210,17 @@ defaults:
   meta_obs_norm: False       # standardise the PPO input by running per-feature mean/std (clip 10), frozen during an
                              # update, checkpointed with the head. Off: with Adam a step moves a logit by ~lr x the
                              # input's L1 norm, which standardising 3,334 features raises (the bandits learnt worse)
-  meta_target_kl: 0.005      # trust region of one update: the policy's epochs stop once its exact KL from the policy
-                             # the update started from exceeds this, and a step that overshoots is undone (the critic
-                             # finishes its epochs); 0 = off. With meta_advantage reward, on the maze-stream bandit:
-                             # at 0.02 the head still drifted onto one value (entropy 0.0) within 300 updates, at 0.003
-                             # it had not reached the answer by then; 0.005 between (results/cpu/meta_head/)
-  meta_kl_overshoot: undo    # the step that goes past meta_target_kl: undo (restore it) or backtrack (keep the largest
-                             # fraction of it within the target, a TRPO-style line search)
-  meta_kl_states: 0          # the trust region also bounds the KL averaged over the newest this many stored states
-                             # (0: the update's window alone)
+  meta_target_kl: 0.001      # trust region of one update: the policy's epochs stop once its exact KL from the policy
+                             # the update started from exceeds this (the critic finishes its epochs); 0 = off. Each
+                             # update moves the policy by about this much, signal or noise (advantages standardised per
+                             # minibatch), so where the choice changes nothing it random-walks: on the maze-stream
+                             # bandit 0.005 and 0.002 dipped below 1.0 nats, 0.001 did not (results/cpu/meta_head/)
+  meta_kl_overshoot: backtrack # the step that goes past meta_target_kl: backtrack (keep the largest fraction of it
+                             # within the target, a TRPO-style line search) or undo (restore it: where every first step
+                             # overshoots, e.g. at 10x input, the policy never moves)
+  meta_kl_states: 512        # the trust region also bounds the KL averaged over the newest this many stored states
+                             # (0: the update's window alone, whose 32 states left the policy free to move by 10x the
+                             # target elsewhere: scripts/studies/meta_kl_where.py)
   meta_max_grad_norm: 0.5    # clip the meta actor's and critic's gradient norm; 0 = off
   meta_advantage: reward     # the meta policy's advantage: gae (GAE on the critic's values, the listing, block
                              # meta_paper) or reward (the meta reward itself, an L + 1-step return already, standardised
