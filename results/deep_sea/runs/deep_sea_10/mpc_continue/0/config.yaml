@@ -1,0 +1,214 @@
+act: SiLU
+action_repeat: 1
+actor:
+  dist: onehot
+  entropy: 0.0003
+  eps: 1e-05
+  grad_clip: 100.0
+  layers: 2
+  lr: 0.0003
+  max_std: 1.0
+  min_std: 0.1
+  outscale: 1.0
+  std: none
+  unimix_ratio: 0.01
+batch_length: 16
+batch_size: 16
+buffer_minimum: 512
+buffer_size: 32768
+camera: null
+checkpoint_every: 10000.0
+clip_epsilon: 0.2
+compile: true
+cont_head:
+  layers: 2
+  loss_scale: 1.0
+  outscale: 1.0
+cpu_precision: auto
+crafter:
+  area:
+  - 64
+  - 64
+  view:
+  - 9
+  - 9
+critic:
+  dist: symlog_disc
+  eps: 1e-05
+  grad_clip: 100.0
+  layers: 2
+  lr: 0.0003
+  outscale: 0.0
+  slow_target: true
+  slow_target_fraction: 0.02
+  slow_target_update: 1
+dataset_size: 1000000
+decoder:
+  act: SiLU
+  cnn_depth: 32
+  cnn_keys: $^
+  cnn_sigmoid: false
+  image_dist: mse
+  kernel_size: 4
+  minres: 4
+  mlp_keys: vector
+  mlp_layers: 2
+  mlp_units: 64
+  norm: true
+  outscale: 1.0
+  vector_dist: binary
+deterministic_run: false
+device: auto
+disag_action_cond: false
+disag_layers: 2
+disag_log: true
+disag_models: 10
+disag_offset: 1
+disag_target: stoch
+disag_units: 64
+discount: 0.997
+discount_lambda: 0.95
+dyn_deter: 64
+dyn_discrete: 16
+dyn_hidden: 64
+dyn_mean_act: none
+dyn_min_std: 0.1
+dyn_rec_depth: 2
+dyn_scale: 0.5
+dyn_std_act: sigmoid2
+dyn_stoch: 16
+encoder:
+  act: SiLU
+  cnn_depth: 64
+  cnn_keys: $^
+  kernel_size: 4
+  minres: 4
+  mlp_keys: vector
+  mlp_layers: 2
+  mlp_units: 64
+  norm: true
+  symlog_inputs: true
+ent_multiplier: 1.0
+entropy_eps: 0.1
+entropy_head:
+  layers: 2
+  loss_scale: 1.0
+  outscale: 1.0
+eval_episode_num: 10
+eval_every: 1000000000.0
+eval_plan: false
+eval_state_mean: false
+expl_behavior: greedy
+expl_extr_scale: 0.0
+expl_intr_scale: 1.0
+expl_until: 0
+gamma: 0.99
+grad_clip: 1000
+grad_heads:
+- decoder
+- reward
+- cont
+imag_gradient: dynamics
+imag_gradient_mix: 0.0
+imag_horizon: 15
+initial: learned
+kl_free: 1.0
+lmbda: 0.0
+log_every: 500.0
+logdir: runs/deep_sea/deep_sea/deep_sea_10/mpc_continue/0
+lr: 0.001
+max_nonfinite_updates: 10
+maze:
+  back_fraction: 0.5
+  baseline_reward: -10.0
+  blur: 3
+  final_goal_reward: 150.0
+  forward_step: 0.15
+  goal_reward: 50.0
+  num_cols: 8
+  num_rows: 8
+  porosity: 0.0
+  proximity_mul: 0.03
+  proximity_offset: 0.0
+  proximity_range: 10.0
+  reward_scale: 1.0
+  room_size: 3.0
+  strafe_step: 0.15
+  turn_step: 15.0
+  use_map: true
+memory_warn_factor: 2.0
+meta_action_quant: 5
+meta_advantage: reward
+meta_max_grad_norm: 0.5
+meta_obs_norm: false
+meta_return_norm: false
+meta_target_kl: 0.005
+model_lr: 0.001
+norm: true
+num_cells: 256
+num_epochs: 30
+opt: adam
+opt_eps: 1e-08
+plan_choices: 256
+plan_continue_weight: true
+plan_cuda_graph: true
+plan_entropy_source: prior
+plan_entropy_weight: 1.0
+plan_max_horizon: 16
+plan_mpc: true
+plan_novelty_weight: 0.0
+plan_precision: auto
+plan_reward_weight: 1.0
+plan_train_every: 32
+plan_update_size: 32
+ppo:
+  adam_eps: 1e-05
+  anneal_lr: true
+  clip: 0.1
+  cnn_depth: 32
+  cnn_units: 512
+  entropy_coef: 0.01
+  epochs: 4
+  gamma: 0.99
+  init_log_std: 0.0
+  lmbda: 0.95
+  lr: 0.00025
+  max_grad_norm: 0.5
+  minibatch_size: 256
+  mlp_layers: 2
+  mlp_units: 64
+  normalize_advantage: true
+  reward_clip: 10.0
+  reward_norm: true
+  rollout_length: 1024
+  value_coef: 0.5
+  value_loss: mse
+precision: 16
+prefill: 100
+pretrain: 100
+render_fast: false
+rep_scale: 0.1
+rew_multiplier: 1.0
+reward_EMA: true
+reward_head:
+  dist: symlog_disc
+  layers: 2
+  loss_scale: 1.0
+  outscale: 1.0
+seed: 0
+seq_length: 8
+size:
+- 64
+- 64
+steps: 5000.0
+sub_batch_size: 64
+task: bsuite_deep_sea_10
+time_budget: null
+time_limit: 100
+train_ratio: 128
+unimix_ratio: 0.01
+units: 64
+use_plan: true
+video_batch: 4
+video_every: 50000.0
+weight_decay: 0.0
