@@ -255,7 +255,16 @@ def resident_memory_bytes() -> int:
 
 
 def peak_resident_bytes() -> int:
-    """The process's peak resident set size so far (``getrusage`` ``ru_maxrss``; one syscall)."""
+    """The process's peak resident set size so far: Linux ``/proc/self/status`` VmHWM, the high-water
+    mark of this program's memory (``getrusage``'s ``ru_maxrss`` is not: a child starts with its
+    parent's, so a run launched from a large process would show no rise); elsewhere ``ru_maxrss``."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
     import resource
 
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -271,14 +280,33 @@ class PeakByPhase:
     the replay's ring filling (its pages are first touched when a step is stored) shows under the
     phase that stores steps, an update's or an evaluation's transient peak under its own.
     ``metrics()`` -> ``memory_peak_rise_mib_<phase>``: MiB since this process started (a resumed
-    run counts afresh)."""
+    run counts afresh). One ``pread`` of ``/proc/self/status`` a mark: ~11 us, ~90 us for the loop's
+    eight marks a step (2-core AMD EPYC, 2026-12-21)."""
 
     def __init__(self):
-        self.last = peak_resident_bytes()
+        try:  # kept open: a pread of it is ~11 us against ~34 us for an open, read and close
+            self._status = os.open("/proc/self/status", os.O_RDONLY)
+        except OSError:
+            self._status = None
+        self.last = self.peak()
         self.rise: dict[str, int] = {}
 
+    def __del__(self):
+        if getattr(self, "_status", None) is not None:
+            os.close(self._status)
+            self._status = None
+
+    def peak(self) -> int:
+        """:func:`peak_resident_bytes`, from the kept file where there is one."""
+        if self._status is not None:
+            status = os.pread(self._status, 8192, 0)
+            start = status.find(b"VmHWM:")
+            if start >= 0:
+                return int(status[start + 6 : status.index(b"\n", start)].split()[0]) * 1024
+        return peak_resident_bytes()
+
     def mark(self, phase: str) -> None:
-        peak = peak_resident_bytes()
+        peak = self.peak()
         if peak > self.last:
             self.rise[phase] = self.rise.get(phase, 0) + peak - self.last
             self.last = peak

@@ -499,8 +499,9 @@ def test_a_new_peak_is_credited_to_the_phase_that_set_it():
 
     peaks = machine.PeakByPhase()
     peaks.mark("before")
-    # past the process's peak so far (earlier tests may have set it), by 200 MB, written so resident
-    size = max(0, machine.peak_resident_bytes() - machine.resident_memory_bytes()) + 200 * 2**20
+    # past the process's peak so far (earlier tests may have set it) by 400 MB, written so resident
+    # (what the process frees meanwhile can take some of that margin back, not most of it)
+    size = max(0, machine.peak_resident_bytes() - machine.resident_memory_bytes()) + 400 * 2**20
     block = np.ones(size, np.uint8)
     peaks.mark("allocate")
     del block
@@ -537,7 +538,18 @@ def test_every_log_carries_memory_and_a_leak_warns_once(tmp_path, monkeypatch, c
     dreamer.train(push_right_config(tmp_path / "leak", *args))
     err = capsys.readouterr().err
     assert err.count("warning: resident memory") == 1 and "after prefill" in err and "memory_warn_factor" in err
-    # the phase that set the new peaks is named: the hook allocates inside the periodic log
-    last = [m for m in read_metrics(tmp_path / "leak") if "fps" in m][-1]
+
+
+@pytest.mark.slow
+def test_the_loop_names_the_phase_that_raised_the_peak(tmp_path):
+    """In a fresh process (a test worker's own peak could hide a tiny run's): the test hook keeps 128 MB
+    more alive at every periodic log, so the log phase is credited with most of the peak's rise."""
+    cmd = [sys.executable, "dreamer.py", "--configs", "tiny", *PUSH_RIGHT, "--logdir", str(tmp_path / "run")]
+    cmd += ["--steps", "200", "--prefill", "60", "--log_every", "20", "--train_ratio", "8", "--memory_warn_factor", "0"]
+    env = {**os.environ, "DREAMER_TEST_LEAK_MB": "128"}
+    result = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    last = [m for m in read_metrics(tmp_path / "run") if "fps" in m][-1]
     rises = {k: v for k, v in last.items() if k.startswith("memory_peak_rise_mib_")}
-    assert rises["memory_peak_rise_mib_log"] >= 8 * 128 and max(rises, key=rises.get) == "memory_peak_rise_mib_log"
+    assert rises.get("memory_peak_rise_mib_log", 0) >= 8 * 128, (rises, last)  # 10 logs, each 128 MB past the last peak
+    assert max(rises, key=rises.get) == "memory_peak_rise_mib_log" and rises.get("memory_peak_rise_mib_learn", 0) > 0
