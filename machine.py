@@ -238,37 +238,39 @@ def die_with_parent(environ: Mapping[str, str] = os.environ) -> bool:
     return True
 
 
-def resident_memory_bytes() -> int:
-    """The process's resident set size now (Linux ``/proc/self/status`` VmRSS); elsewhere its
-    peak (``getrusage``), which is what the platform offers."""
+def _status_bytes(field: str) -> int | None:
+    """A ``kB`` field of Linux ``/proc/self/status`` (e.g. ``VmRSS``) in bytes; None elsewhere."""
     try:
         with open("/proc/self/status") as f:
             for line in f:
-                if line.startswith("VmRSS:"):
+                if line.startswith(field + ":"):
                     return int(line.split()[1]) * 1024
     except OSError:
         pass
+    return None
+
+
+def _maxrss_bytes() -> int:
+    """``getrusage``'s ``ru_maxrss`` in bytes (kB on Linux, bytes on macOS)."""
     import resource
 
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return int(peak) * (1 if sys.platform == "darwin" else 1024)
+
+
+def resident_memory_bytes() -> int:
+    """The process's resident set size now (Linux ``/proc/self/status`` VmRSS); elsewhere its
+    peak (``getrusage``), which is what the platform offers."""
+    rss = _status_bytes("VmRSS")
+    return rss if rss is not None else _maxrss_bytes()
 
 
 def peak_resident_bytes() -> int:
     """The process's peak resident set size so far: Linux ``/proc/self/status`` VmHWM, the high-water
     mark of this program's memory (``getrusage``'s ``ru_maxrss`` is not: a child starts with its
     parent's, so a run launched from a large process would show no rise); elsewhere ``ru_maxrss``."""
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("VmHWM:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    import resource
-
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return int(peak) * (1 if sys.platform == "darwin" else 1024)
+    peak = _status_bytes("VmHWM")
+    return peak if peak is not None else _maxrss_bytes()
 
 
 class PeakByPhase:

@@ -191,15 +191,9 @@ def test_target_kl_measures_this_updates_move_not_the_distance_to_the_acting_pol
     assert float(moved) < 0.2  # one Adam step of lr 1e-2 past 0.02, not 30
 
 
-def _overshooting_update(kl_overshoot: str, target: float = 0.005):
-    """One update whose very first policy step (Adam at lr 0.5) lands far past ``target``."""
-    torch.manual_seed(0)
-    actor, critic = _bandit_policy(4, 3), ppo.ValueNet(4, 32)
-    opts = (ppo.adam(actor.parameters(), 0.5), ppo.adam(critic.parameters(), 1e-2))
-    batch = _one_sided_batch(actor)
-    with torch.no_grad():
-        start = actor(batch["obs"])
-    metrics = ppo.ppo_update(
+def _trust_region_update(actor, critic, opts, batch, target, kl_overshoot, kl_obs=None):
+    """30 epochs of one minibatch, no entropy bonus, the trust region checked after every step."""
+    return ppo.ppo_update(
         actor,
         critic,
         opts,
@@ -211,7 +205,19 @@ def _overshooting_update(kl_overshoot: str, target: float = 0.005):
         target_kl=target,
         policy_parameters=list(actor.parameters()),
         kl_overshoot=kl_overshoot,
+        kl_obs=kl_obs,
     )
+
+
+def _overshooting_update(kl_overshoot: str, target: float = 0.005):
+    """One update whose very first policy step (Adam at lr 0.5) lands far past ``target``."""
+    torch.manual_seed(0)
+    actor, critic = _bandit_policy(4, 3), ppo.ValueNet(4, 32)
+    opts = (ppo.adam(actor.parameters(), 0.5), ppo.adam(critic.parameters(), 1e-2))
+    batch = _one_sided_batch(actor)
+    with torch.no_grad():
+        start = actor(batch["obs"])
+    metrics = _trust_region_update(actor, critic, opts, batch, target, kl_overshoot)
     with torch.no_grad():
         moved = float(torch.distributions.kl_divergence(start, actor(batch["obs"])).mean())
         toward = float(actor(batch["obs"]).probs[:, 1].mean() - start.probs[:, 1].mean())
@@ -249,20 +255,7 @@ def test_the_trust_region_bounds_the_move_on_the_states_it_is_given(kl_overshoot
         batch = _one_sided_batch(actor)
         with torch.no_grad():
             before, before_batch = actor(far), actor(batch["obs"])
-        ppo.ppo_update(
-            actor,
-            critic,
-            opts,
-            batch,
-            num_epochs=30,
-            sub_batch_size=64,
-            clip_epsilon=0.2,
-            entropy_eps=0.0,
-            target_kl=target,
-            policy_parameters=list(actor.parameters()),
-            kl_overshoot=kl_overshoot,
-            kl_obs=far if where == "far" else None,
-        )
+        _trust_region_update(actor, critic, opts, batch, target, kl_overshoot, far if where == "far" else None)
         with torch.no_grad():
             moved[where] = float(torch.distributions.kl_divergence(before, actor(far)).mean())
             on_batch = float(torch.distributions.kl_divergence(before_batch, actor(batch["obs"])).mean())
